@@ -1,0 +1,201 @@
+"""Excitation systems: PST's simple static exciter (smpexc, exc_con type 0) and IEEE DC1/DC2
+(exc_dc12, types 1 and 2), vectorized over the units of each model.
+
+Signals are pu of terminal voltage / field voltage of the machine. The supplementary input ``u``
+(PST's exc_sig) and the PSS output both enter the voltage-error summing junction:
+
+    err = V_ref + u + pss_out - V_TR  (- V_FB for DC)
+
+Time constants below 0.001 s mean the block is absent (PST convention).
+
+Static exciter states (3, n): V_TR (transducer), V_As (lead-lag), E_fd.
+DC exciter states (5, n): V_TR, V_As, V_R (regulator), E_fd, R_f (rate feedback).
+
+``pst_compat`` reproduces PST: an algebraic static exciter (TA = 0) feeds the machine its unclipped
+field voltage, and the static E_fd anti-windup never zeroes the derivative (PST's misspelt variable);
+without it the limits act on the machine and as proper non-windup limits.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..case import Case, col_index
+
+T_MIN = 0.001  # s
+
+STATIC_STATES = ("vtr", "vas", "efd")
+DC_STATES = ("vtr", "vas", "vr", "efd", "rf")
+
+
+@dataclass(frozen=True, eq=False)
+class StaticExciterParams:
+    gen: np.ndarray     # machine index (0-based)
+    TR: np.ndarray
+    KA: np.ndarray
+    TA: np.ndarray
+    TB: np.ndarray
+    TC: np.ndarray
+    Efd_max: np.ndarray
+    Efd_min: np.ndarray
+    has_TR: np.ndarray
+    has_TA: np.ndarray
+    has_TB: np.ndarray
+    pot: np.ndarray     # TC/TB (1 without lead-lag)
+    active: np.ndarray  # (3, n)
+
+    @property
+    def n(self) -> int:
+        return self.gen.size
+
+
+@dataclass(frozen=True, eq=False)
+class DCExciterParams:
+    gen: np.ndarray
+    dc2: np.ndarray     # bus-fed (DC2): regulator limits scale with V_t
+    TR: np.ndarray
+    KA: np.ndarray
+    TA: np.ndarray
+    TB: np.ndarray
+    TC: np.ndarray
+    VRmax: np.ndarray
+    VRmin: np.ndarray
+    KE: np.ndarray
+    TE: np.ndarray
+    Asat: np.ndarray
+    Bsat: np.ndarray
+    KF: np.ndarray
+    TF: np.ndarray
+    has_TR: np.ndarray
+    has_TA: np.ndarray
+    has_TB: np.ndarray
+    has_TE: np.ndarray
+    pot: np.ndarray
+    active: np.ndarray  # (5, n)
+
+    @property
+    def n(self) -> int:
+        return self.gen.size
+
+
+def static_params(case: Case, gen_idx: dict[int, int]) -> StaticExciterParams:
+    a = case.tables["exciter_static"]
+    c = lambda name: a[:, col_index("exciter_static", name)].astype(float).copy()  # noqa: E731
+    TR, TA, TB, TC = c("TR"), c("TA"), c("TB"), c("TC")
+    has_TR, has_TA, has_TB = TR >= T_MIN, TA >= T_MIN, TB >= T_MIN
+    pot = np.where(has_TB, TC / np.where(has_TB, TB, 1.0), 1.0)
+    active = np.vstack([has_TR, has_TB, has_TA])
+    return StaticExciterParams(
+        gen=np.array([gen_idx[int(g)] for g in a[:, 0]], dtype=int), TR=TR, KA=c("KA"), TA=TA, TB=TB,
+        TC=TC, Efd_max=c("Efd_max"), Efd_min=c("Efd_min"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB,
+        pot=pot, active=active)
+
+
+def dc_params(case: Case, gen_idx: dict[int, int]) -> DCExciterParams:
+    a = case.tables["exciter_dc"]
+    c = lambda name: a[:, col_index("exciter_dc", name)].astype(float).copy()  # noqa: E731
+    TR, TA, TB, TC, TE = c("TR"), c("TA"), c("TB"), c("TC"), c("TE")
+    E1, SE1, E2, SE2 = c("E1"), c("SE1"), c("E2"), c("SE2")
+    has_TE = TE >= T_MIN
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Bsat = np.where(E2 != 0, np.log(SE2 * E2 / (SE1 * E1)) / (E2 - E1), SE2)
+        Asat = np.where(E2 != 0, SE1 / np.exp(Bsat * E1), SE1)
+    Asat = np.where(np.isfinite(Asat), Asat, 0.0)
+    Bsat = np.where(np.isfinite(Bsat), Bsat, 0.0)
+    Asat = np.where(has_TE, Asat, 0.0)
+    Bsat = np.where(has_TE, Bsat, 0.0)
+    has_TR, has_TA, has_TB = TR >= T_MIN, TA >= T_MIN, TB >= T_MIN
+    pot = np.where(has_TB, TC / np.where(has_TB, TB, 1.0), 1.0)
+    active = np.vstack([has_TR, has_TB, has_TA, has_TE, np.ones_like(has_TR)])
+    return DCExciterParams(
+        gen=np.array([gen_idx[int(g)] for g in a[:, 1]], dtype=int), dc2=a[:, 0] == 2, TR=TR, KA=c("KA"),
+        TA=TA, TB=TB, TC=TC, VRmax=c("VRmax"), VRmin=c("VRmin"), KE=c("KE"), TE=TE, Asat=Asat, Bsat=Bsat,
+        KF=c("KF"), TF=c("TF"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB, has_TE=has_TE, pot=pot,
+        active=active)
+
+
+# ---------------------------------------------------------------------------------------- static
+
+
+def static_init(p: StaticExciterParams, vex0: np.ndarray, eterm0: np.ndarray):
+    """States (3, n) and V_ref for field voltages vex0 and terminal voltages eterm0 of the units."""
+    va = vex0 / p.KA
+    x = np.vstack([eterm0, va, vex0])
+    vref = eterm0 + va
+    return x, vref
+
+
+def static_step(p: StaticExciterParams, x: np.ndarray, vref, u, pss_out, pss_field, eterm, pst_compat: bool,
+                out: np.ndarray) -> np.ndarray:
+    """Derivatives (written to ``out``) and the field voltage fed to the machines.
+
+    ``pss_field`` is the PSS output used for the machine's field voltage (PST's stale value in compat
+    mode, else the same as ``pss_out``). The E_fd state of units with TA is clamped in place.
+    """
+    vtr = np.where(p.has_TR, x[0], eterm)
+    err = vref + u + pss_out - vtr
+    vas = np.where(p.has_TB, x[1], err)
+    va = p.pot * err + (1.0 - p.pot) * vas
+    out[0] = np.where(p.has_TR, (eterm - x[0]) / np.where(p.has_TR, p.TR, 1.0), 0.0)
+    out[1] = np.where(p.has_TB, (err - x[1]) / np.where(p.has_TB, p.TB, 1.0), 0.0)
+    # TA > 0: E_fd is a state with limits; the derivative uses the unclamped state (PST order)
+    efd0 = x[2].copy()
+    defd = (p.KA * va - efd0) / np.where(p.has_TA, p.TA, 1.0)
+    over, under = efd0 > p.Efd_max, efd0 < p.Efd_min
+    if over.any() or under.any():
+        x[2] = np.where(p.has_TA, np.clip(efd0, p.Efd_min, p.Efd_max), efd0)
+        if not pst_compat:
+            defd = np.where((over & (defd > 0)) | (under & (defd < 0)), 0.0, defd)
+    out[2] = np.where(p.has_TA, defd, 0.0)
+    # field voltage seen by the machine
+    if pst_compat:
+        err_f = err + (pss_field - pss_out)
+        va_f = p.pot * err_f + (1.0 - p.pot) * vas
+        alg = p.KA * va_f
+    else:
+        alg = np.clip(p.KA * va, p.Efd_min, p.Efd_max)
+    return np.where(p.has_TA, efd0 if pst_compat else x[2], alg)
+
+
+# ---------------------------------------------------------------------------------------- DC
+
+
+def dc_init(p: DCExciterParams, vex0: np.ndarray, eterm0: np.ndarray):
+    """States (5, n) and V_ref; raises ValueError if V_R0 violates its limits (as PST does)."""
+    efd = vex0
+    se = p.Asat * np.exp(p.Bsat * np.abs(efd)) * np.sign(efd)
+    vr = np.where(p.has_TE, (p.KE + se) * efd, efd)
+    mult = np.where(p.dc2, eterm0, 1.0)
+    bad = (vr > p.VRmax * mult + 1e-12) | (vr < p.VRmin * mult - 1e-12)
+    if np.any(bad):
+        raise ValueError(f"DC exciter initial V_R outside its limits at exciter rows {np.flatnonzero(bad) + 1}")
+    va = vr / p.KA
+    x = np.vstack([eterm0, va, vr, efd, efd])
+    vref = eterm0 + va
+    return x, vref
+
+
+def dc_step(p: DCExciterParams, x: np.ndarray, vref, u, pss_out, eterm, out: np.ndarray) -> np.ndarray:
+    """Derivatives (to ``out``) and field voltage; V_R at a limit is clamped in place (PST)."""
+    vtr = np.where(p.has_TR, x[0], eterm)
+    vfb = p.KF / p.TF * (x[3] - x[4])
+    err = vref + u + pss_out - vtr - vfb
+    vas = np.where(p.has_TB, x[1], err)
+    va = p.pot * err + (1.0 - p.pot) * vas
+    out[0] = np.where(p.has_TR, (eterm - x[0]) / np.where(p.has_TR, p.TR, 1.0), 0.0)
+    out[1] = np.where(p.has_TB, (err - x[1]) / np.where(p.has_TB, p.TB, 1.0), 0.0)
+    mult = np.where(p.dc2, eterm, 1.0)
+    hi, lo = p.VRmax * mult, p.VRmin * mult
+    dvr = (p.KA * va - x[2]) / np.where(p.has_TA, p.TA, 1.0)
+    over, under = x[2] > hi, x[2] < lo
+    if over.any() or under.any():
+        x[2] = np.where(p.has_TA, np.clip(x[2], lo, hi), x[2])
+        dvr = np.where((over & (dvr > 0)) | (under & (dvr < 0)), 0.0, dvr)
+    vr = np.where(p.has_TA, x[2], np.clip(p.KA * va, lo, hi))
+    out[2] = np.where(p.has_TA, dvr, 0.0)
+    efd = np.where(p.has_TE, x[3], vr)
+    se = p.Asat * np.exp(p.Bsat * np.abs(efd)) * np.sign(efd)
+    out[3] = np.where(p.has_TE, (vr - (p.KE + se) * efd) / np.where(p.has_TE, p.TE, 1.0), 0.0)
+    out[4] = (efd - x[4]) / p.TF
+    return efd

@@ -1,0 +1,387 @@
+"""Algebraic network: admittance matrices, Kron reduction, the non-conforming load solution.
+
+Conventions (PST's, see PST_MODELS.md section 1): a machine is a voltage psi behind its Norton
+admittance y_g = 1/(ra + j x''d) (system base); generator currents I_g flow out of the machine into
+the network; non-conforming load currents I_nc are injections into the network (negative for a
+load). Retained nodes (n) are the buses in the load table plus TCSC buses; every other bus is
+eliminated (e). With V = bus voltages, the reduced equations are
+
+    I_g  = Y11 psi + Y12 V_n,           I_nc(V_n) = Y21 psi + Y22 V_n,
+    V    = R1 psi + R2 V_n              (all buses, case order).
+
+A :class:`Topology` says how the network differs from the case (faults, open lines, tripped units,
+load steps); :class:`NetworkModel` builds and caches one :class:`ReducedNetwork` per topology.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .case import Case, col_index
+from .errors import ConvergenceError, SimulationError
+from .models.load import nc_current, nc_jacobian_blocks
+
+LV_THRESHOLD = 0.5  # pu: at or below this a non-conforming load becomes constant admittance (PST)
+
+
+def bus_index_map(case: Case) -> dict[int, int]:
+    """External bus number -> 0-based row of the bus table."""
+    return {int(b): i for i, b in enumerate(case.bus_numbers)}
+
+
+def branch_admittances(line: np.ndarray, idx: dict[int, int]):
+    """Two-port admittances of every line row (PST y_sparse convention).
+
+    Returns from/to bus indices and Y_ff, Y_ft, Y_tf, Y_tt with I_f = Y_ff V_f + Y_ft V_t and
+    I_t = Y_tf V_f + Y_tt V_t (currents into the line). The from side carries the complex ratio
+    c = (1/a) exp(-j phi), a = tap (1 if tap = 0).
+    """
+    f = np.array([idx[int(b)] for b in line[:, 0]], dtype=int)
+    t = np.array([idx[int(b)] for b in line[:, 1]], dtype=int)
+    R, X, B, tap, ph = line[:, 2], line[:, 3], line[:, 4], line[:, 5], line[:, 6]
+    y = 1.0 / (R + 1j * X)
+    a = np.where(tap == 0, 1.0, tap)
+    c = np.exp(-1j * np.radians(ph)) / a
+    ych = 1j * B / 2
+    yff = (y + ych) * np.abs(c) ** 2
+    yft = -y * c
+    ytf = -y * np.conj(c)
+    ytt = y + ych
+    return f, t, yff, yft, ytf, ytt
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Switching state relative to the case (hashable: the cache key of reduced networks).
+
+    lines_out   line rows out of service (both ends open)
+    open_ends   (line row, bus index of the opened end): the line hangs on its other end only
+    faults      (bus index, fault reactance x_f [pu]) shunts -j/x_f on buses
+    stub_faults (line row, x_f) fault left on the dead end of an open-ended line (PST near-end clearing)
+    gens_out    machine indices disconnected from the network
+    load_delta  (bus index, dP, dQ [pu]) load changes, split like the bus's load model
+    """
+
+    lines_out: frozenset = frozenset()
+    open_ends: frozenset = frozenset()
+    faults: frozenset = frozenset()
+    stub_faults: frozenset = frozenset()
+    gens_out: frozenset = frozenset()
+    load_delta: tuple = ()
+
+
+@dataclass
+class ReducedNetwork:
+    """Reduced network for one topology, with its non-conforming load data and Newton cache."""
+
+    Y11: np.ndarray
+    Y12: np.ndarray
+    Y21: np.ndarray
+    Y22: np.ndarray
+    R1: np.ndarray
+    R2: np.ndarray
+    nc_bus: np.ndarray      # bus index of each retained node
+    SP: np.ndarray          # constant-power load [pu], complex, per retained node
+    SI: np.ndarray          # constant-current load at 1 pu voltage: S_I / |V0| [pu]
+    Ylv: np.ndarray         # admittance used below LV_THRESHOLD [pu]
+    tcsc_f: np.ndarray      # retained-node index of each TCSC's from / to bus
+    tcsc_t: np.ndarray
+    dead_bus: np.ndarray    # boolean per bus: isolated, voltage 0
+    nb: int                 # number of real buses; R1/R2 rows beyond nb are open-line stubs
+    line_f: np.ndarray      # node of each line row's from / to end in this topology (stub if open)
+    line_t: np.ndarray
+    line_on: np.ndarray     # line row in service (at least one end closed)
+    _Jinv: np.ndarray | None = field(default=None, repr=False)
+    _J_lv: np.ndarray | None = field(default=None, repr=False)
+    _J_B: np.ndarray | None = field(default=None, repr=False)
+    stats: dict = field(default_factory=lambda: {"solves": 0, "iterations": 0, "jacobians": 0})
+
+    @property
+    def n(self) -> int:
+        return self.Y22.shape[0]
+
+    def _mismatch(self, V, c_psi, B, lv):
+        """F(V) = Y21 psi + Y22_eff V - I_nc(V) (complex, per retained node)."""
+        F = c_psi + self.Y22 @ V
+        if B.size:
+            jb = 1j * B * (V[self.tcsc_f] - V[self.tcsc_t])
+            np.add.at(F, self.tcsc_f, jb)
+            np.subtract.at(F, self.tcsc_t, jb)
+        return F - nc_current(V, self.SP, self.SI, self.Ylv, lv)
+
+    def _jacobian(self, V, B, lv):
+        """Real Jacobian dF/d[Vr; Vi] (2n x 2n)."""
+        n = self.n
+        Y = self.Y22.copy()
+        if B.size:
+            f, t = self.tcsc_f, self.tcsc_t
+            jb = 1j * B
+            np.add.at(Y, (f, f), jb)
+            np.add.at(Y, (t, t), jb)
+            np.subtract.at(Y, (f, t), jb)
+            np.subtract.at(Y, (t, f), jb)
+        J = np.empty((2 * n, 2 * n))
+        J[:n, :n] = Y.real
+        J[:n, n:] = -Y.imag
+        J[n:, :n] = Y.imag
+        J[n:, n:] = Y.real
+        d11, d12, d21, d22 = nc_jacobian_blocks(V, self.SP, self.SI, self.Ylv, lv)
+        k = np.arange(n)
+        J[k, k] -= d11
+        J[k, n + k] -= d12
+        J[n + k, k] -= d21
+        J[n + k, n + k] -= d22
+        return J
+
+    def solve(self, psi: np.ndarray, B: np.ndarray, V0: np.ndarray, tol: float = 1e-9,
+              max_iter: int = 40) -> np.ndarray:
+        """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu].
+
+        Chord Newton from V0: the real Jacobian is kept between calls and rebuilt when the
+        low-voltage pattern changes or convergence slows. Raises ConvergenceError.
+        """
+        n = self.n
+        self.stats["solves"] += 1
+        if n == 0:
+            return np.zeros(0, complex)
+        c_psi = self.Y21 @ psi
+        V = V0.copy()
+        lv = np.abs(V) <= LV_THRESHOLD
+        F = self._mismatch(V, c_psi, B, lv)
+        err = np.max(np.abs(F))
+        if not np.isfinite(err):
+            raise SimulationError("non-finite network mismatch (internal voltages contain NaN/inf)")
+        it = 0
+        fresh = False
+        while err > tol:
+            if (self._Jinv is None or not np.array_equal(lv, self._J_lv)
+                    or (B.size and np.max(np.abs(B - self._J_B)) > 1e-3)):
+                self._refresh(V, B, lv)
+                fresh = True
+            d = self._Jinv @ np.concatenate([F.real, F.imag])
+            V = V - (d[:n] + 1j * d[n:])
+            it += 1
+            lv_new = np.abs(V) <= LV_THRESHOLD
+            F = self._mismatch(V, c_psi, B, lv_new)
+            new_err = np.max(np.abs(F))
+            if not np.isfinite(new_err):
+                raise ConvergenceError("network solution diverged (non-finite voltages)")
+            if new_err > 0.25 * err and not fresh:
+                self._Jinv = None  # slow: rebuild the Jacobian at the current iterate next time
+            fresh = False
+            lv = lv_new
+            err = new_err
+            if it >= max_iter:
+                raise ConvergenceError(f"network solution did not converge in {max_iter} iterations "
+                                       f"(max current mismatch {err:.3e} pu)")
+        self.stats["iterations"] += it
+        return V
+
+    def _refresh(self, V, B, lv):
+        self._Jinv = np.linalg.inv(self._jacobian(V, B, lv))
+        self._J_lv = lv.copy()
+        self._J_B = B.copy()
+        self.stats["jacobians"] += 1
+
+    def gen_currents(self, psi: np.ndarray, Vn: np.ndarray) -> np.ndarray:
+        """Machine output currents I_g [pu, system base], network frame."""
+        return self.Y11 @ psi + self.Y12 @ Vn
+
+    def bus_voltages(self, psi: np.ndarray, Vn: np.ndarray) -> np.ndarray:
+        """All node voltages [pu]: buses in case order (0 on isolated buses), then open-line stubs."""
+        return self.R1 @ psi + self.R2 @ Vn
+
+
+class NetworkModel:
+    """Network data of a case at an operating point; builds ReducedNetwork per Topology (cached).
+
+    Parameters
+    ----------
+    case : the case; V0 : load-flow bus voltages (complex, case order)
+    y_gen : Norton admittance of each machine (system base); gen_bus : bus index of each machine
+    pst_compat : open lines as PST does (X = 1e7, the line charging stays connected at both ends)
+    """
+
+    def __init__(self, case: Case, V0: np.ndarray, y_gen: np.ndarray, gen_bus: np.ndarray,
+                 pst_compat: bool = False):
+        self.case = case
+        self.pst_compat = pst_compat
+        self.idx = bus_index_map(case)
+        self.nb = case.n("bus")
+        self.V0 = V0
+        self.y_gen = y_gen
+        self.gen_bus = gen_bus
+        bus = case.tables["bus"]
+        self.Pl = bus[:, col_index("bus", "Pl")].copy()
+        self.Ql = bus[:, col_index("bus", "Ql")].copy()
+        self.shunt = bus[:, col_index("bus", "Gsh")] + 1j * bus[:, col_index("bus", "Bsh")]
+        line = case.tables["line"]
+        self.line = line
+        self.lf, self.lt, self.yff, self.yft, self.ytf, self.ytt = branch_admittances(line, self.idx)
+        load = case.tables["load"]
+        self.frac = np.zeros((self.nb, 4))  # fP, fQ, fIP, fIQ per bus
+        for row in load:
+            self.frac[self.idx[int(row[0])]] = row[1:5]
+        tcsc = case.tables["tcsc"]
+        self.tcsc_f = np.array([self.idx[int(b)] for b in tcsc[:, 1]], dtype=int)
+        self.tcsc_t = np.array([self.idx[int(b)] for b in tcsc[:, 2]], dtype=int)
+        ret = set(self.idx[int(b)] for b in load[:, 0]) | set(self.tcsc_f.tolist()) | set(self.tcsc_t.tolist())
+        self.retained = np.array(sorted(ret), dtype=int)
+        self._cache: dict[Topology, ReducedNetwork] = {}
+
+    def line_rows(self, a: int, b: int) -> list[int]:
+        """Rows of all circuits between external buses a and b (either direction)."""
+        return [i for i, r in enumerate(self.line) if {int(r[0]), int(r[1])} == {a, b}]
+
+    def reduced(self, topo: Topology) -> ReducedNetwork:
+        net = self._cache.get(topo)
+        if net is None:
+            net = self._build(topo)
+            self._cache[topo] = net
+        return net
+
+    def _build(self, topo: Topology) -> ReducedNetwork:
+        nb = self.nb
+        ng = self.y_gen.size
+        V0m2 = np.abs(self.V0) ** 2
+        # loads per bus, after load steps
+        Pl, Ql = self.Pl.copy(), self.Ql.copy()
+        for b, dP, dQ in topo.load_delta:
+            Pl[b] += dP
+            Ql[b] += dQ
+        fP, fQ, fIP, fIQ = self.frac.T
+        yL = (Pl * (1 - fP - fIP) - 1j * Ql * (1 - fQ - fIQ)) / V0m2
+        # branches; extra nodes for open-ended lines (index nb, nb+1, ...)
+        on = np.ones(self.line.shape[0], bool)
+        on[list(topo.lines_out)] = False
+        f, t = self.lf.copy(), self.lt.copy()
+        extra = 0
+        stub_of: dict[int, int] = {}
+        for row, end in sorted(topo.open_ends):
+            if not on[row]:
+                continue
+            node = nb + extra
+            extra += 1
+            stub_of[row] = node
+            if f[row] == end:
+                f[row] = node
+            elif t[row] == end:
+                t[row] = node
+            else:
+                raise SimulationError(f"line row {row + 1} has no end at bus index {end}")
+        N = nb + extra
+        M = np.zeros((N, N), complex)
+        sel = np.flatnonzero(on)
+        np.add.at(M, (f[sel], f[sel]), self.yff[sel])
+        np.add.at(M, (f[sel], t[sel]), self.yft[sel])
+        np.add.at(M, (t[sel], f[sel]), self.ytf[sel])
+        np.add.at(M, (t[sel], t[sel]), self.ytt[sel])
+        if self.pst_compat:
+            # PST opens a line by setting X = 1e7: its charging stays connected at both ends
+            gone = sorted(set(np.flatnonzero(~on).tolist()) | set(stub_of))
+            if gone:
+                ln = self.line[gone].copy()
+                ln[:, 3] = 1e7
+                _, _, a_ff, a_ft, a_tf, a_tt = branch_admittances(ln, self.idx)
+                gf, gt = self.lf[gone], self.lt[gone]
+                np.add.at(M, (gf, gf), a_ff)
+                np.add.at(M, (gf, gt), a_ft)
+                np.add.at(M, (gt, gf), a_tf)
+                np.add.at(M, (gt, gt), a_tt)
+            # a tripped line that had been opened at one end keeps the charging of PST's copy too
+            for row, end in sorted(topo.open_ends):
+                if on[row]:
+                    continue
+                ln = self.line[[row]].copy()
+                ln[:, 3] = 1e7
+                ln[:, 6] = 0.0
+                _, _, c_ff, _, _, c_tt = branch_admittances(ln, self.idx)
+                if self.lf[row] == end:
+                    M[self.lt[row], self.lt[row]] += c_tt[0]
+                else:
+                    M[self.lf[row], self.lf[row]] += c_ff[0]
+            # and the copy from the fault node to the far end drops the phase shift
+            for row, node in stub_of.items():
+                ln = self.line[[row]].copy()
+                ln[:, 6] = 0.0
+                _, _, c_ff, c_ft, c_tf, c_tt = branch_admittances(ln, self.idx)
+                a, b = f[row], t[row]
+                M[a, a] += c_ff[0]
+                M[a, b] += c_ft[0]
+                M[b, a] += c_tf[0]
+                M[b, b] += c_tt[0]
+                M[f[row], f[row]] -= self.yff[row]
+                M[f[row], t[row]] -= self.yft[row]
+                M[t[row], f[row]] -= self.ytf[row]
+                M[t[row], t[row]] -= self.ytt[row]
+        d = np.arange(nb)
+        M[d, d] += self.shunt + yL
+        for b, xf in topo.faults:
+            M[b, b] += -1j / max(xf, 1e-7)
+        for row, xf in topo.stub_faults:
+            if row in stub_of:
+                k = stub_of[row]
+                M[k, k] += -1j / max(xf, 1e-7)
+        yg = self.y_gen.copy()
+        yg[list(topo.gens_out)] = 0.0
+        np.add.at(M, (self.gen_bus, self.gen_bus), yg)
+        G = np.zeros((N, ng), complex)
+        G[self.gen_bus, np.arange(ng)] = yg
+        # isolated nodes carry no equation: voltage 0
+        offdiag = np.abs(M).sum(axis=1) - np.abs(np.diag(M))
+        dead = (offdiag < 1e-12) & (np.abs(np.diag(M)) < 1e-12)
+        dead |= (offdiag < 1e-12) & ~np.isin(np.arange(N), self.gen_bus)
+        ret = np.array([b for b in self.retained if not dead[b]], dtype=int)
+        is_ret = np.zeros(N, bool)
+        is_ret[ret] = True
+        elim = np.flatnonzero(~is_ret & ~dead)
+        Mee = M[np.ix_(elim, elim)]
+        Men = M[np.ix_(elim, ret)]
+        Mne = M[np.ix_(ret, elim)]
+        Mnn = M[np.ix_(ret, ret)]
+        try:
+            X = np.linalg.solve(Mee, np.hstack([G[elim], Men]))
+        except np.linalg.LinAlgError:
+            raise SimulationError("network is singular for this topology (an island without a source?)") from None
+        R1e, R2e = X[:, :ng], -X[:, ng:]
+        R1 = np.zeros((N, ng), complex)
+        R2 = np.zeros((N, ret.size), complex)
+        R1[elim] = R1e
+        R2[elim] = R2e
+        R2[ret, np.arange(ret.size)] = 1.0
+        Y22 = Mnn + Mne @ R2e
+        Y21 = Mne @ R1e - G[ret]
+        # I_g = yg (psi - V_term)
+        Y11 = np.diag(yg) - yg[:, None] * R1[self.gen_bus]
+        Y12 = -yg[:, None] * R2[self.gen_bus]
+        # non-conforming load data at the retained nodes
+        Pr, Qr = Pl[ret], Ql[ret]
+        SP = Pr * fP[ret] + 1j * Qr * fQ[ret]
+        Scc = Pr * fIP[ret] + 1j * Qr * fIQ[ret]
+        V0r = np.abs(self.V0[ret])
+        SI = Scc / V0r
+        Ylv = (SP + Scc) / V0r ** 2
+        pos = {int(b): k for k, b in enumerate(ret)}
+        tf = np.array([pos.get(int(b), -1) for b in self.tcsc_f], dtype=int)
+        tt = np.array([pos.get(int(b), -1) for b in self.tcsc_t], dtype=int)
+        if np.any(tf < 0) or np.any(tt < 0):
+            raise SimulationError("a TCSC bus is isolated in this topology")
+        return ReducedNetwork(Y11=Y11, Y12=Y12, Y21=Y21, Y22=Y22, R1=R1, R2=R2, nc_bus=ret,
+                              SP=SP, SI=SI, Ylv=Ylv, tcsc_f=tf, tcsc_t=tt, dead_bus=dead[:nb], nb=nb,
+                              line_f=f, line_t=t, line_on=on)
+
+    def line_flows(self, net: ReducedNetwork, Vnode: np.ndarray, rows: np.ndarray, at_from: np.ndarray):
+        """Complex power S = V conj(I) [pu] entering line ``rows`` at their from (or to) end.
+
+        ``Vnode`` = net.bus_voltages(...). Rows out of service, or open at the measuring end, give 0.
+        """
+        f, t = net.line_f[rows], net.line_t[rows]
+        Vf, Vt = Vnode[f], Vnode[t]
+        If = self.yff[rows] * Vf + self.yft[rows] * Vt
+        It = self.ytf[rows] * Vf + self.ytt[rows] * Vt
+        S = np.where(at_from, Vf * np.conj(If), Vt * np.conj(It))
+        end_node = np.where(at_from, f, t)
+        end_bus = np.where(at_from, self.lf[rows], self.lt[rows])
+        ok = net.line_on[rows] & (end_node == end_bus)
+        return np.where(ok, S, 0.0)

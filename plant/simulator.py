@@ -1,0 +1,370 @@
+"""Time integration: PST's fixed-step Heun predictor-corrector, with two step modes.
+
+``uniform`` (default, for closed-loop use): steps of h; a step is shortened to land exactly on an
+event time; both stages of a step use the network in force at its start, and an event switches the
+network between steps (a clean treatment of the algebraic discontinuity).
+
+``pst`` (``--pst-steps``): PST's s_simu grid from a (start time, h) schedule, each interval divided
+into n = floor(length/h) >= 1 equal steps. Each stage uses the network of its own time instant, so
+the corrector of the step ending at a switching time already sees the new network, exactly as PST.
+
+In both modes a sample is recorded at every step start from the first-stage evaluation (states and
+the algebraic solution at t_k, with the post-event network at a switching instant, like PST's log).
+Inputs are held constant over each step (zero-order hold); :meth:`Simulator.advance` integrates to a
+given time with the inputs set by :meth:`Simulator.set_inputs`.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .errors import ScenarioError, SettingsError, SimulationError
+from .network import Topology
+from .scenario import Event, Scenario, apply_event, check_event, pst_time_grid
+from .system import Evaluation, PowerSystem
+
+TIME_TOL = 1e-9
+
+
+class Recorder:
+    """Samples of a run; grows by doubling. ``arrays()`` returns trimmed arrays."""
+
+    def __init__(self, sim: "Simulator", capacity: int = 1024):
+        self.sim = sim
+        ps = sim.ps
+        self.n = 0
+        self.cap = capacity
+        self.ng = ps.mac.n
+        self.nb = ps.case.n("bus")
+        self._t = np.zeros(capacity)
+        self._x = np.zeros((capacity, ps.n_states))
+        self._u = np.zeros((capacity, ps.n_inputs))
+        self._V = np.zeros((capacity, self.nb), complex)
+        self._pe = np.zeros((capacity, self.ng))
+        self._qe = np.zeros((capacity, self.ng))
+        self._vex = np.zeros((capacity, self.ng))
+        self._lines = np.zeros((capacity, len(sim.monitor)), complex)
+
+    def _grow(self):
+        self.cap *= 2
+        for k in ("_t", "_x", "_u", "_V", "_pe", "_qe", "_vex", "_lines"):
+            a = getattr(self, k)
+            b = np.zeros((self.cap,) + a.shape[1:], a.dtype)
+            b[: self.n] = a[: self.n]
+            setattr(self, k, b)
+
+    def add(self, t, x, u, ev: Evaluation, Vnode, lines):
+        if self.n == self.cap:
+            self._grow()
+        i = self.n
+        self._t[i] = t
+        self._x[i] = x
+        self._u[i] = u
+        self._V[i] = Vnode[: self.nb]
+        self._pe[i] = ev.alg.pelect
+        self._qe[i] = ev.alg.qelect
+        self._vex[i] = ev.vex
+        self._lines[i] = lines
+        self.n += 1
+
+    @property
+    def t(self):
+        return self._t[: self.n]
+
+    @property
+    def x(self):
+        return self._x[: self.n]
+
+    @property
+    def u(self):
+        return self._u[: self.n]
+
+    @property
+    def V(self):
+        return self._V[: self.n]
+
+    @property
+    def pe(self):
+        return self._pe[: self.n]
+
+    @property
+    def qe(self):
+        return self._qe[: self.n]
+
+    @property
+    def vex(self):
+        return self._vex[: self.n]
+
+    @property
+    def lines(self):
+        return self._lines[: self.n]
+
+    def state(self, name: str) -> np.ndarray:
+        return self.x[:, self.sim.ps.index(name)]
+
+    def omega(self) -> np.ndarray:
+        ps = self.sim.ps
+        return self.x[:, ps.slices["mac"]][:, ps.mac.n: 2 * ps.mac.n]
+
+    def delta(self) -> np.ndarray:
+        ps = self.sim.ps
+        return self.x[:, ps.slices["mac"]][:, : ps.mac.n]
+
+    def line(self, name: str) -> np.ndarray:
+        """Complex power of a monitored line, e.g. ``"1-2"`` (at bus 1 toward bus 2)."""
+        return self.lines[:, self.sim.monitor_names.index(name)]
+
+    def bus_frequency(self) -> np.ndarray:
+        """Bus frequencies [pu] from the backward difference of the unwrapped bus angles."""
+        th = np.unwrap(np.angle(self.V), axis=0)
+        f = np.ones_like(th)
+        if self.n > 1:
+            dt = np.diff(self.t)[:, None]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                f[1:] = 1.0 + np.where(dt > 0, np.diff(th, axis=0) / np.where(dt > 0, dt, 1.0), 0.0) / self.sim.ps.omega_b
+        return f
+
+
+class Simulator:
+    """Integrates a PowerSystem through a scenario.
+
+    Parameters
+    ----------
+    ps : the system; scenario : events (None = no events)
+    step : uniform step [s] (ignored with ``pst_steps``)
+    pst_steps : use the scenario's PST step schedule
+    monitor : lines to record, as "a-b" (measured at a toward b); default the issue's set
+    tol : network mismatch tolerance [pu current]
+    """
+
+    DEFAULT_MONITOR = ("1-2", "9-8", "1-27")
+
+    def __init__(self, ps: PowerSystem, scenario: Scenario | None = None, step: float = 0.005,
+                 pst_steps: bool = False, monitor=None, tol: float = 1e-9, record: bool = True):
+        if not (isinstance(step, (int, float)) and math.isfinite(step) and 1e-5 <= step <= 0.05):
+            raise SettingsError(f"step {step!r} s out of range [1e-5, 0.05]")
+        self.ps = ps
+        self.scenario = scenario or Scenario(name="flat")
+        self.h = float(step)
+        self.pst_steps = bool(pst_steps)
+        self._grid = None
+        if self.pst_steps and not self.scenario.pst_steps:
+            raise SettingsError(f"scenario '{self.scenario.name}' has no pst_steps schedule")
+        self.tol = tol
+        self.events: list[Event] = self.scenario.sorted_events()
+        for ev in self.events:
+            check_event(ps.network, ev, ps.gen_numbers)
+        self.monitor_names = list(monitor if monitor is not None else self.DEFAULT_MONITOR)
+        self._monitor_rows()
+        self.t = 0.0
+        self.x = ps.x0.copy()
+        self.u = ps.u0.copy()
+        self.topo = Topology()
+        self._ev_i = 0
+        self.net = ps.network.reduced(self.topo)
+        self.frozen = None
+        self.Vn = ps.Vn0.copy()
+        self.pss_prev = np.zeros(ps.pss.n)
+        self._zero_pss = np.zeros(ps.pss.n)
+        self.applied: list[tuple[float, str]] = []
+        self.rec = Recorder(self) if record else None
+        self.n_steps = 0
+        self.wall = 0.0
+        self._last_eval: Evaluation | None = None
+        self._apply_events_upto(0.0)
+
+    # ---------------------------------------------------------------- monitored lines
+    def _monitor_rows(self):
+        net = self.ps.network
+        rows, at_from, owner = [], [], []
+        for k, name in enumerate(self.monitor_names):
+            try:
+                a, b = (int(v) for v in name.split("-"))
+            except ValueError:
+                raise SettingsError(f"monitored line {name!r} must look like '1-2'") from None
+            cand = net.line_rows(a, b)
+            if not cand and (a, b) in net.case.line_alias:
+                a2, b2 = net.case.line_alias[(a, b)]
+                cand = net.line_rows(a2, b2)
+            if not cand:
+                raise SettingsError(f"monitored line {name}: no such line in case {net.case.name}")
+            ai = net.idx[a]
+            for r in cand:
+                rows.append(r)
+                at_from.append(net.lf[r] == ai)
+                owner.append(k)
+        self._mon_rows = np.array(rows, int)
+        self._mon_from = np.array(at_from, bool)
+        self._mon_owner = np.array(owner, int)
+        self.monitor = self.monitor_names
+
+    def _line_flows(self, ev: Evaluation, net) -> tuple[np.ndarray, np.ndarray]:
+        Vnode = net.bus_voltages(ev.psi, ev.Vn)
+        S = self.ps.network.line_flows(net, Vnode, self._mon_rows, self._mon_from)
+        out = np.zeros(len(self.monitor_names), complex)
+        np.add.at(out, self._mon_owner, S)
+        return Vnode, out
+
+    # ---------------------------------------------------------------- events and inputs
+    def _apply_events_upto(self, t: float) -> bool:
+        changed = False
+        while self._ev_i < len(self.events) and self.events[self._ev_i].t <= t + TIME_TOL:
+            ev = self.events[self._ev_i]
+            self.topo = apply_event(self.topo, ev, self.ps.network, self.ps.gen_idx)
+            self.applied.append((ev.t, ev.describe()))
+            self._ev_i += 1
+            changed = True
+        if changed:
+            self.net = self.ps.network.reduced(self.topo)
+            self.frozen = self.ps.frozen_mask(self.topo.gens_out)
+            if self.Vn.size != self.net.n:
+                self.Vn = np.ones(self.net.n, complex)
+        return changed
+
+    def _topo_at(self, t: float) -> Topology:
+        """Topology in force at time t given the current one (PST mode stage lookup)."""
+        topo = self.topo
+        i = self._ev_i
+        while i < len(self.events) and self.events[i].t <= t + TIME_TOL:
+            topo = apply_event(topo, self.events[i], self.ps.network, self.ps.gen_idx)
+            i += 1
+        return topo
+
+    def set_inputs(self, u) -> None:
+        """Hold input vector u (or a {name: value} mapping) from now on."""
+        if isinstance(u, dict):
+            u = self.ps.input_vector(u)
+        u = np.asarray(u, float)
+        if u.shape != (self.ps.n_inputs,):
+            raise SettingsError(f"input vector must have {self.ps.n_inputs} entries, got shape {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise SettingsError("input vector contains NaN or inf")
+        self.u = u.copy()
+
+    def add_event(self, ev: Event) -> None:
+        """Schedule an event at or after the current time (used by the plant process)."""
+        if ev.t < self.t - TIME_TOL:
+            raise ScenarioError(f"{ev.describe()} is in the past (t = {self.t:g} s)")
+        check_event(self.ps.network, ev, self.ps.gen_numbers)
+        pending = self.events[self._ev_i:] + [ev]
+        pending.sort(key=lambda e: e.t)
+        self.events = self.events[: self._ev_i] + pending
+
+    # ---------------------------------------------------------------- integration
+    def _step(self, h: float, t_next: float, t_stage2: float | None = None) -> None:
+        """One Heun step of length h to t_next. ``t_stage2``: time whose network the corrector
+        stage uses (PST mode); None = the network in force at the step start."""
+        ps = self.ps
+        x0 = self.x
+        compat = ps.pst_compat
+        f0, ev0 = ps.evaluate(x0, self.u, self.net, self.Vn, pss_field=self.pss_prev if compat else None,
+                              tol=self.tol, frozen=self.frozen)
+        if self.rec is not None:
+            Vnode, lines = self._line_flows(ev0, self.net)
+            self.rec.add(self.t, x0, self.u, ev0, Vnode, lines)
+        x1 = x0 + h * f0
+        net1, frozen1 = self.net, self.frozen
+        if t_stage2 is not None and self._ev_i < len(self.events) and self.events[self._ev_i].t <= t_stage2:
+            topo1 = self._topo_at(t_stage2)
+            net1 = ps.network.reduced(topo1)
+            frozen1 = ps.frozen_mask(topo1.gens_out)
+        Vg = ev0.Vn if net1 is self.net else self._guess(net1)
+        # PST 4 reads the PSS output of the corrector stage before computing it: zeros
+        f1, ev1 = ps.evaluate(x1, self.u, net1, Vg, pss_field=self._zero_pss if compat else None,
+                              tol=self.tol, frozen=frozen1)
+        xn = x0 + (0.5 * h) * (f0 + f1)
+        if not np.all(np.isfinite(xn)):
+            raise SimulationError(f"state became non-finite at t = {t_next:.6g} s")
+        self.x = xn
+        self.pss_prev = ev1.pss_out
+        self.Vn = ev1.Vn if net1 is self.net else ev0.Vn
+        self.t = t_next
+        self.n_steps += 1
+
+    def _guess(self, net) -> np.ndarray:
+        Vall = self.net.bus_voltages(self._psi(), self.Vn)
+        return Vall[net.nc_bus] if net.n else np.zeros(0, complex)
+
+    def _psi(self):
+        from .models.machine import internal_voltage
+
+        return internal_voltage(self.ps.mac, self.ps.view(self.x, "mac"))[4]
+
+    def advance(self, t_end: float) -> None:
+        """Integrate from the current time to t_end with the current inputs held."""
+        if t_end < self.t - TIME_TOL:
+            raise SettingsError(f"cannot advance backwards to {t_end} from {self.t}")
+        w0 = time.perf_counter()
+        if self.pst_steps:
+            self._advance_pst(t_end)
+        else:
+            self._advance_uniform(t_end)
+        self.wall += time.perf_counter() - w0
+
+    def _advance_uniform(self, t_end: float) -> None:
+        while self.t < t_end - TIME_TOL:
+            t_next = min(self.t + self.h, t_end)
+            if self._ev_i < len(self.events):
+                te = self.events[self._ev_i].t
+                if self.t + TIME_TOL < te < t_next - TIME_TOL:
+                    t_next = te
+            # avoid a sliver step before t_end or an event
+            self._step(t_next - self.t, t_next)
+            self._apply_events_upto(self.t)
+
+    def _advance_pst(self, t_end: float) -> None:
+        if self._grid is None:
+            t_all, tau = [], []
+            for t0, h, n in pst_time_grid(self.scenario.pst_steps, max(self.scenario.duration, t_end)):
+                pts = t0 + h * np.arange(1, n + 1)
+                t_all.extend(pts)
+                # PST switches the corrector's network by time: an interval's last step evaluates it at
+                # t_k + (nominal step), in floating point, compared with >= to the switching time
+                nom = self._nominal_h(t0)
+                tau.extend(list(pts[:-1]) + [(t0 + h * (n - 1)) + nom])
+            self._grid = np.array(t_all)
+            self._tau = np.array(tau)
+            self._gi = 0
+        while self.t < t_end - TIME_TOL:
+            if self._gi >= self._grid.size:
+                raise SettingsError("PST step schedule exhausted before the end time")
+            t_next = float(self._grid[self._gi])
+            if t_next > t_end + TIME_TOL:
+                raise SettingsError(f"advance to {t_end} s does not land on the PST step grid")
+            self._step(t_next - self.t, t_next, t_stage2=float(self._tau[self._gi]))
+            self._gi += 1
+            self._apply_events_upto(self.t)
+
+    def _nominal_h(self, t0: float) -> float:
+        h = self.scenario.pst_steps[0][1]
+        for ts, hs in self.scenario.pst_steps:
+            if ts <= t0 + TIME_TOL:
+                h = hs
+        return h
+
+    def finish(self) -> None:
+        """Record the final sample (algebraics at the current state)."""
+        if self.rec is None:
+            return
+        pf = self.pss_prev if self.ps.pst_compat else None
+        x = self.x.copy()
+        _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, pss_field=pf, tol=self.tol, frozen=self.frozen)
+        Vnode, lines = self._line_flows(ev, self.net)
+        self.rec.add(self.t, x, self.u, ev, Vnode, lines)
+
+    def evaluate_now(self) -> Evaluation:
+        """Algebraic solution at the current state (no integration)."""
+        x = self.x.copy()
+        _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, tol=self.tol, frozen=self.frozen)
+        return ev
+
+    def run(self, duration: float | None = None) -> Recorder:
+        """Run the scenario to ``duration`` (default: the scenario's) and return the recorder."""
+        T = self.scenario.duration if duration is None else float(duration)
+        if not (math.isfinite(T) and T > 0):
+            raise SettingsError(f"duration {duration!r} must be a positive number of seconds")
+        self.advance(T)
+        self.finish()
+        return self.rec

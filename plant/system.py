@@ -1,0 +1,238 @@
+"""The dynamic power system: all device models, the state layout, initialisation and one evaluation
+of the differential-algebraic equations (network solved, state derivatives returned).
+
+State vector x: contiguous blocks, in this order, each stored row-major as (states, units):
+machines (6, n_gen), static exciters (3, n), DC exciters (5, n), PSSs (3, n), governors (3, n),
+TCSCs (1, n). ``state_names`` names every entry (``G3.omega``, ``EXC_G9.vtr``, ``PSS_G9.x1``...).
+Entries whose block is absent (a time constant of zero, the frozen fluxes of simpler machine models)
+are marked inactive: their derivative is always 0 and linear models drop them.
+
+Inputs u (``input_names``): ``exc_G<i>`` the supplementary exciter input of each generator with an
+exciter (pu, added at the voltage-error summing junction), ``tcsc_<id>`` the TCSC modulation (pu of
+susceptance order), ``gov_G<i>`` the governor power order (pu, machine base).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .case import Case
+from .errors import CaseError
+from .models import exciter as exc
+from .models import governor as gov
+from .models import machine as mac
+from .models import pss as pssm
+from .models import tcsc as tcscm
+from .network import NetworkModel, ReducedNetwork, Topology, bus_index_map
+from .powerflow import PowerFlowResult, solve_power_flow
+
+
+@dataclass
+class Evaluation:
+    """Algebraic quantities of one evaluation of the model (machine arrays are over all machines)."""
+
+    Vn: np.ndarray          # retained-node voltages [pu]
+    psi: np.ndarray         # internal voltages, network frame [pu]
+    Ig: np.ndarray          # machine currents into the network [pu, system base]
+    alg: mac.MachineAlgebraic
+    vex: np.ndarray         # field voltage applied to each machine [pu]
+    pm: np.ndarray          # mechanical power [pu, machine base]
+    pss_out: np.ndarray     # output of each PSS [pu]
+    B: np.ndarray           # TCSC susceptances used in the network [pu]
+
+
+class PowerSystem:
+    """A case at its load-flow operating point, ready to simulate or linearize.
+
+    Parameters
+    ----------
+    case : validated case
+    pf : power-flow solution (solved here if omitted)
+    pst_compat : reproduce PST's quirks (default: the case's ``pst_compat`` option)
+    """
+
+    def __init__(self, case: Case, pf: PowerFlowResult | None = None, pst_compat: bool | None = None):
+        self.case = case
+        self.pf = pf if pf is not None else solve_power_flow(case)
+        self.pst_compat = bool(case.option("pst_compat", False) if pst_compat is None else pst_compat)
+        self.base_mva = case.base_mva
+        self.omega_b = 2 * np.pi * case.freq_hz
+        self.bus_idx = bus_index_map(case)
+        self.bus_numbers = case.bus_numbers
+        m = mac.machine_params(case, self.bus_idx)
+        if len(set(m.bus.tolist())) != m.n:
+            raise CaseError(f"{case.name}: two machines on one bus are not supported")
+        self.mac = m
+        self.gen_numbers = m.mac
+        gen_idx = {int(g): i for i, g in enumerate(m.mac)}
+        self.gen_idx = gen_idx
+        self.sexc = exc.static_params(case, gen_idx)
+        self.dexc = exc.dc_params(case, gen_idx)
+        self.pss = pssm.pss_params(case, gen_idx)
+        self.gov = gov.governor_params(case, gen_idx)
+        self.tcsc = tcscm.tcsc_params(case)
+        self._layout()
+        self._initialise()
+        self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat)
+        self.topology0 = Topology()
+        net0 = self.network.reduced(self.topology0)
+        self.Vn0 = self.pf.V[net0.nc_bus].copy()
+
+    # ------------------------------------------------------------------ layout
+    def _layout(self):
+        blocks = [("mac", 6, self.mac.n, mac.STATE_NAMES, [f"G{g}" for g in self.mac.mac], self.mac.active),
+                  ("sexc", 3, self.sexc.n, exc.STATIC_STATES, [f"EXC_G{self.mac.mac[g]}" for g in self.sexc.gen],
+                   self.sexc.active),
+                  ("dexc", 5, self.dexc.n, exc.DC_STATES, [f"EXC_G{self.mac.mac[g]}" for g in self.dexc.gen],
+                   self.dexc.active),
+                  ("pss", 3, self.pss.n, pssm.STATE_NAMES, [f"PSS_G{self.mac.mac[g]}" for g in self.pss.gen],
+                   self.pss.active),
+                  ("gov", 3, self.gov.n, gov.STATE_NAMES, [f"GOV_G{self.mac.mac[g]}" for g in self.gov.gen],
+                   np.ones((3, self.gov.n), bool)),
+                  ("tcsc", 1, self.tcsc.n, tcscm.STATE_NAMES, [f"TCSC{i}" for i in self.tcsc.id],
+                   np.ones((1, self.tcsc.n), bool))]
+        self.slices: dict[str, slice] = {}
+        self.shapes: dict[str, tuple[int, int]] = {}
+        names, active = [], []
+        pos = 0
+        for key, ns, nu, snames, unames, act in blocks:
+            self.slices[key] = slice(pos, pos + ns * nu)
+            self.shapes[key] = (ns, nu)
+            pos += ns * nu
+            for s_i, sname in enumerate(snames):
+                for u_i, uname in enumerate(unames):
+                    names.append(f"{uname}.{sname}")
+                    active.append(bool(act[s_i, u_i]))
+        self.n_states = pos
+        self.state_names = names
+        self.active = np.array(active, bool)
+        self.state_index = {n: i for i, n in enumerate(names)}
+        # inputs: one per exciter (ordered by generator), per TCSC, per governor
+        exc_gens = np.sort(np.concatenate([self.sexc.gen, self.dexc.gen])).astype(int)
+        self.exc_gens = exc_gens
+        self.input_names = ([f"exc_G{self.mac.mac[g]}" for g in exc_gens] + [f"tcsc_{i}" for i in self.tcsc.id]
+                            + [f"gov_G{self.mac.mac[g]}" for g in self.gov.gen])
+        self.input_index = {n: i for i, n in enumerate(self.input_names)}
+        self.n_inputs = len(self.input_names)
+        ne, nt = exc_gens.size, self.tcsc.n
+        self._u_exc = slice(0, ne)
+        self._u_tcsc = slice(ne, ne + nt)
+        self._u_gov = slice(ne + nt, ne + nt + self.gov.n)
+        # where each exciter's input sits in the per-generator input array
+        self._sexc_u = self.sexc.gen
+        self._dexc_u = self.dexc.gen
+
+    def view(self, x: np.ndarray, key: str) -> np.ndarray:
+        """(states, units) view of block ``key`` of state vector x."""
+        return x[self.slices[key]].reshape(self.shapes[key])
+
+    def index(self, name: str) -> int:
+        return self.state_index[name]
+
+    # ------------------------------------------------------------------ initialisation
+    def _initialise(self):
+        pf, m = self.pf, self.mac
+        Vt = pf.V[m.bus]
+        mi = mac.machine_init(m, Vt, pf.Pg[m.bus], pf.Qg[m.bus])
+        self.sat_on = mi.sat_on
+        x = np.zeros(self.n_states)
+        self.view(x, "mac")[:] = mi.x
+        self.vex0 = mi.vex.copy()
+        self.pm0 = mi.pm.copy()
+        self.eterm0 = mi.eterm.copy()
+        xs, self.vref_s = exc.static_init(self.sexc, mi.vex[self.sexc.gen], mi.eterm[self.sexc.gen])
+        self.view(x, "sexc")[:] = xs
+        try:
+            xd, self.vref_d = exc.dc_init(self.dexc, mi.vex[self.dexc.gen], mi.eterm[self.dexc.gen])
+        except ValueError as e:
+            raise CaseError(f"{self.case.name}: {e}") from None
+        self.view(x, "dexc")[:] = xd
+        pe_m = pf.Pg[m.bus] * m.s
+        u0 = np.where(self.pss.power_input, pe_m[self.pss.gen], 1.0)
+        self.view(x, "pss")[:] = pssm.pss_init(self.pss, u0)
+        try:
+            xg, self.pref = gov.governor_init(self.gov, mi.pm[self.gov.gen])
+        except ValueError as e:
+            raise CaseError(f"{self.case.name}: {e}") from None
+        self.view(x, "gov")[:] = xg
+        self.x0 = x
+        self.u0 = np.zeros(self.n_inputs)
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, x: np.ndarray, u: np.ndarray, net: ReducedNetwork, Vn_guess: np.ndarray,
+                 pss_field: np.ndarray | None = None, tol: float = 1e-9, frozen: np.ndarray | None = None):
+        """State derivatives dx/dt and the algebraic quantities at state x, inputs u.
+
+        Limited states (exciter regulators, TCSC) outside their limits are clamped in x in place.
+        ``pss_field``: PSS outputs to use for the static exciters' field voltage (PST compat stage 1).
+        ``frozen``: boolean mask of states held constant (tripped machines).
+        """
+        m = self.mac
+        dx = np.empty_like(x)
+        xm = self.view(x, "mac")
+        psid, psiq, cd, sd, psi = mac.internal_voltage(m, xm)
+        xt = self.view(x, "tcsc")
+        B = np.clip(xt[0], self.tcsc.Bmin, self.tcsc.Bmax) if self.tcsc.n else xt[0]
+        Vn = net.solve(psi, B, Vn_guess, tol=tol)
+        Ig = net.gen_currents(psi, Vn)
+        alg = mac.machine_algebraic(m, psid, psiq, cd, sd, Ig)
+        # PSS
+        if self.pss.n:
+            pin = np.where(self.pss.power_input, alg.pelect[self.pss.gen] * m.s[self.pss.gen],
+                           xm[1, self.pss.gen])
+            pss_out = pssm.pss_step(self.pss, self.view(x, "pss"), pin, self.view(dx, "pss"))
+        else:
+            pss_out = np.zeros(0)
+        pss_g = np.zeros(m.n)
+        pss_g[self.pss.gen] = pss_out
+        uexc = np.zeros(m.n)
+        uexc[self.exc_gens] = u[self._u_exc]
+        vex = self.vex0.copy()
+        if self.sexc.n:
+            g = self.sexc.gen
+            if pss_field is not None:
+                pf_g = np.zeros(m.n)
+                pf_g[self.pss.gen] = pss_field
+                pfield = pf_g[g]
+            else:
+                pfield = pss_g[g]
+            vex[g] = exc.static_step(self.sexc, self.view(x, "sexc"), self.vref_s, uexc[g], pss_g[g], pfield,
+                                     alg.eterm[g], self.pst_compat, self.view(dx, "sexc"))
+        if self.dexc.n:
+            g = self.dexc.gen
+            vex[g] = exc.dc_step(self.dexc, self.view(x, "dexc"), self.vref_d, uexc[g], pss_g[g], alg.eterm[g],
+                                 self.view(dx, "dexc"))
+        pm = self.pm0
+        if self.gov.n:
+            xg = self.view(x, "gov")
+            pm = self.pm0.copy()
+            pm[self.gov.gen] = gov.governor_pm(self.gov, xg)
+            gov.governor_step(self.gov, xg, self.pref, xm[1, self.gov.gen], u[self._u_gov], self.view(dx, "gov"))
+        mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
+        if self.tcsc.n:
+            tcscm.tcsc_step(self.tcsc, xt, u[self._u_tcsc], self.view(dx, "tcsc"))
+        if frozen is not None:
+            dx[frozen] = 0.0
+        return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B)
+
+    def frozen_mask(self, gens_out) -> np.ndarray | None:
+        """States held constant when the machines ``gens_out`` (indices) are tripped."""
+        if not gens_out:
+            return None
+        mask = np.zeros(self.n_states, bool)
+        names = {f"G{self.mac.mac[g]}" for g in gens_out}
+        prefixes = names | {f"EXC_{n}" for n in names} | {f"PSS_{n}" for n in names} | {f"GOV_{n}" for n in names}
+        for i, n in enumerate(self.state_names):
+            if n.split(".")[0] in prefixes:
+                mask[i] = True
+        return mask
+
+    def input_vector(self, values: dict[str, float] | None = None) -> np.ndarray:
+        """Input vector from a {name: value} mapping (missing inputs are 0)."""
+        u = np.zeros(self.n_inputs)
+        for k, v in (values or {}).items():
+            if k not in self.input_index:
+                raise KeyError(f"unknown input {k!r}; inputs are {', '.join(self.input_names)}")
+            u[self.input_index[k]] = v
+        return u
