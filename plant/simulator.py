@@ -5,8 +5,13 @@ event time; both stages of a step use the network in force at its start, and an 
 network between steps (a clean treatment of the algebraic discontinuity).
 
 ``pst`` (``--pst-steps``): PST's s_simu grid from a (start time, h) schedule, each interval divided
-into n = floor(length/h) >= 1 equal steps. Each stage uses the network of its own time instant, so
-the corrector of the step ending at a switching time already sees the new network, exactly as PST.
+into n = floor(length/h) >= 1 equal steps. The corrector stage picks its network by time as PST 4
+does: at t_k + h_nominal on an interval's last step (so, in floating point, the step ending at 0.10 s
+keeps the pre-fault network while the one ending at 0.20 s already sees the post-clearing one). On a
+PST-compatible case (option ``pst_compat``) PST's stage ordering is also reproduced: the algebraic
+static exciter reads the PSS output of the previous stage in the predictor evaluation and an
+uncomputed (zero) PSS output in the corrector evaluation. This matches PST's own run of data16m to
+~1e-9 pu, but it is an artifact (it changes the G9 loop gain), so uniform mode never does it.
 
 In both modes a sample is recorded at every step start from the first-stage evaluation (states and
 the algebraic solution at t_k, with the post-event network at a switching instant, like PST's log).
@@ -149,6 +154,8 @@ class Simulator:
         self.scenario = scenario or Scenario(name="flat")
         self.h = float(step)
         self.pst_steps = bool(pst_steps)
+        # PST's stage ordering (see _step) is reproduced with its step schedule on PST-compatible cases
+        self.pst_stages = self.pst_steps and ps.pst_compat
         self._grid = None
         if self.pst_steps and not self.scenario.pst_steps:
             raise SettingsError(f"scenario '{self.scenario.name}' has no pst_steps schedule")
@@ -258,7 +265,7 @@ class Simulator:
         stage uses (PST mode); None = the network in force at the step start."""
         ps = self.ps
         x0 = self.x
-        compat = ps.pst_compat
+        compat = self.pst_stages
         f0, ev0 = ps.evaluate(x0, self.u, self.net, self.Vn, pss_field=self.pss_prev if compat else None,
                               tol=self.tol, frozen=self.frozen)
         if self.rec is not None:
@@ -348,7 +355,7 @@ class Simulator:
         """Record the final sample (algebraics at the current state)."""
         if self.rec is None:
             return
-        pf = self.pss_prev if self.ps.pst_compat else None
+        pf = self.pss_prev if self.pst_stages else None
         x = self.x.copy()
         _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, pss_field=pf, tol=self.tol, frozen=self.frozen)
         Vnode, lines = self._line_flows(ev, self.net)

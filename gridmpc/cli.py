@@ -1,0 +1,166 @@
+"""``gridmpc`` command line: a thin shell over the library.
+
+    gridmpc simulate --case data16m --scenario pst-fault-bus1-trip --pst-steps --out out/sim
+    gridmpc modes    --case data16m --out out/modes
+    gridmpc run      --case paper70 --scenario fault-bus1 --scheme coord2 --out out/run
+    gridmpc compare  --case paper70 --scenario fault-bus1 --out out/cmp
+
+Every error caused by input (case, scenario, settings) prints one line ``error: ...`` and exits 2.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from plant.errors import GridMPCError
+
+log = logging.getLogger("gridmpc")
+
+
+def _load_case(spec: str):
+    from plant.case import load_case
+
+    return load_case(spec)
+
+
+def _load_scenario(spec: str, case_spec: str):
+    from plant.scenario import load_scenario
+
+    if spec == "sw_con" and case_spec.endswith(".m"):
+        from plant.pst_reader import read_pst_scenario
+
+        sc = read_pst_scenario(Path(case_spec))
+        if sc is None:
+            raise GridMPCError(f"{case_spec} has no sw_con table")
+        return sc
+    return load_scenario(spec)
+
+
+def _system(args):
+    from plant.system import PowerSystem
+
+    case = _load_case(args.case)
+    compat = None
+    if getattr(args, "pst_compat", None) is not None:
+        compat = args.pst_compat
+    return PowerSystem(case, pst_compat=compat)
+
+
+def cmd_simulate(args) -> int:
+    from plant.simulator import Simulator
+
+    from .results import plot_response, timeseries_table, write_csv, write_json
+
+    t0 = time.perf_counter()
+    ps = _system(args)
+    sc = _load_scenario(args.scenario, args.case)
+    sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps)
+    duration = sc.duration if args.duration is None else args.duration
+    rec = sim.run(duration)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cols, data = timeseries_table(ps, rec)
+    write_csv(out / "timeseries.csv", cols, data)
+    om = rec.omega()
+    summary = {
+        "case": ps.case.name, "scenario": sc.name, "duration_s": duration,
+        "settings": {"step_s": None if args.pst_steps else args.step, "pst_steps": args.pst_steps,
+                     "pst_compat": ps.pst_compat, "network_tol_pu": sim.tol},
+        "events": [{"t": t, "event": d} for t, d in sim.applied],
+        "steps": sim.n_steps, "samples": rec.n,
+        "wall_time_s": sim.wall, "wall_per_sim_s": sim.wall / duration,
+        "total_wall_time_s": time.perf_counter() - t0,
+        "max_speed_deviation_pu": float(np.max(np.abs(om - 1.0))),
+    }
+    write_json(out / "summary.json", summary)
+    if not args.no_plot:
+        plot_response(out / "response.png", cols, data, title=f"{ps.case.name} / {sc.name}")
+    print(f"simulated {duration:g} s of {ps.case.name}/{sc.name} in {sim.wall:.2f} s "
+          f"({sim.n_steps} steps); results in {out}")
+    return 0
+
+
+def cmd_modes(args) -> int:
+    from plant.linearize import linearize, modal_analysis
+
+    ps = _system(args)
+    lm = linearize(ps)
+    md = modal_analysis(lm, ps.gen_numbers)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    lam = md.eigenvalues
+    with open(out / "modes.csv.tmp", "w") as fh:
+        fh.write("real,imag,freq_Hz,damping_ratio,dominant_generators\n")
+        for k in range(lam.size):
+            dom = " ".join(f"G{g}" for g in md.dominant_generators(k))
+            fh.write(f"{lam[k].real:.8g},{lam[k].imag:.8g},{md.freq_hz[k]:.6g},{md.damping[k]:.6g},{dom}\n")
+    (out / "modes.csv.tmp").replace(out / "modes.csv")
+    em = md.electromechanical()
+    print(f"{lm.n} states; electromechanical modes 0.1-2 Hz:")
+    for k in em:
+        print(f"  {md.freq_hz[k]:6.4f} Hz  zeta {100 * md.damping[k]:6.2f} %  "
+              f"{' '.join(f'G{g}' for g in md.dominant_generators(k))}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gridmpc", description=__doc__.split("\n\n")[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    def compat_flags(sp):
+        g = sp.add_mutually_exclusive_group()
+        g.add_argument("--pst-compat", dest="pst_compat", action="store_true", default=None,
+                       help="reproduce PST's numerical quirks (default: the case's option)")
+        g.add_argument("--no-pst-compat", dest="pst_compat", action="store_false",
+                       help="clean models: limits act on the machine, open lines carry no charging")
+
+    s = sub.add_parser("simulate", help="nonlinear simulation of a scenario")
+    s.add_argument("--case", default="data16m", help="case name (data16m, paper70) or .toml/.m path")
+    s.add_argument("--scenario", default="flat", help="scenario name or .toml path ('sw_con' for a .m case)")
+    s.add_argument("--duration", type=float, default=None, help="run length [s] (default: the scenario's)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--step", type=float, default=0.005, help="uniform integration step [s] (default 0.005)")
+    g.add_argument("--pst-steps", action="store_true", help="use the scenario's PST step schedule")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--no-plot", action="store_true", help="skip response.png")
+    compat_flags(s)
+    s.set_defaults(func=cmd_simulate)
+
+    m = sub.add_parser("modes", help="small-signal modes of a case")
+    m.add_argument("--case", default="data16m")
+    m.add_argument("--out", required=True)
+    compat_flags(m)
+    m.set_defaults(func=cmd_modes)
+
+    try:
+        from .commands import register
+
+        register(sub)
+    except ImportError:  # pragma: no cover - optional commands not installed yet
+        pass
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return args.func(args)
+    except GridMPCError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

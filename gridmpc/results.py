@@ -1,0 +1,109 @@
+"""Result files shared by every way of running the system (simulate, run, launch):
+``timeseries.csv``, ``summary.json`` and the response figure.
+
+timeseries.csv columns: t [s]; omega_G<i> [pu]; delta_G<i> [rad, synchronous frame]; Pe_G<i> [pu on
+100 MVA]; P_1_2, Q_1_2 (at bus 1 toward bus 2), P_9_8 (at bus 9), P_1_27 (at bus 1) [pu]; V_1, V_2
+[pu]; closed-loop runs add u_G<i> (exciter supplementary input, pu) and u_TCSC (pu).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+MONITOR = ("1-2", "9-8", "1-27")
+BUSES = (1, 2)
+
+
+def timeseries_table(ps, rec, with_inputs: bool = False) -> tuple[list[str], np.ndarray]:
+    """Column names and data (rows = samples) for timeseries.csv from a plant Recorder."""
+    gens = [int(g) for g in ps.gen_numbers]
+    cols = ["t"] + [f"omega_G{g}" for g in gens] + [f"delta_G{g}" for g in gens] + [f"Pe_G{g}" for g in gens]
+    data = [rec.t[:, None], rec.omega(), rec.delta(), rec.pe]
+    S12, S98, S127 = rec.line("1-2"), rec.line("9-8"), rec.line("1-27")
+    cols += ["P_1_2", "Q_1_2", "P_9_8", "P_1_27"]
+    data.append(np.column_stack([S12.real, S12.imag, S98.real, S127.real]))
+    bi = [ps.bus_idx[b] for b in BUSES]
+    cols += [f"V_{b}" for b in BUSES]
+    data.append(np.abs(rec.V[:, bi]))
+    if with_inputs:
+        u = np.zeros((rec.n, len(gens)))
+        for j, g in enumerate(gens):
+            k = ps.input_index.get(f"exc_G{g}")
+            if k is not None:
+                u[:, j] = rec.u[:, k]
+        cols += [f"u_G{g}" for g in gens] + ["u_TCSC"]
+        kt = [ps.input_index[n] for n in ps.input_names if n.startswith("tcsc_")]
+        ut = rec.u[:, kt[0]] if kt else np.zeros(rec.n)
+        data += [u, ut[:, None]]
+    return cols, np.column_stack(data)
+
+
+def write_csv(path: Path, cols: list[str], data: np.ndarray) -> None:
+    """Write a CSV with a header line; atomically (temp file + rename)."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+    os.replace(tmp, path)
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as fh:
+        cols = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return {c: data[:, i] for i, c in enumerate(cols)}
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    return v
+
+
+def write_json(path: Path, obj: dict) -> None:
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(_jsonable(obj), fh, indent=1)
+    os.replace(tmp, path)
+
+
+def plot_response(path: Path, cols: list[str], data: np.ndarray, title: str = "") -> None:
+    """Tie-line power P_1_2 and generator speeds against time (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = {c: data[:, i] for i, c in enumerate(cols)}
+    t = d["t"]
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax[0].plot(t, d["P_1_2"], lw=1.2)
+    ax[0].set_ylabel("P 1-2 [pu]")
+    ax[0].grid(alpha=0.3)
+    for c in cols:
+        if c.startswith("omega_G"):
+            ax[1].plot(t, d[c], lw=0.8, label=c[6:])
+    ax[1].set_ylabel("speed [pu]")
+    ax[1].set_xlabel("t [s]")
+    ax[1].grid(alpha=0.3)
+    ax[1].legend(ncol=8, fontsize=6, loc="upper right")
+    if title:
+        ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,266 @@
+"""Small-signal model: continuous-time (A, B, C, D) about an operating point, and modal analysis.
+
+The model is  dx/dt = f(x, u, y),  0 = g(x, y): the network equations g are solved for the algebraic
+variables y at every evaluation, so the Jacobians below are those of the reduced system
+(A = f_x - f_y g_y^-1 g_x). They are computed by central finite differences of the full nonlinear
+model (PST's svm_mgen does the same with one-sided differences), with the network solved to 1e-13.
+Inactive states (absent blocks, frozen fluxes of simple machine models) are dropped.
+
+Outputs are named: ``omega_G3`` [pu], ``delta_G3`` [rad], ``Pe_G3``/``Qe_G3`` [pu, system base],
+``Vt_G3`` [pu], ``Efd_G3`` [pu], ``V_12``/``theta_12`` (bus 12 magnitude [pu] / angle [rad]),
+``P_1_2``/``Q_1_2`` (line 1-2 at bus 1 toward bus 2 [pu]), ``B_TCSC1`` [pu].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SettingsError
+from .network import Topology
+from .system import Evaluation, PowerSystem
+
+
+@dataclass
+class LinearModel:
+    """dx/dt = A dx + B du, dy = C dx + D du (deviations from x0, u0, y0)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    state_names: list[str]
+    input_names: list[str]
+    output_names: list[str]
+    x0: np.ndarray
+    u0: np.ndarray
+    y0: np.ndarray
+    state_index: np.ndarray = field(default=None)  # position of each kept state in the full vector
+
+    def __post_init__(self):
+        n = self.A.shape[0]
+        for name, M, shape in (("A", self.A, (n, n)), ("B", self.B, (n, len(self.input_names))),
+                               ("C", self.C, (len(self.output_names), n)),
+                               ("D", self.D, (len(self.output_names), len(self.input_names)))):
+            if M.shape != shape:
+                raise ValueError(f"{name} has shape {M.shape}, expected {shape}")
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    def eigenvalues(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+    def simulate_step(self, u_step: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Output deviations for a step du = u_step applied at t = 0 (exact, via the matrix exponential)."""
+        from scipy.linalg import expm
+
+        n, m = self.B.shape
+        dt = np.diff(t)
+        if not np.allclose(dt, dt[0]):
+            raise ValueError("simulate_step needs a uniform time grid")
+        M = np.zeros((n + m, n + m))
+        M[:n, :n] = self.A * dt[0]
+        M[:n, n:] = self.B * dt[0]
+        E = expm(M)
+        Ad, Bd = E[:n, :n], E[:n, n:]
+        x = np.zeros(n)
+        out = np.zeros((t.size, self.C.shape[0]))
+        out[0] = self.D @ u_step
+        for k in range(1, t.size):
+            x = Ad @ x + Bd @ u_step
+            out[k] = self.C @ x + self.D @ u_step
+        return out
+
+
+class OutputMap:
+    """Evaluates named outputs from an Evaluation (used by linearize and by measurement code)."""
+
+    def __init__(self, ps: PowerSystem, names: list[str]):
+        self.ps = ps
+        self.names = list(names)
+        self.kind = []
+        net = ps.network
+        for nm in self.names:
+            parts = nm.split("_")
+            try:
+                if parts[0] in ("omega", "delta", "Pe", "Qe", "Vt", "Efd") and len(parts) == 2:
+                    self.kind.append((parts[0], ps.gen_idx[int(parts[1].lstrip("G"))]))
+                elif parts[0] in ("V", "theta") and len(parts) == 2:
+                    self.kind.append((parts[0], net.idx[int(parts[1])]))
+                elif parts[0] in ("P", "Q") and len(parts) == 3:
+                    a, b = int(parts[1]), int(parts[2])
+                    rows = net.line_rows(a, b)
+                    if not rows and (a, b) in net.case.line_alias:
+                        rows = net.line_rows(*net.case.line_alias[(a, b)])
+                    if not rows:
+                        raise KeyError
+                    at_from = np.array([net.lf[r] == net.idx[a] for r in rows])
+                    self.kind.append((parts[0], (np.array(rows), at_from)))
+                elif parts[0] == "B" and parts[1].startswith("TCSC"):
+                    self.kind.append(("B", int(np.flatnonzero(ps.tcsc.id == int(parts[1][4:]))[0])))
+                else:
+                    raise KeyError
+            except (KeyError, ValueError, IndexError):
+                raise SettingsError(f"unknown output {nm!r}") from None
+
+    def __call__(self, x: np.ndarray, ev: Evaluation, net) -> np.ndarray:
+        ps = self.ps
+        xm = ps.view(x, "mac")
+        Vnode = None
+        out = np.empty(len(self.names))
+        for i, (k, a) in enumerate(self.kind):
+            if k == "omega":
+                out[i] = xm[1, a]
+            elif k == "delta":
+                out[i] = xm[0, a]
+            elif k == "Pe":
+                out[i] = ev.alg.pelect[a]
+            elif k == "Qe":
+                out[i] = ev.alg.qelect[a]
+            elif k == "Vt":
+                out[i] = ev.alg.eterm[a]
+            elif k == "Efd":
+                out[i] = ev.vex[a]
+            elif k == "B":
+                out[i] = ev.B[a]
+            else:
+                if Vnode is None:
+                    Vnode = net.bus_voltages(ev.psi, ev.Vn)
+                if k == "V":
+                    out[i] = abs(Vnode[a])
+                elif k == "theta":
+                    out[i] = np.angle(Vnode[a])
+                else:
+                    rows, at_from = a
+                    S = ps.network.line_flows(net, Vnode, rows, at_from).sum()
+                    out[i] = S.real if k == "P" else S.imag
+        return out
+
+
+def linearize(ps: PowerSystem, inputs: list[str] | None = None, outputs: list[str] | None = None,
+              x0: np.ndarray | None = None, u0: np.ndarray | None = None, topology: Topology | None = None,
+              eps: float = 1e-6) -> LinearModel:
+    """Linearize ``ps`` about (x0, u0) (default: the load-flow equilibrium).
+
+    inputs: input names (default all, see PowerSystem.input_names); outputs: output names
+    (default the generator speeds). Central differences with step eps * max(1, |x_i|).
+    """
+    inputs = list(ps.input_names) if inputs is None else list(inputs)
+    outputs = [f"omega_G{g}" for g in ps.gen_numbers] if outputs is None else list(outputs)
+    for nm in inputs:
+        if nm not in ps.input_index:
+            raise SettingsError(f"unknown input {nm!r}; inputs are {', '.join(ps.input_names)}")
+    omap = OutputMap(ps, outputs)
+    x0 = ps.x0.copy() if x0 is None else np.asarray(x0, float).copy()
+    u0 = ps.u0.copy() if u0 is None else np.asarray(u0, float).copy()
+    net = ps.network.reduced(topology or ps.topology0)
+    frozen = ps.frozen_mask((topology or ps.topology0).gens_out)
+    keep = ps.active.copy()
+    if frozen is not None:
+        keep &= ~frozen
+    idx = np.flatnonzero(keep)
+    Vn0 = ps.Vn0 if net.n == ps.Vn0.size else np.ones(net.n, complex)
+    _, ev0 = ps.evaluate(x0.copy(), u0, net, Vn0, tol=1e-13)
+    Vn0 = ev0.Vn
+    y0 = omap(x0, ev0, net)
+
+    def fy(x, u):
+        xx = x.copy()
+        dx, ev = ps.evaluate(xx, u, net, Vn0, tol=1e-13)
+        return dx[idx], omap(xx, ev, net)
+
+    n, m, p = idx.size, len(inputs), len(outputs)
+    A = np.empty((n, n))
+    C = np.empty((p, n))
+    for j, k in enumerate(idx):
+        h = eps * max(1.0, abs(x0[k]))
+        xp = x0.copy()
+        xp[k] += h
+        xm = x0.copy()
+        xm[k] -= h
+        fp, yp = fy(xp, u0)
+        fm, ym = fy(xm, u0)
+        A[:, j] = (fp - fm) / (2 * h)
+        C[:, j] = (yp - ym) / (2 * h)
+    B = np.empty((n, m))
+    D = np.empty((p, m))
+    for j, nm in enumerate(inputs):
+        k = ps.input_index[nm]
+        h = eps * max(1.0, abs(u0[k]))
+        up = u0.copy()
+        up[k] += h
+        um = u0.copy()
+        um[k] -= h
+        fp, yp = fy(x0, up)
+        fm, ym = fy(x0, um)
+        B[:, j] = (fp - fm) / (2 * h)
+        D[:, j] = (yp - ym) / (2 * h)
+    return LinearModel(A=A, B=B, C=C, D=D, state_names=[ps.state_names[k] for k in idx], input_names=inputs,
+                       output_names=outputs, x0=x0, u0=u0, y0=y0, state_index=idx)
+
+
+# ------------------------------------------------------------------------------------------ modes
+
+
+@dataclass
+class Modes:
+    """Eigen-analysis of a LinearModel. Arrays are sorted by frequency (then real part)."""
+
+    eigenvalues: np.ndarray
+    right: np.ndarray           # columns: right eigenvectors
+    participation: np.ndarray   # (states, modes), columns sum to 1
+    state_names: list[str]
+    gen_numbers: np.ndarray
+
+    @property
+    def freq_hz(self) -> np.ndarray:
+        return np.abs(self.eigenvalues.imag) / (2 * np.pi)
+
+    @property
+    def damping(self) -> np.ndarray:
+        lam = self.eigenvalues
+        mag = np.abs(lam)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = np.where(mag > 0, -lam.real / mag, 1.0)
+        return z
+
+    def generator_participation(self) -> np.ndarray:
+        """(generators, modes): summed participation of each machine's states."""
+        P = np.zeros((self.gen_numbers.size, self.eigenvalues.size))
+        for i, nm in enumerate(self.state_names):
+            head = nm.split(".")[0]
+            if head.startswith("G") and head[1:].isdigit():
+                g = int(np.flatnonzero(self.gen_numbers == int(head[1:]))[0])
+                P[g] += self.participation[i]
+        return P
+
+    def dominant_generators(self, k: int, top: int = 4) -> list[int]:
+        gp = self.generator_participation()[:, k]
+        order = np.argsort(-gp)[:top]
+        return [int(self.gen_numbers[i]) for i in order if gp[i] > 1e-3]
+
+    def speed_shape(self, k: int) -> np.ndarray:
+        """Complex speed mode shape (right eigenvector at the speed states), largest entry = 1."""
+        rows = [i for i, nm in enumerate(self.state_names) if nm.endswith(".omega")]
+        v = self.right[rows, k]
+        return v / v[np.argmax(np.abs(v))]
+
+    def electromechanical(self, fmin: float = 0.1, fmax: float = 2.0) -> np.ndarray:
+        """Indices of modes (positive frequency) in [fmin, fmax] Hz dominated by speed/angle states."""
+        ang = np.array([nm.endswith(".omega") or nm.endswith(".delta") for nm in self.state_names])
+        share = self.participation[ang].sum(axis=0)
+        f = self.freq_hz
+        sel = (self.eigenvalues.imag > 0) & (f >= fmin) & (f <= fmax) & (share > 0.3)
+        return np.flatnonzero(sel)
+
+
+def modal_analysis(lm: LinearModel, gen_numbers) -> Modes:
+    lam, V = np.linalg.eig(lm.A)
+    W = np.linalg.inv(V)
+    P = np.abs(V * W.T)
+    P = P / np.maximum(P.sum(axis=0, keepdims=True), 1e-300)
+    order = np.lexsort((lam.real, np.round(np.abs(lam.imag), 10)))
+    return Modes(eigenvalues=lam[order], right=V[:, order], participation=P[:, order],
+                 state_names=list(lm.state_names), gen_numbers=np.asarray(gen_numbers))

@@ -1,0 +1,45 @@
+"""Shared fixtures. Systems are built once per session (a PowerSystem is immutable once built;
+simulators copy its initial state)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).parent / "data"
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def read_table(name: str) -> dict[str, np.ndarray]:
+    """Read a CSV from tests/data (lines starting with # are comments)."""
+    path = DATA / name
+    with open(path) as fh:
+        lines = [ln for ln in fh if not ln.startswith("#")]
+    cols = lines[0].strip().split(",")
+    arr = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
+    return {c: arr[:, i] for i, c in enumerate(cols)}
+
+
+@pytest.fixture(scope="session")
+def data16m():
+    from plant.case import load_case
+
+    return load_case("data16m")
+
+
+@pytest.fixture(scope="session")
+def ps16(data16m):
+    from plant.system import PowerSystem
+
+    return PowerSystem(data16m)
+
+
+@pytest.fixture(scope="session")
+def ps16_nopss():
+    from plant.case import load_case
+    from plant.system import PowerSystem
+
+    c = load_case("data16m")
+    c.tables["pss"] = c.tables["pss"][:0]
+    return PowerSystem(c)

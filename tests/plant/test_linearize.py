@@ -1,0 +1,53 @@
+"""Small-signal model: PST's inter-area modes, and agreement with the nonlinear simulation."""
+import numpy as np
+import pytest
+
+from plant.linearize import linearize, modal_analysis
+from plant.simulator import Simulator
+
+# PST svm_mgen on data16m (PST 4.0.1 code, Octave); shared/reference/pst/inter_area_modes.csv
+PST_MODES = {
+    "pss": [(0.4385, 0.05083), (0.5109, 0.02466), (0.6885, 0.03412), (0.7912, 0.03369)],
+    "nopss": [(0.3946, 0.00478), (0.5091, 0.02193), (0.6535, 0.01782), (0.7911, 0.03370)],
+}
+
+
+@pytest.mark.parametrize("which", ["pss", "nopss"])
+def test_inter_area_modes_match_pst(request, which):
+    ps = request.getfixturevalue("ps16" if which == "pss" else "ps16_nopss")
+    lm = linearize(ps)
+    assert lm.n == (124 if which == "pss" else 121)      # PST's state counts
+    md = modal_analysis(lm, ps.gen_numbers)
+    em = md.electromechanical()
+    for f, z in PST_MODES[which]:
+        k = em[np.argmin(np.abs(md.freq_hz[em] - f))]
+        assert abs(md.freq_hz[k] - f) / f < 0.005
+        assert abs(md.damping[k] - z) < 0.002
+
+
+def test_unstable_local_mode_without_pss(ps16_nopss):
+    """PST: without the G9 PSS a 1.19 Hz local mode is unstable (zeta -1.31 %)."""
+    md = modal_analysis(linearize(ps16_nopss), ps16_nopss.gen_numbers)
+    k = np.argmax(md.eigenvalues.real * (md.eigenvalues.imag > 0))
+    assert md.freq_hz[k] == pytest.approx(1.194, abs=0.005)
+    assert md.damping[k] == pytest.approx(-0.0131, abs=0.001)
+    assert 9 in md.dominant_generators(k)
+
+
+def test_linear_model_predicts_small_step(ps16):
+    """A 0.005 pu step on G1's exciter input: linear and nonlinear speed responses agree."""
+    outs = [f"omega_G{g}" for g in range(1, 17)] + ["P_9_8"]
+    lm = linearize(ps16, inputs=["exc_G1"], outputs=outs)
+    du = 0.005
+    sim = Simulator(ps16, None, step=0.005)
+    sim.set_inputs({"exc_G1": du})
+    rec = sim.run(5.0)
+    t = rec.t
+    y_lin = lm.simulate_step(np.array([du]), t)
+    dw_nl = rec.omega() - 1.0
+    dw_lin = y_lin[:, :16]
+    scale = np.max(np.abs(dw_nl))
+    assert scale > 1e-6
+    assert np.max(np.abs(dw_nl - dw_lin)) < 0.03 * scale
+    dp_nl = rec.line("9-8").real - lm.y0[16]
+    assert np.max(np.abs(dp_nl - y_lin[:, 16])) < 0.03 * np.max(np.abs(dp_nl))
