@@ -101,17 +101,43 @@ class ReducedNetwork:
     def n(self) -> int:
         return self.Y22.shape[0]
 
-    def _mismatch(self, V, c_psi, B, lv):
-        """F(V) = Y21 psi + Y22_eff V - I_nc(V) (complex, per retained node)."""
+    def __post_init__(self):
+        n = self.n
+        self._mSI = -np.conj(self.SI)
+        self._mSP = -np.conj(self.SP)
+        self._has_P = bool(np.any(self.SP != 0))
+        self._mYlv = -np.conj(self.Ylv)
+        self._buf = np.empty(n, complex)
+        # interleaved ordering (Re V1, Im V1, Re V2, ...) so that complex arrays view as real vectors
+        self._perm = np.empty(2 * n, int)
+        self._perm[0::2] = np.arange(n)
+        self._perm[1::2] = np.arange(n) + n
+        self._tcsc_simple = (len(set(self.tcsc_f.tolist()) | set(self.tcsc_t.tolist()))
+                             == 2 * self.tcsc_f.size)
+
+    def _mismatch(self, V, c_psi, B):
+        """F(V) = Y21 psi + Y22_eff V - I_nc(V) per retained node, and |V|."""
         F = c_psi + self.Y22 @ V
         if B.size:
             jb = 1j * B * (V[self.tcsc_f] - V[self.tcsc_t])
-            np.add.at(F, self.tcsc_f, jb)
-            np.subtract.at(F, self.tcsc_t, jb)
-        return F - nc_current(V, self.SP, self.SI, self.Ylv, lv)
+            if self._tcsc_simple:
+                F[self.tcsc_f] += jb
+                F[self.tcsc_t] -= jb
+            else:
+                np.add.at(F, self.tcsc_f, jb)
+                np.subtract.at(F, self.tcsc_t, jb)
+        Vm = np.abs(V)
+        lv = Vm <= LV_THRESHOLD
+        if lv.any():
+            F -= nc_current(V, self.SP, self.SI, self.Ylv, lv)
+        else:
+            F -= V * (self._mSI / Vm)
+            if self._has_P:
+                F -= self._mSP / np.conj(V)
+        return F, lv
 
     def _jacobian(self, V, B, lv):
-        """Real Jacobian dF/d[Vr; Vi] (2n x 2n)."""
+        """Real Jacobian dF/d[Vr; Vi] (2n x 2n), block ordering."""
         n = self.n
         Y = self.Y22.copy()
         if B.size:
@@ -135,51 +161,49 @@ class ReducedNetwork:
         return J
 
     def solve(self, psi: np.ndarray, B: np.ndarray, V0: np.ndarray, tol: float = 1e-9,
-              max_iter: int = 40) -> np.ndarray:
+              max_iter: int = 40, ref: float = 0.0) -> np.ndarray:
         """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu].
 
-        Chord Newton from V0: the real Jacobian is kept between calls and rebuilt when the
-        low-voltage pattern changes or convergence slows. Raises ConvergenceError.
+        Chord Newton from V0 in a frame rotated by ``ref`` [rad] (pass the mean machine angle: the
+        loads are rotation-equivariant, so a Jacobian kept from earlier calls stays accurate while
+        the whole system drifts in angle). The Jacobian is rebuilt when the low-voltage pattern
+        changes or convergence slows. Raises ConvergenceError.
         """
         n = self.n
         self.stats["solves"] += 1
         if n == 0:
             return np.zeros(0, complex)
-        c_psi = self.Y21 @ psi
-        V = V0.copy()
-        lv = np.abs(V) <= LV_THRESHOLD
-        F = self._mismatch(V, c_psi, B, lv)
-        err = np.max(np.abs(F))
+        rot = complex(np.cos(ref), -np.sin(ref))
+        c_psi = (self.Y21 @ psi) * rot
+        V = V0 * rot
+        F, lv = self._mismatch(V, c_psi, B)
+        err = np.abs(F).max()
         if not np.isfinite(err):
             raise SimulationError("non-finite network mismatch (internal voltages contain NaN/inf)")
         it = 0
-        fresh = False
         while err > tol:
             if (self._Jinv is None or not np.array_equal(lv, self._J_lv)
-                    or (B.size and np.max(np.abs(B - self._J_B)) > 1e-3)):
+                    or (B.size and np.max(np.abs(B - self._J_B)) > 0.05)):
                 self._refresh(V, B, lv)
-                fresh = True
-            d = self._Jinv @ np.concatenate([F.real, F.imag])
-            V = V - (d[:n] + 1j * d[n:])
+            V = V - (self._Jinv @ F.view(np.float64)).view(np.complex128)
             it += 1
-            lv_new = np.abs(V) <= LV_THRESHOLD
-            F = self._mismatch(V, c_psi, B, lv_new)
-            new_err = np.max(np.abs(F))
+            F, lv = self._mismatch(V, c_psi, B)
+            new_err = np.abs(F).max()
             if not np.isfinite(new_err):
                 raise ConvergenceError("network solution diverged (non-finite voltages)")
-            if new_err > 0.25 * err and not fresh:
-                self._Jinv = None  # slow: rebuild the Jacobian at the current iterate next time
-            fresh = False
-            lv = lv_new
+            if new_err > 0.1 * err:
+                self._Jinv = None  # slow: rebuild the Jacobian at the current iterate
             err = new_err
             if it >= max_iter:
                 raise ConvergenceError(f"network solution did not converge in {max_iter} iterations "
                                        f"(max current mismatch {err:.3e} pu)")
         self.stats["iterations"] += it
-        return V
+        return V * rot.conjugate()
 
     def _refresh(self, V, B, lv):
-        self._Jinv = np.linalg.inv(self._jacobian(V, B, lv))
+        J = self._jacobian(V, B, lv)
+        p = self._perm
+        self._Jinv = np.linalg.inv(J[np.ix_(p, p)])
         self._J_lv = lv.copy()
         self._J_B = B.copy()
         self.stats["jacobians"] += 1

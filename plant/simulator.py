@@ -147,7 +147,7 @@ class Simulator:
     DEFAULT_MONITOR = ("1-2", "9-8", "1-27")
 
     def __init__(self, ps: PowerSystem, scenario: Scenario | None = None, step: float = 0.005,
-                 pst_steps: bool = False, monitor=None, tol: float = 1e-9, record: bool = True):
+                 pst_steps: bool = False, monitor=None, tol: float = 1e-7, record: bool = True):
         if not (isinstance(step, (int, float)) and math.isfinite(step) and 1e-5 <= step <= 0.05):
             raise SettingsError(f"step {step!r} s out of range [1e-5, 0.05]")
         self.ps = ps
@@ -175,6 +175,7 @@ class Simulator:
         self.Vn = ps.Vn0.copy()
         self.pss_prev = np.zeros(ps.pss.n)
         self._zero_pss = np.zeros(ps.pss.n)
+        self._Vn_prev, self._h_prev = None, 1.0
         self.applied: list[tuple[float, str]] = []
         self.rec = Recorder(self) if record else None
         self.n_steps = 0
@@ -226,6 +227,7 @@ class Simulator:
         if changed:
             self.net = self.ps.network.reduced(self.topo)
             self.frozen = self.ps.frozen_mask(self.topo.gens_out)
+            self._Vn_prev = None
             if self.Vn.size != self.net.n:
                 self.Vn = np.ones(self.net.n, complex)
         return changed
@@ -277,7 +279,12 @@ class Simulator:
             topo1 = self._topo_at(t_stage2)
             net1 = ps.network.reduced(topo1)
             frozen1 = ps.frozen_mask(topo1.gens_out)
-        Vg = ev0.Vn if net1 is self.net else self._guess(net1)
+        if net1 is not self.net:
+            Vg = self._guess(net1)
+        elif self._Vn_prev is not None and self._Vn_prev.size == ev0.Vn.size:
+            Vg = ev0.Vn + (h / self._h_prev) * (ev0.Vn - self._Vn_prev)  # linear extrapolation to t_k+1
+        else:
+            Vg = ev0.Vn
         # PST 4 reads the PSS output of the corrector stage before computing it: zeros
         f1, ev1 = ps.evaluate(x1, self.u, net1, Vg, pss_field=self._zero_pss if compat else None,
                               tol=self.tol, frozen=frozen1)
@@ -285,6 +292,7 @@ class Simulator:
         if not np.all(np.isfinite(xn)):
             raise SimulationError(f"state became non-finite at t = {t_next:.6g} s")
         self.x = xn
+        self._Vn_prev, self._h_prev = (ev0.Vn, h) if net1 is self.net else (None, h)
         self.pss_prev = ev1.pss_out
         self.Vn = ev1.Vn if net1 is self.net else ev0.Vn
         self.t = t_next

@@ -73,6 +73,7 @@ class PowerSystem:
         self.gov = gov.governor_params(case, gen_idx)
         self.tcsc = tcscm.tcsc_params(case)
         self._layout()
+        self._inv_ng = 1.0 / m.n
         self._initialise()
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat)
         self.topology0 = Topology()
@@ -174,7 +175,7 @@ class PowerSystem:
         psid, psiq, cd, sd, psi = mac.internal_voltage(m, xm)
         xt = self.view(x, "tcsc")
         B = np.clip(xt[0], self.tcsc.Bmin, self.tcsc.Bmax) if self.tcsc.n else xt[0]
-        Vn = net.solve(psi, B, Vn_guess, tol=tol)
+        Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng)
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, cd, sd, Ig)
         # PSS

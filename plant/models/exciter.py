@@ -44,6 +44,7 @@ class StaticExciterParams:
     has_TB: np.ndarray
     pot: np.ndarray     # TC/TB (1 without lead-lag)
     active: np.ndarray  # (3, n)
+    inv: dict           # 1/T (0 where the block is absent) and all/none flags, see _inverses
 
     @property
     def n(self) -> int:
@@ -73,10 +74,30 @@ class DCExciterParams:
     has_TE: np.ndarray
     pot: np.ndarray
     active: np.ndarray  # (5, n)
+    inv: dict
 
     @property
     def n(self) -> int:
         return self.gen.size
+
+
+def _inverses(**blocks) -> dict:
+    """For each block T: 'iT' = 1/T where present else 0, 'T_all' and 'T_none' flags (fast paths)."""
+    out = {}
+    for name, (T, has) in blocks.items():
+        out["i" + name] = np.where(has, 1.0 / np.where(has, T, 1.0), 0.0)
+        out[name + "_all"] = bool(np.all(has))
+        out[name + "_none"] = not bool(np.any(has))
+    return out
+
+
+def _pick(p, name: str, has, a, b):
+    """np.where(has, a, b) with the all/none fast paths of block ``name``."""
+    if p.inv[name + "_all"]:
+        return a
+    if p.inv[name + "_none"]:
+        return b
+    return np.where(has, a, b)
 
 
 def static_params(case: Case, gen_idx: dict[int, int]) -> StaticExciterParams:
@@ -89,7 +110,7 @@ def static_params(case: Case, gen_idx: dict[int, int]) -> StaticExciterParams:
     return StaticExciterParams(
         gen=np.array([gen_idx[int(g)] for g in a[:, 0]], dtype=int), TR=TR, KA=c("KA"), TA=TA, TB=TB,
         TC=TC, Efd_max=c("Efd_max"), Efd_min=c("Efd_min"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB,
-        pot=pot, active=active)
+        pot=pot, active=active, inv=_inverses(TR=(TR, has_TR), TA=(TA, has_TA), TB=(TB, has_TB)))
 
 
 def dc_params(case: Case, gen_idx: dict[int, int]) -> DCExciterParams:
@@ -112,7 +133,9 @@ def dc_params(case: Case, gen_idx: dict[int, int]) -> DCExciterParams:
         gen=np.array([gen_idx[int(g)] for g in a[:, 1]], dtype=int), dc2=a[:, 0] == 2, TR=TR, KA=c("KA"),
         TA=TA, TB=TB, TC=TC, VRmax=c("VRmax"), VRmin=c("VRmin"), KE=c("KE"), TE=TE, Asat=Asat, Bsat=Bsat,
         KF=c("KF"), TF=c("TF"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB, has_TE=has_TE, pot=pot,
-        active=active)
+        active=active, inv={**_inverses(TR=(TR, has_TR), TA=(TA, has_TA), TB=(TB, has_TB), TE=(TE, has_TE)),
+                            "kf_tf": c("KF") / c("TF"), "iTF": 1.0 / c("TF"), "sat": bool(np.any(Asat != 0)),
+                            "dc2": bool(np.any(a[:, 0] == 2))})
 
 
 # ---------------------------------------------------------------------------------------- static
@@ -130,32 +153,34 @@ def static_step(p: StaticExciterParams, x: np.ndarray, vref, u, pss_out, pss_fie
                 out: np.ndarray) -> np.ndarray:
     """Derivatives (written to ``out``) and the field voltage fed to the machines.
 
-    ``pss_field`` is the PSS output used for the machine's field voltage (PST's stale value in compat
+    ``pss_field`` is the PSS output used for the machine's field voltage (PST's stage ordering in compat
     mode, else the same as ``pss_out``). The E_fd state of units with TA is clamped in place.
     """
-    vtr = np.where(p.has_TR, x[0], eterm)
+    iv = p.inv
+    vtr = _pick(p, "TR", p.has_TR, x[0], eterm)
     err = vref + u + pss_out - vtr
-    vas = np.where(p.has_TB, x[1], err)
+    vas = _pick(p, "TB", p.has_TB, x[1], err)
     va = p.pot * err + (1.0 - p.pot) * vas
-    out[0] = np.where(p.has_TR, (eterm - x[0]) / np.where(p.has_TR, p.TR, 1.0), 0.0)
-    out[1] = np.where(p.has_TB, (err - x[1]) / np.where(p.has_TB, p.TB, 1.0), 0.0)
+    out[0] = (eterm - x[0]) * iv["iTR"]
+    out[1] = (err - x[1]) * iv["iTB"]
     # TA > 0: E_fd is a state with limits; the derivative uses the unclamped state (PST order)
     efd0 = x[2].copy()
-    defd = (p.KA * va - efd0) / np.where(p.has_TA, p.TA, 1.0)
+    defd = (p.KA * va - efd0) * iv["iTA"]
     over, under = efd0 > p.Efd_max, efd0 < p.Efd_min
-    if over.any() or under.any():
+    if not iv["TA_none"] and (over.any() or under.any()):
         x[2] = np.where(p.has_TA, np.clip(efd0, p.Efd_min, p.Efd_max), efd0)
         if not pst_compat:
             defd = np.where((over & (defd > 0)) | (under & (defd < 0)), 0.0, defd)
-    out[2] = np.where(p.has_TA, defd, 0.0)
-    # field voltage seen by the machine
+    out[2] = defd
+    if iv["TA_all"]:
+        return efd0 if pst_compat else x[2]
+    # field voltage seen by the machine from the algebraic (TA = 0) units
     if pst_compat:
-        err_f = err + (pss_field - pss_out)
-        va_f = p.pot * err_f + (1.0 - p.pot) * vas
+        va_f = va + p.pot * (pss_field - pss_out)
         alg = p.KA * va_f
     else:
         alg = np.clip(p.KA * va, p.Efd_min, p.Efd_max)
-    return np.where(p.has_TA, efd0 if pst_compat else x[2], alg)
+    return _pick(p, "TA", p.has_TA, efd0 if pst_compat else x[2], alg)
 
 
 # ---------------------------------------------------------------------------------------- DC
@@ -178,24 +203,31 @@ def dc_init(p: DCExciterParams, vex0: np.ndarray, eterm0: np.ndarray):
 
 def dc_step(p: DCExciterParams, x: np.ndarray, vref, u, pss_out, eterm, out: np.ndarray) -> np.ndarray:
     """Derivatives (to ``out``) and field voltage; V_R at a limit is clamped in place (PST)."""
-    vtr = np.where(p.has_TR, x[0], eterm)
-    vfb = p.KF / p.TF * (x[3] - x[4])
-    err = vref + u + pss_out - vtr - vfb
-    vas = np.where(p.has_TB, x[1], err)
+    iv = p.inv
+    vtr = _pick(p, "TR", p.has_TR, x[0], eterm)
+    err = vref + u + pss_out - vtr - iv["kf_tf"] * (x[3] - x[4])
+    vas = _pick(p, "TB", p.has_TB, x[1], err)
     va = p.pot * err + (1.0 - p.pot) * vas
-    out[0] = np.where(p.has_TR, (eterm - x[0]) / np.where(p.has_TR, p.TR, 1.0), 0.0)
-    out[1] = np.where(p.has_TB, (err - x[1]) / np.where(p.has_TB, p.TB, 1.0), 0.0)
-    mult = np.where(p.dc2, eterm, 1.0)
-    hi, lo = p.VRmax * mult, p.VRmin * mult
-    dvr = (p.KA * va - x[2]) / np.where(p.has_TA, p.TA, 1.0)
+    out[0] = (eterm - x[0]) * iv["iTR"]
+    out[1] = (err - x[1]) * iv["iTB"]
+    if iv["dc2"]:
+        mult = np.where(p.dc2, eterm, 1.0)
+        hi, lo = p.VRmax * mult, p.VRmin * mult
+    else:
+        hi, lo = p.VRmax, p.VRmin
+    kva = p.KA * va
+    dvr = (kva - x[2]) * iv["iTA"]
     over, under = x[2] > hi, x[2] < lo
     if over.any() or under.any():
         x[2] = np.where(p.has_TA, np.clip(x[2], lo, hi), x[2])
         dvr = np.where((over & (dvr > 0)) | (under & (dvr < 0)), 0.0, dvr)
-    vr = np.where(p.has_TA, x[2], np.clip(p.KA * va, lo, hi))
-    out[2] = np.where(p.has_TA, dvr, 0.0)
-    efd = np.where(p.has_TE, x[3], vr)
-    se = p.Asat * np.exp(p.Bsat * np.abs(efd)) * np.sign(efd)
-    out[3] = np.where(p.has_TE, (vr - (p.KE + se) * efd) / np.where(p.has_TE, p.TE, 1.0), 0.0)
-    out[4] = (efd - x[4]) / p.TF
+    vr = x[2] if iv["TA_all"] else np.where(p.has_TA, x[2], np.clip(kva, lo, hi))
+    out[2] = dvr
+    efd = _pick(p, "TE", p.has_TE, x[3], vr)
+    if iv["sat"]:
+        se = p.Asat * np.exp(p.Bsat * np.abs(efd)) * np.sign(efd)
+        out[3] = (vr - (p.KE + se) * efd) * iv["iTE"]
+    else:
+        out[3] = (vr - p.KE * efd) * iv["iTE"]
+    out[4] = (efd - x[4]) * iv["iTF"]
     return efd

@@ -62,6 +62,18 @@ class MachineParams:
     active: np.ndarray  # (6, n) bool: state has dynamics
     omega_b: float      # rad/s
 
+    def __post_init__(self):
+        # derived constants for the hot path
+        object.__setattr__(self, "i2H", 1.0 / (2.0 * self.H))
+        object.__setattr__(self, "iTdop", 1.0 / self.Tdop)
+        object.__setattr__(self, "iTdopp", 1.0 / self.Tdopp)
+        object.__setattr__(self, "iTqop", 1.0 / self.Tqop)
+        object.__setattr__(self, "iTqopp", 1.0 / self.Tqopp)
+        object.__setattr__(self, "all_active", bool(self.active.all()))
+        a, b, c = self.sat
+        lin = np.allclose(a, 0, atol=1e-12) and np.allclose(b, 1, atol=1e-12) and np.allclose(c, 0, atol=1e-12)
+        object.__setattr__(self, "sat_any", not lin)
+
     @property
     def n(self) -> int:
         return self.mac.size
@@ -201,14 +213,16 @@ def machine_rhs(p: MachineParams, x: np.ndarray, alg: MachineAlgebraic, vex: np.
                 pm: np.ndarray, sat_on: np.ndarray, out: np.ndarray) -> None:
     """Write the state derivatives (6, n) into ``out``; inactive states get 0."""
     eqp, psikd, edp, psikq = x[2], x[3], x[4], x[5]
-    fld = _esat(p, eqp, sat_on) + p.k6 * (eqp - psikd) + p.k7 * alg.idg
-    out[0] = p.omega_b * (x[1] - 1.0)
-    out[1] = (pm - alg.Te - p.D * (x[1] - 1.0)) / (2.0 * p.H)
-    out[2] = (vex - fld) / p.Tdop
-    out[3] = (-psikd + eqp - p.k8 * alg.idg) / p.Tdopp
-    out[4] = (-edp - p.k11 * (edp - psikq) - p.k12 * alg.iqg) / p.Tqop
-    out[5] = (edp - psikq - p.k13 * alg.iqg) / p.Tqopp
-    out *= p.active
+    esat = _esat(p, eqp, sat_on) if p.sat_any else eqp
+    dw = x[1] - 1.0
+    out[0] = p.omega_b * dw
+    out[1] = (pm - alg.Te - p.D * dw) * p.i2H
+    out[2] = (vex - esat - p.k6 * (eqp - psikd) - p.k7 * alg.idg) * p.iTdop
+    out[3] = (eqp - psikd - p.k8 * alg.idg) * p.iTdopp
+    out[4] = (-edp - p.k11 * (edp - psikq) - p.k12 * alg.iqg) * p.iTqop
+    out[5] = (edp - psikq - p.k13 * alg.iqg) * p.iTqopp
+    if not p.all_active:
+        out *= p.active
 
 
 def field_current(p: MachineParams, x: np.ndarray, idg: np.ndarray, sat_on: np.ndarray) -> np.ndarray:

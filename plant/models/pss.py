@@ -62,6 +62,10 @@ def pss_step(p: PSSParams, x: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.
     kv = p.K * v1
     v2 = p.pot1 * kv + x[1]
     out[1] = ((1.0 - p.pot1) * kv - x[1]) / p.T2
-    v3 = np.where(p.has_T4, p.pot2 * v2 + x[2], v2)
-    out[2] = np.where(p.has_T4, ((1.0 - p.pot2) * v2 - x[2]) / p.T4, 0.0)
+    if p.has_T4.all():
+        v3 = p.pot2 * v2 + x[2]
+        out[2] = ((1.0 - p.pot2) * v2 - x[2]) / p.T4
+    else:
+        v3 = np.where(p.has_T4, p.pot2 * v2 + x[2], v2)
+        out[2] = np.where(p.has_T4, ((1.0 - p.pot2) * v2 - x[2]) / p.T4, 0.0)
     return np.minimum(p.Vmax, np.maximum(v3, p.Vmin))

@@ -54,7 +54,9 @@ def test_tcsc_susceptance_is_a_series_branch():
     f, t = red.tcsc_f[0], red.tcsc_t[0]
     Y22 = red.Y22.copy()
     Y22[f, f] += 1j * B[0]; Y22[t, t] += 1j * B[0]; Y22[f, t] -= 1j * B[0]; Y22[t, f] -= 1j * B[0]
-    red2 = type(red)(**{**red.__dict__, "Y22": Y22, "_Jinv": None, "stats": {"solves": 0, "iterations": 0, "jacobians": 0}})
+    import dataclasses
+
+    red2 = dataclasses.replace(red, Y22=Y22, _Jinv=None, stats={"solves": 0, "iterations": 0, "jacobians": 0})
     Vn2 = red2.solve(psi, np.zeros(1), ps.Vn0, tol=1e-13)
     np.testing.assert_allclose(Vn, Vn2, atol=1e-10)
     assert np.max(np.abs(Vn - ps.Vn0)) > 2e-4  # the TCSC does change the solution
