@@ -715,12 +715,12 @@ def read_pst_scenario(path: str | Path) -> Scenario | None:
         raise CaseError(f"{f.origin}: table 'sw_con' has {n} rows; PST needs at least 4 (start, disturbance, "
                         f"near-end and far-end clearing; the last row is the end time)")
     t = sw[:, 0]
+    if t[0] != 0:
+        raise CaseError(f"{f.where('sw_con', 1, 1)}: start time {t[0]:g} s: only 0 is supported")
     for i in range(n):
         if not math.isfinite(t[i]) or t[i] < 0 or (i and t[i] < t[i - 1]):
             raise CaseError(f"{f.where('sw_con', i + 1, 1, f.mats['sw_con'].lines[i])}: time {t[i]:g} s must "
                             f"be >= 0 and not below the previous row's")
-    if t[0] != 0:
-        raise CaseError(f"{f.where('sw_con', 1, 1)}: start time {t[0]:g} s: only 0 is supported")
     if not 0 < t[-1] < 1e6:
         raise CaseError(f"{f.where('sw_con', n, 1)}: end time {t[-1]:g} s must be > 0")
     try:
