@@ -1,0 +1,447 @@
+"""Typed bus messages: frozen dataclasses validated on construction, with msgpack encoding.
+
+Every message has the header ``sender`` (process id), ``seq`` (per-sender sequence number, >= 0),
+``t_meas`` (simulation time the message refers to [s]) and ``t_send`` (time it was sent [s]: sim
+time under the lockstep clock, wall time under real time). Each class has a wire ``TYPE`` tag and
+a ``SCHEMA`` version. Construction validates every field and raises
+:class:`~bus_schemas.errors.SchemaError`; so does :func:`bus_schemas.decode`.
+
+Units: per unit on 100 MVA for powers, pu for voltages and machine speed, rad for angles, Hz for
+frequency, Hz/s for ROCOF, s for times. Powers are positive when flowing out of the measuring
+bus into the line ("1-2" measured at bus 1 toward bus 2).
+
+Construction is keyword-only. Lists are stored as tuples, int values of real fields as floats,
+array-likes as 1-D contiguous '<f8' arrays (not copied when they already are). Messages compare
+equal field by field (arrays by value) and are not hashable.
+"""
+from __future__ import annotations
+
+import hashlib
+import re
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from functools import cache
+from typing import Any, ClassVar, Self
+
+import msgpack
+import numpy as np
+
+from . import _check as C
+from .errors import SchemaError
+from .wire import MAX_MESSAGE_BYTES, decode_array, encode_array, packb
+
+__all__ = [
+    "Message", "PMUFrame", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
+    "FaultCommand", "Status", "FaultAck", "MESSAGE_TYPES", "layout_hash",
+    "FLAG_INVALID", "FLAG_STALE", "FLAG_UNLOCKED", "FLAG_MASK",
+    "CONTROL_MODES", "CLOCK_PHASES", "PROCESS_STATES", "TIME_TOL",
+]
+
+FLAG_INVALID = 1    # PMUFrame.flags: the values are not a valid measurement (placeholders)
+FLAG_STALE = 2      # the values are a repeat of an older frame (frozen / held by the PDC)
+FLAG_UNLOCKED = 4   # the PMU clock is not time-locked; t_meas may be off
+FLAG_MASK = FLAG_INVALID | FLAG_STALE | FLAG_UNLOCKED   # other bits are rejected
+
+CONTROL_MODES = ("mpc", "fallback", "predicting", "zero")
+CLOCK_PHASES = ("tick", "stop")
+PROCESS_STATES = ("starting", "running", "degraded", "fallback", "stopping", "stopped")
+TIME_TOL = 1e-6     # tolerance of time comparisons between fields [s]
+BUS_MAX = 2**31 - 1
+LINE_RE = re.compile(r"([1-9][0-9]{0,8})-([1-9][0-9]{0,8})")
+LAYOUT_RE = re.compile(r"[0-9a-f]{16}")
+
+
+def _w(key: str, kind: str = "plain", **kw) -> Any:
+    """A dataclass field with its wire key and wire kind ('plain', 'array' or 'frames')."""
+    return field(metadata={"key": key, "kind": kind}, **kw)
+
+
+def _empty() -> np.ndarray:
+    return np.zeros(0)
+
+
+@cache
+def _spec(cls: type) -> tuple[tuple[str, str, str], ...]:
+    return tuple((f.name, f.metadata["key"], f.metadata["kind"]) for f in fields(cls))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Message:
+    """Base class: the common header. Not instantiable itself."""
+
+    TYPE: ClassVar[str] = ""
+    SCHEMA: ClassVar[int] = 0
+
+    sender: str = _w("snd")     #: process id of the publisher ("plant", "A1", "wams", ...)
+    seq: int = _w("seq")        #: per-sender sequence number, >= 0
+    t_meas: float = _w("tm")    #: simulation time the content refers to [s], >= 0
+    t_send: float = _w("ts")    #: send time [s], >= 0 (sim time in lockstep, wall time in real time)
+
+    def __post_init__(self) -> None:
+        if not type(self).TYPE:
+            raise TypeError("Message is abstract; build one of its subclasses")
+        self._norm("sender", C.name)
+        self._norm("seq", C.integer, 0)
+        self._norm("t_meas", C.real, 0.0)
+        self._norm("t_send", C.real, 0.0)
+        self._validate()
+
+    # ------------------------------------------------------------ helpers for subclasses
+    def _validate(self) -> None:  # pragma: no cover - overridden
+        pass
+
+    def _where(self, name: str) -> str:
+        return f"{type(self).__name__}.{name}"
+
+    def _norm(self, name: str, check, *args, **kw) -> None:
+        object.__setattr__(self, name, check(self._where(name), getattr(self, name), *args, **kw))
+
+    def _fail(self, name: str, msg: str, code: str = "consistency") -> None:
+        raise SchemaError(f"{self._where(name)}: {msg}", code=code, field=self._where(name))
+
+    # ------------------------------------------------------------ comparison
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)
+                        and a.shape == b.shape and np.array_equal(a, b)):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+    # ------------------------------------------------------------ wire
+    def to_wire(self) -> dict[str, Any]:
+        """The msgpack map of this message (short keys, type tag "T", version "V")."""
+        out: dict[str, Any] = {"T": self.TYPE, "V": self.SCHEMA}
+        for name, key, kind in _spec(type(self)):
+            v = getattr(self, name)
+            if kind == "array":
+                v = encode_array(v)
+            elif kind == "frames":
+                v = [f.to_wire() for f in v]
+            out[key] = v
+        return out
+
+    def pack(self) -> bytes:
+        """Encode to msgpack bytes; SchemaError (code 'size') if over MAX_MESSAGE_BYTES."""
+        raw = packb(self.to_wire())
+        if len(raw) > MAX_MESSAGE_BYTES:
+            raise SchemaError(f"{type(self).__name__}: encoded size {len(raw)} bytes exceeds "
+                              f"{MAX_MESSAGE_BYTES}", code="size")
+        return raw
+
+    @classmethod
+    def from_wire(cls, obj: Any) -> Self:
+        """Build and validate a message of this class from its decoded msgpack map."""
+        cname = cls.__name__
+        if not isinstance(obj, dict):
+            raise SchemaError(f"{cname}: a message must be a msgpack map, got {type(obj).__name__}",
+                              code="format")
+        if "T" not in obj:
+            raise SchemaError(f"{cname}: missing type tag 'T'", code="tag")
+        tag = obj["T"]
+        if not isinstance(tag, str) or tag != cls.TYPE:
+            raise SchemaError(f"{cname}: type tag {str(tag)[:40]!r} is not {cls.TYPE!r}", code="tag")
+        if "V" not in obj:
+            raise SchemaError(f"{cname}: missing schema version 'V'", code="version")
+        ver = obj["V"]
+        if not isinstance(ver, int) or isinstance(ver, bool) or ver != cls.SCHEMA:
+            raise SchemaError(f"{cname}: schema version {str(ver)[:20]} is not supported "
+                              f"(this build speaks version {cls.SCHEMA})", code="version")
+        spec = _spec(cls)
+        want = {"T", "V"} | {key for _, key, _ in spec}
+        keys = set(obj)
+        if keys != want:
+            missing = sorted(want - keys)
+            extra = sorted(repr(k) for k in keys - want)
+            parts = ([f"missing fields {missing}"] if missing else []) + \
+                    ([f"extra fields {extra}"] if extra else [])
+            raise SchemaError(f"{cname}: {'; '.join(parts)}", code="fields")
+        kw: dict[str, Any] = {}
+        for name, key, kind in spec:
+            v = obj[key]
+            where = f"{cname}.{name}"
+            if kind == "array":
+                v = decode_array(where, v)
+            elif kind == "frames":
+                if not isinstance(v, list):
+                    raise SchemaError(f"{where}: expected a list of frames, got {type(v).__name__}",
+                                      code="type", field=where)
+                v = tuple(PMUFrame.from_wire(f) for f in v)
+            kw[name] = v
+        return cls(**kw)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PMUFrame(Message):
+    """One phasor measurement at one bus and one time stamp (published by the plant).
+
+    ``p[i]``, ``q[i]`` [pu on 100 MVA] flow from this bus into line ``line_ids[i]`` ("b-k":
+    measured at bus b = ``bus`` toward bus k). ``gen_speed`` [pu, 1.0 = synchronous] and
+    ``gen_angle`` [rad] are set together, on generator PMUs only. Non-finite values are never sent:
+    an invalid measurement carries placeholders and ``flags & FLAG_INVALID``.
+    """
+
+    TYPE: ClassVar[str] = "pmu"
+    SCHEMA: ClassVar[int] = 1
+
+    pmu_id: str = _w("id")                    #: PMU id, e.g. "B1", "G3"
+    area: str = _w("ar")                      #: area of the bus, e.g. "A1"
+    bus: int = _w("bus")                      #: bus number, > 0
+    vm: float = _w("vm")                      #: voltage magnitude [pu], >= 0
+    va: float = _w("va")                      #: voltage angle [rad]
+    freq: float = _w("f")                     #: bus frequency [Hz], > 0
+    rocof: float = _w("rf")                   #: rate of change of frequency [Hz/s]
+    line_ids: tuple[str, ...] = _w("li", default=())    #: lines measured, "b-k"
+    p: np.ndarray = _w("p", "array", default_factory=_empty)   #: active power into the lines [pu]
+    q: np.ndarray = _w("q", "array", default_factory=_empty)   #: reactive power into the lines [pu]
+    gen_speed: float | None = _w("ws", default=None)   #: generator speed [pu] or None
+    gen_angle: float | None = _w("wa", default=None)   #: generator rotor angle [rad] or None
+    flags: int = _w("fl", default=0)          #: bit field FLAG_INVALID | FLAG_STALE | FLAG_UNLOCKED
+
+    def _validate(self) -> None:
+        n = self._norm
+        n("pmu_id", C.name)
+        n("area", C.name)
+        n("bus", C.integer, 1, BUS_MAX)
+        n("vm", C.real, 0.0)
+        n("va", C.real)
+        n("freq", C.real, 0.0, lo_open=True)
+        n("rocof", C.real)
+        n("line_ids", C.names, pattern=LINE_RE)
+        for lid in self.line_ids:
+            a, b = (int(s) for s in lid.split("-"))
+            if a != self.bus:
+                self._fail("line_ids", f"line {lid!r} is not measured at bus {self.bus} "
+                                       f"(ids are '<this bus>-<far bus>')")
+            if a == b:
+                self._fail("line_ids", f"line {lid!r} joins a bus to itself")
+        n("p", C.array)
+        n("q", C.array)
+        for arr in ("p", "q"):
+            if getattr(self, arr).shape[0] != len(self.line_ids):
+                self._fail(arr, f"{getattr(self, arr).shape[0]} values for {len(self.line_ids)} line_ids",
+                           code="shape")
+        n("gen_speed", C.opt_real, 0.0)
+        n("gen_angle", C.opt_real)
+        if (self.gen_speed is None) != (self.gen_angle is None):
+            self._fail("gen_speed", "gen_speed and gen_angle must both be set or both be None")
+        n("flags", C.integer, 0)
+        if self.flags & ~FLAG_MASK:
+            self._fail("flags", f"undefined flag bits in {self.flags:#x} (known mask {FLAG_MASK:#x})",
+                       code="range")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class MeasurementSet(Message):
+    """PDC output: the frames of one area for one time stamp (published by the WAMS).
+
+    ``complete`` is True exactly when ``missing`` is empty. Every frame belongs to ``area``; a frame
+    not flagged FLAG_STALE has the set's ``t_meas`` (within TIME_TOL), a stale one is not newer.
+    """
+
+    TYPE: ClassVar[str] = "mset"
+    SCHEMA: ClassVar[int] = 1
+
+    area: str = _w("ar")                              #: area id
+    complete: bool = _w("ok")                         #: all expected PMUs are present
+    missing: tuple[str, ...] = _w("miss")             #: ids of the PMUs that did not arrive
+    frames: tuple[PMUFrame, ...] = _w("fr", "frames")  #: frames received, at most one per PMU
+
+    def _validate(self) -> None:
+        n = self._norm
+        n("area", C.name)
+        n("complete", C.boolean)
+        n("missing", C.names)
+        fr = self.frames
+        where = self._where("frames")
+        if not isinstance(fr, (list, tuple)):
+            raise SchemaError(f"{where}: expected a tuple of PMUFrame, got {type(fr).__name__}",
+                              code="type", field=where)
+        if len(fr) > C.MAX_ITEMS:
+            raise SchemaError(f"{where}: {len(fr)} frames, more than {C.MAX_ITEMS}", code="size", field=where)
+        for i, f in enumerate(fr):
+            if not isinstance(f, PMUFrame):
+                raise SchemaError(f"{where}[{i}]: expected a PMUFrame, got {type(f).__name__}",
+                                  code="type", field=where)
+            if f.area != self.area:
+                self._fail("frames", f"frame {f.pmu_id!r} is of area {f.area!r}, not {self.area!r}")
+            if f.flags & FLAG_STALE:
+                if f.t_meas > self.t_meas + TIME_TOL:
+                    self._fail("frames", f"stale frame {f.pmu_id!r} at t={f.t_meas!r} is newer than the set")
+            elif abs(f.t_meas - self.t_meas) > TIME_TOL:
+                self._fail("frames", f"frame {f.pmu_id!r} at t={f.t_meas!r} does not match the set's "
+                                     f"t_meas={self.t_meas!r} (flag it stale if it is a repeat)")
+        object.__setattr__(self, "frames", tuple(fr))
+        ids = [f.pmu_id for f in fr]
+        if len(set(ids)) != len(ids):
+            dup = sorted(i for i, c in Counter(ids).items() if c > 1)[:10]
+            self._fail("frames", f"duplicate PMU ids {dup}")
+        both = sorted(set(ids) & set(self.missing))
+        if both:
+            self._fail("missing", f"PMUs {both} are both missing and present")
+        if self.complete != (not self.missing):
+            self._fail("complete", f"complete={self.complete} contradicts missing={list(self.missing)}")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class AreaState(Message):
+    """State snapshot of one area (ideal estimator, published by the plant).
+
+    ``x`` is ordered as the state names hashed into ``layout`` (see :func:`layout_hash`); units are
+    those of the plant's states (pu, rad). ``y`` holds measured outputs, possibly empty.
+    """
+
+    TYPE: ClassVar[str] = "state"
+    SCHEMA: ClassVar[int] = 1
+
+    area: str = _w("ar")                                       #: area id
+    x: np.ndarray = _w("x", "array")                           #: area states, >= 1 element
+    layout: str = _w("lay")                                    #: layout_hash(state names)
+    y: np.ndarray = _w("y", "array", default_factory=_empty)   #: measured outputs (may be empty)
+
+    def _validate(self) -> None:
+        self._norm("area", C.name)
+        self._norm("x", C.array, min_len=1)
+        if not isinstance(self.layout, str):
+            raise SchemaError(f"{self._where('layout')}: expected a str, got {type(self.layout).__name__}",
+                              code="type", field=self._where("layout"))
+        if not LAYOUT_RE.fullmatch(self.layout):
+            self._fail("layout", f"{self.layout[:40]!r} is not a layout hash (16 hex digits)", code="name")
+        self._norm("y", C.array)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ControlCommand(Message):
+    """Control inputs of one area (controller -> WAMS on ctrl, WAMS -> plant on act).
+
+    ``u[i]`` is the value of input ``input_names[i]`` in the plant's input units (pu), added to the
+    input's operating point. ``answers`` is the t_meas of the measurement set the command was
+    computed from (<= t_meas). In mode "zero" every u is 0.
+    """
+
+    TYPE: ClassVar[str] = "cmd"
+    SCHEMA: ClassVar[int] = 1
+
+    area: str = _w("ar")                    #: area id
+    u: np.ndarray = _w("u", "array")        #: input values, >= 1 element
+    input_names: tuple[str, ...] = _w("in")  #: e.g. "exc_G10", "tcsc_1"; same length as u
+    mode: str = _w("mode")                  #: one of CONTROL_MODES
+    answers: float = _w("ans")              #: t_meas of the measurements answered [s]
+
+    def _validate(self) -> None:
+        n = self._norm
+        n("area", C.name)
+        n("u", C.array, min_len=1)
+        n("input_names", C.names)
+        if self.u.shape[0] != len(self.input_names):
+            self._fail("u", f"{self.u.shape[0]} values for {len(self.input_names)} input_names", code="shape")
+        n("mode", C.choice, CONTROL_MODES)
+        n("answers", C.real, 0.0)
+        if self.answers > self.t_meas + TIME_TOL:
+            self._fail("answers", f"answers={self.answers!r} is later than t_meas={self.t_meas!r}")
+        if self.mode == "zero" and np.any(self.u != 0.0):
+            self._fail("u", "mode 'zero' requires u == 0")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ClockTick(Message):
+    """Lockstep clock: step ``k`` starts at sim time t_meas and lasts ``period`` s; phase "stop"
+    ends the run."""
+
+    TYPE: ClassVar[str] = "tick"
+    SCHEMA: ClassVar[int] = 1
+
+    k: int = _w("k")                   #: step index, >= 0
+    period: float = _w("per")          #: step length [s], > 0
+    phase: str = _w("ph", default="tick")  #: "tick" or "stop"
+
+    def _validate(self) -> None:
+        self._norm("k", C.integer, 0)
+        self._norm("period", C.real, 0.0, lo_open=True)
+        self._norm("phase", C.choice, CLOCK_PHASES)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FaultCommand(Message):
+    """A fault to inject (injector -> plant / WAMS). ``kind`` and ``params`` are interpreted by the
+    receiver (e.g. kind "fault", params {"bus": 1}); it answers with a FaultAck."""
+
+    TYPE: ClassVar[str] = "fault"
+    SCHEMA: ClassVar[int] = 1
+
+    fault_id: str = _w("fid")                               #: unique id of this injection
+    kind: str = _w("kind")                                  #: what to inject, an id
+    params: dict[str, Any] = _w("par", default_factory=dict)  #: id -> int|float|str|bool|tuple of numbers
+    t_apply: float | None = _w("ta", default=None)          #: sim time to apply [s], None = now
+
+    def _validate(self) -> None:
+        self._norm("fault_id", C.name)
+        self._norm("kind", C.name)
+        self._norm("params", C.params)
+        self._norm("t_apply", C.opt_real, 0.0)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Status(Message):
+    """Heartbeat / status of a process, with monotonic event counters."""
+
+    TYPE: ClassVar[str] = "status"
+    SCHEMA: ClassVar[int] = 1
+
+    process: str = _w("proc")                                  #: process id the status is about
+    state: str = _w("st")                                      #: one of PROCESS_STATES
+    counters: dict[str, int] = _w("cnt", default_factory=dict)  #: id -> count >= 0
+    note: str = _w("note", default="")                         #: free text, may be empty
+
+    def _validate(self) -> None:
+        self._norm("process", C.name)
+        self._norm("state", C.choice, PROCESS_STATES)
+        self._norm("counters", C.counters)
+        self._norm("note", C.text)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FaultAck(Message):
+    """Acceptance or refusal of a FaultCommand; a refusal must give a reason."""
+
+    TYPE: ClassVar[str] = "fack"
+    SCHEMA: ClassVar[int] = 1
+
+    fault_id: str = _w("fid")            #: fault_id of the FaultCommand answered
+    accepted: bool = _w("acc")           #: True if it will be / was applied
+    reason: str = _w("why", default="")  #: why it was refused (or a note)
+
+    def _validate(self) -> None:
+        self._norm("fault_id", C.name)
+        self._norm("accepted", C.boolean)
+        self._norm("reason", C.text)
+        if not self.accepted and not self.reason:
+            self._fail("reason", "a refusal needs a reason")
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls for cls in (PMUFrame, MeasurementSet, AreaState, ControlCommand, ClockTick,
+                              FaultCommand, Status, FaultAck)
+}
+
+
+def layout_hash(names: Sequence[str]) -> str:
+    """Short hash (16 lowercase hex digits) identifying an ordered list of state names.
+
+    Sender and receiver compute it from their own ordering; equal hashes mean equal orderings.
+    Names must be non-empty, unique strs; order matters."""
+    if isinstance(names, (str, bytes)) or not isinstance(names, Sequence):
+        raise SchemaError("layout_hash: expected a sequence of str", code="type")
+    items = [C.text(f"layout_hash names[{i}]", s, empty=False) for i, s in enumerate(names)]
+    if len(set(items)) != len(items):
+        raise SchemaError("layout_hash: duplicate state names", code="consistency")
+    return hashlib.sha256(msgpack.packb(items, use_bin_type=True)).hexdigest()[:16]
+

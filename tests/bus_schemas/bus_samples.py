@@ -1,0 +1,57 @@
+"""Shared helpers for the bus_schemas tests: one valid instance of every message type.
+
+(A plain module with a unique name rather than a conftest.py, so that it cannot clash with the
+helpers of other test folders, which have no __init__.py either.)"""
+import msgpack
+import numpy as np
+
+from bus_schemas import (AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
+                         MeasurementSet, PMUFrame, Status, layout_hash)
+
+
+def pmu_frame(**kw) -> PMUFrame:
+    base = dict(sender="plant", seq=7, t_meas=1.25, t_send=1.25, pmu_id="B1", area="A1", bus=1,
+                vm=1.0312, va=-0.1234, freq=59.98, rocof=-0.02, line_ids=("1-2", "1-30", "1-61"),
+                p=np.array([2.5, -1.25, 0.75]), q=np.array([0.1, -0.2, 0.05]), flags=0)
+    base.update(kw)
+    return PMUFrame(**base)
+
+
+def gen_frame(**kw) -> PMUFrame:
+    base = dict(pmu_id="G3", bus=55, line_ids=("55-54",), p=np.array([6.5]), q=np.array([1.5]),
+                gen_speed=1.0003, gen_angle=0.8123, flags=2)
+    base.update(kw)
+    return pmu_frame(**base)
+
+
+def make_samples() -> dict[str, object]:
+    return {
+        "pmu": pmu_frame(),
+        "pmu_gen": gen_frame(t_meas=1.2, flags=2),   # stale (older) generator frame
+        "mset": MeasurementSet(sender="wams", seq=3, t_meas=1.25, t_send=1.27, area="A1",
+                               complete=False, missing=("B9",), frames=(pmu_frame(), gen_frame(t_meas=1.2))),
+        "state": AreaState(sender="plant", seq=0, t_meas=2.0, t_send=2.0, area="A2",
+                           x=np.linspace(-1.0, 1.0, 12), layout=layout_hash([f"s{i}" for i in range(12)]),
+                           y=np.array([0.5, 1.5])),
+        "cmd": ControlCommand(sender="A1", seq=11, t_meas=1.3, t_send=1.31, area="A1",
+                              u=np.array([0.01, -0.02, 0.003]), input_names=("exc_G10", "exc_G12", "tcsc_1"),
+                              mode="mpc", answers=1.25),
+        "tick": ClockTick(sender="launcher", seq=5, t_meas=0.05, t_send=0.05, k=5, period=0.01, phase="tick"),
+        "fault": FaultCommand(sender="injector", seq=1, t_meas=0.0, t_send=1.7e9, fault_id="f1",
+                              kind="trip_line", params={"line": (1, 2), "x": 1e-7, "circuit": 1,
+                                                        "label": "bus 1", "permanent": True},
+                              t_apply=0.1),
+        "status": Status(sender="A1", seq=42, t_meas=3.0, t_send=3.0, process="A1", state="running",
+                         counters={"solves": 300, "dropped": 0}, note="ok"),
+        "ack": FaultAck(sender="plant", seq=2, t_meas=0.1, t_send=0.1, fault_id="f1", accepted=False,
+                        reason="line 1-2 is already open"),
+    }
+
+
+def wire(msg) -> dict:
+    """Decoded msgpack map of a message (to mutate it)."""
+    return msgpack.unpackb(msg.pack(), raw=False)
+
+
+def packb(obj) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
