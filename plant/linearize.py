@@ -264,3 +264,51 @@ def modal_analysis(lm: LinearModel, gen_numbers) -> Modes:
     order = np.lexsort((lam.real, np.round(np.abs(lam.imag), 10)))
     return Modes(eigenvalues=lam[order], right=V[:, order], participation=P[:, order],
                  state_names=list(lm.state_names), gen_numbers=np.asarray(gen_numbers))
+
+
+@dataclass
+class ModeInfo:
+    """One oscillatory electromechanical mode with its classification."""
+
+    index: int              # position in Modes.eigenvalues
+    freq_hz: float
+    damping: float
+    kind: str               # "local" or "inter-area"
+    areas: dict             # area -> share of the generators' participation
+    between: tuple          # for inter-area modes: the areas swinging against each other
+    dominant: list          # top participating generators
+
+
+def classify_modes(md: Modes, gen_area: dict[int, str], fmin: float = 0.1, fmax: float = 2.5,
+                   f_interarea: float = 1.0, share_min: float = 0.15) -> list[ModeInfo]:
+    """Classify the oscillatory electromechanical modes as local or inter-area.
+
+    Each area's participation-weighted speed shape gives it a phase; areas within 90 degrees of the
+    area with the largest participation form one side, the others the opposite side. A mode below
+    ``f_interarea`` Hz is inter-area if each side holds at least ``share_min`` of the generators'
+    participation (groups of machines in different areas swing against each other); ``between``
+    names the leading area of each side. ``gen_area`` maps generator number to area name.
+    """
+    gp = md.generator_participation()
+    areas = sorted(set(gen_area.values()))
+    g_area = np.array([gen_area[int(g)] for g in md.gen_numbers])
+    rows = [i for i, nm in enumerate(md.state_names) if nm.endswith(".omega")]
+    out = []
+    for k in md.electromechanical(fmin, fmax):
+        p = gp[:, k]
+        share = {a: float(p[g_area == a].sum() / max(p.sum(), 1e-300)) for a in areas}
+        v = md.right[rows, k]
+        v = v / v[np.argmax(np.abs(v))]
+        cen = {a: complex(np.sum(v[g_area == a] * p[g_area == a])) for a in areas}
+        sig = [a for a in areas if share[a] >= 0.05 and abs(cen[a]) > 0]
+        kind, between = "local", ()
+        if md.freq_hz[k] < f_interarea and len(sig) >= 2:
+            lead = max(sig, key=lambda a: share[a])
+            side_a = [a for a in sig if abs(np.angle(cen[a] / cen[lead])) <= np.pi / 2]
+            side_b = [a for a in sig if a not in side_a]
+            if side_b and sum(share[a] for a in side_a) >= share_min and sum(share[a] for a in side_b) >= share_min:
+                kind = "inter-area"
+                between = (lead, max(side_b, key=lambda a: share[a]))
+        out.append(ModeInfo(index=int(k), freq_hz=float(md.freq_hz[k]), damping=float(md.damping[k]), kind=kind,
+                            areas=share, between=between, dominant=md.dominant_generators(k)))
+    return out

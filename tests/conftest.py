@@ -43,3 +43,14 @@ def ps16_nopss():
     c = load_case("data16m")
     c.tables["pss"] = c.tables["pss"][:0]
     return PowerSystem(c)
+
+
+@pytest.fixture(scope="session")
+def ps70():
+    from plant.case import load_case
+    from plant.system import PowerSystem
+
+    return PowerSystem(load_case("paper70"))
+
+
+PAPER_AREAS5 = {g: "NETS" if g <= 9 else "NYPS" if g <= 13 else f"A{g - 11}" for g in range(1, 17)}
