@@ -3,7 +3,7 @@
 A case is a set of named tables, one row per device, in the column order of PST's data files so
 that a PST user recognises every column (``bus``, ``line``, ``machine`` = mac_con, ``exciter_dc`` and
 ``exciter_static`` = exc_con split by model type, ``pss`` = pss_con, ``load`` = load_con,
-``governor`` = tg_con, ``tcsc`` = tcsc_con).
+``governor`` = tg_con, ``tcsc`` = tcsc_con; ``eqbranch`` holds network-equivalent admittances).
 
 Units: per unit on the system base (100 MVA) for bus, line, load and TCSC data; per unit on the
 machine base (``machine.mbase``) for machine, exciter, PSS and governor data; seconds for time
@@ -144,6 +144,14 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("T3", "s", "time", 0.0),
         ("T4", "s", "time", 0.0),
         ("T5", "s", "pos", None),
+    ],
+    # network equivalents (generated for area models): a series admittance y = G + jB between two buses,
+    # no charging; unlike a line, G may be negative (a Ward/REI equivalent need not be passive)
+    "eqbranch": [
+        ("from", "-", "bus", None),
+        ("to", "-", "bus", None),
+        ("G", "pu", "real", None),
+        ("B", "pu", "real", None),
     ],
     "tcsc": [
         ("id", "-", "id", None),

@@ -339,6 +339,9 @@ class NetworkModel:
                 M[f[row], t[row]] -= self.yft[row]
                 M[t[row], f[row]] -= self.ytf[row]
                 M[t[row], t[row]] -= self.ytt[row]
+        from .powerflow import add_eqbranches
+
+        add_eqbranches(M, self.case, self.idx)
         d = np.arange(nb)
         M[d, d] += self.shunt + yL
         for b, xf in topo.faults:

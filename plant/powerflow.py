@@ -49,7 +49,22 @@ def ybus_from_case(case: Case) -> np.ndarray:
     np.add.at(Y, (t, t), ytt)
     bus = case.tables["bus"]
     Y[np.arange(nb), np.arange(nb)] += bus[:, col_index("bus", "Gsh")] + 1j * bus[:, col_index("bus", "Bsh")]
+    add_eqbranches(Y, case, idx)
     return Y
+
+
+def add_eqbranches(Y: np.ndarray, case: Case, idx: dict[int, int]) -> None:
+    """Add the case's equivalent branches (series admittances, any sign) to a bus matrix in place."""
+    eq = case.tables.get("eqbranch")
+    if eq is None or eq.shape[0] == 0:
+        return
+    f = np.array([idx[int(b)] for b in eq[:, 0]])
+    t = np.array([idx[int(b)] for b in eq[:, 1]])
+    y = eq[:, 2] + 1j * eq[:, 3]
+    np.add.at(Y, (f, f), y)
+    np.add.at(Y, (t, t), y)
+    np.add.at(Y, (f, t), -y)
+    np.add.at(Y, (t, f), -y)
 
 
 def solve_power_flow(case: Case, tol: float = 1e-10, max_iter: int = 30) -> PowerFlowResult:

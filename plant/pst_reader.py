@@ -675,6 +675,10 @@ def read_pst_case(path: str | Path) -> Case:
         "tcsc": np.zeros((0, 7)) if tcsc is None else tcsc[:, :7],
     }
     head = next((ln.strip().lstrip("%").strip() for ln in f.text.splitlines() if ln.strip().startswith("%")), "")
+    from .case import SCHEMAS
+
+    for t, cols in SCHEMAS.items():
+        tables.setdefault(t, np.zeros((0, len(cols))))
     return Case(name=p.stem, tables=tables, base_mva=100.0, freq_hz=60.0, options={"pst_compat": True},
                 source=f"PST data file {path}", doc=head, origin=f.origin)
 
