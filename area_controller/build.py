@@ -1,0 +1,74 @@
+"""Assemble the controllers of a scheme: area models, estimators and MPCs, once per run."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant.errors import SettingsError
+from plant.system import PowerSystem
+
+from .area_model import AreaModel, build_model
+from .areas import Area, AreaSet, central_area, load_areas
+from .equivalent import build_area_case
+from .estimators import IdealEstimator
+from .schemes import SCHEMES, MPCController, MPCSettings
+
+
+@dataclass
+class ControllerBundle:
+    """One controller with everything it needs to talk to the plant."""
+
+    area: Area
+    model: AreaModel
+    estimator: IdealEstimator
+    mpc: MPCController
+    u_index: np.ndarray      # positions of its inputs in the plant input vector
+    gen_index: np.ndarray    # plant machine indices of its units (speeds y)
+    tie_rows: np.ndarray     # line rows of its ties, measured at the area end
+    tie_from: np.ndarray     # measuring end is the row's from end
+
+    @property
+    def name(self) -> str:
+        return self.area.name
+
+
+def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None = None,
+                      settings: MPCSettings | None = None, equivalent: str = "aggregate") -> list[ControllerBundle]:
+    """Controllers of ``scheme`` for the plant ``ps`` (areas: an AreaSet or a configuration name)."""
+    if scheme not in SCHEMES:
+        raise SettingsError(f"unknown scheme {scheme!r}; schemes are {', '.join(SCHEMES)}")
+    settings = (settings or MPCSettings()).validate()
+    if scheme == "none":
+        return []
+    if scheme == "central":
+        area = central_area(ps)
+        return [_bundle(ps, area, build_model(ps, area, ps, dt=settings.dt, method=settings.discretization,
+                                              delta=settings.euler_delta if settings.discretization == "euler" else None),
+                        settings, feedback=None, use_ties=False)]
+    if areas is None:
+        raise SettingsError("distributed schemes need an area configuration")
+    if isinstance(areas, str):
+        areas = load_areas(areas, ps)
+    feedback = None if scheme == "implicit" else settings.feedback
+    out = []
+    for area in areas.areas:
+        ac = build_area_case(ps, areas, area.name, inertia_mode=equivalent)
+        model = build_model(ac.ps, area, ps, ac, dt=settings.dt, method=settings.discretization,
+                            delta=settings.euler_delta if settings.discretization == "euler" else None)
+        out.append(_bundle(ps, area, model, settings, feedback=feedback, use_ties=(scheme == "coord2")))
+    return out
+
+
+def _bundle(ps, area, model, settings, feedback, use_ties) -> ControllerBundle:
+    net = ps.network
+    rows, at_from = [], []
+    for t in area.ties:
+        rows.append(t.row)
+        at_from.append(net.lf[t.row] == ps.bus_idx[t.bus])
+    return ControllerBundle(
+        area=area, model=model, estimator=IdealEstimator(model, ps.state_names, ps.x0),
+        mpc=MPCController(name=area.name, model=model, settings=settings, feedback=feedback, use_ties=use_ties),
+        u_index=np.array([ps.input_index[n] for n in model.input_names], int),
+        gen_index=np.array([ps.gen_idx[g] for g in area.generators], int),
+        tie_rows=np.array(rows, int), tie_from=np.array(at_from, bool))

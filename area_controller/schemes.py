@@ -1,0 +1,154 @@
+"""MPC controllers and the schemes of the paper, selectable by name.
+
+=========  ===================================================================================
+none       PSSs only, no MPC
+central    one MPC, full-grid model, every input
+implicit   one MPC per area: own model, own measurements, no exchange
+coord1     implicit + an output-error term d held constant over the horizon (paper's eq. 9).
+           ``feedback="innovation"`` (default): d = y(t) - y_hat(t | t - dt), the model's one-step
+           prediction error, the usual offset-free form; ``feedback="paper"``: d = y_r - y(t) as the
+           paper prints it (compared in the docs).
+coord2     coord1 + the predicted tie-line active-power increments penalized: sum p_hat' R p_hat
+=========  ===================================================================================
+
+Each controller solves, every dt = 0.1 s, min sum_i |y_hat(k+i) - y_r|^2 (Q = I on the speeds, y_r = 1,
+i.e. zero speed deviation) over Hp = 15 steps with Hu = 3 moves and |u| <= 0.1, and applies the first
+move. A failed, non-finite or late solve gives zero supplementary input (counted, logged).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant.errors import SettingsError
+
+from .area_model import AreaModel
+from .errors import MPCError
+from .prediction import condense
+from .qp import MPCQP
+
+log = logging.getLogger(__name__)
+
+SCHEMES = ("none", "central", "implicit", "coord1", "coord2")
+
+
+@dataclass
+class MPCSettings:
+    dt: float = 0.1              # control period [s]
+    Hp: int = 15                 # prediction horizon [steps]
+    Hu: int = 3                  # control horizon [moves]
+    u_max: float = 0.1           # |u| bound on every input [pu]
+    q_speed: float = 1.0         # Q = q_speed * I on speed deviations
+    r_tie: float = 0.03          # coord2: weight on predicted tie-line power deviations [1/pu^2 rel. to Q]
+    r_input: float = 0.0         # weight on u^2 relative to Q (0: the paper's cost, regularized only)
+    feedback: str = "innovation"  # coord1/coord2 output-error term: "innovation" or "paper"
+    discretization: str = "zoh"  # or "euler"
+    euler_delta: float = 0.001   # sub-step of the Euler discretization [s]
+    deadline: float | None = None  # a solve slower than this [s] is discarded (default: dt)
+
+    def validate(self) -> "MPCSettings":
+        if not (0.001 <= self.dt <= 10):
+            raise SettingsError(f"control period dt = {self.dt} s out of range")
+        if not (isinstance(self.Hp, int) and isinstance(self.Hu, int) and 1 <= self.Hu <= self.Hp <= 500):
+            raise SettingsError(f"horizons must satisfy 1 <= Hu <= Hp <= 500, got Hp={self.Hp}, Hu={self.Hu}")
+        if not (self.u_max > 0 and np.isfinite(self.u_max)):
+            raise SettingsError(f"u_max must be positive, got {self.u_max}")
+        if not (self.r_tie >= 0 and np.isfinite(self.r_tie)):
+            raise SettingsError(f"r_tie must be >= 0, got {self.r_tie}")
+        if self.feedback not in ("innovation", "paper"):
+            raise SettingsError(f"feedback must be 'innovation' or 'paper', got {self.feedback!r}")
+        if self.discretization not in ("zoh", "euler"):
+            raise SettingsError(f"discretization must be 'zoh' or 'euler', got {self.discretization!r}")
+        return self
+
+
+@dataclass
+class StepInfo:
+    u: np.ndarray
+    mode: str              # "mpc" or "fallback"
+    solve_ms: float
+    reason: str = ""
+
+
+@dataclass
+class MPCController:
+    """One MPC (an area's or the central one). ``step`` maps (x_hat, y, p) to the inputs to apply."""
+
+    name: str
+    model: AreaModel
+    settings: MPCSettings
+    feedback: str | None          # None (implicit/central), "innovation" or "paper"
+    use_ties: bool                # coord2
+    qp: MPCQP = field(init=False)
+    stats: dict = field(default_factory=lambda: {"solves": 0, "failures": 0, "late": 0, "nonfinite": 0})
+    solve_times: list = field(default_factory=list)
+    _prev: tuple | None = field(default=None, init=False)
+
+    def __post_init__(self):
+        m, s = self.model, self.settings
+        ny, nt = m.Cy.shape[0], m.Ct.shape[0]
+        Cz = np.vstack([m.Cy, m.Ct]) if self.use_ties else m.Cy
+        pred = condense(m.Ad, m.Bd, Cz, s.Hp, s.Hu)
+        q = np.r_[np.full(ny, s.q_speed), np.full(nt, s.r_tie * s.q_speed)] if self.use_ties else np.full(ny, s.q_speed)
+        self.nz = Cz.shape[0]
+        R = s.r_input * s.q_speed if s.r_input > 0 else None
+        self.qp = MPCQP(pred, q, R=R, u_min=-s.u_max, u_max=s.u_max)
+        self._zero = np.zeros(m.nu)
+        self._r = np.zeros(self.nz)
+
+    @property
+    def inputs(self) -> list[str]:
+        return self.model.input_names
+
+    def reset(self) -> None:
+        self._prev = None
+
+    def offset(self, y: np.ndarray, p: np.ndarray | None) -> np.ndarray | None:
+        """The output-error term d (held over the horizon), or None."""
+        if self.feedback is None:
+            return None
+        m = self.model
+        z_meas = np.r_[y, p] if self.use_ties else y
+        if self.feedback == "paper":
+            # the paper's printed form: y_r - y(t), with y_r the reference (zero deviation)
+            return -z_meas
+        if self._prev is None:
+            return np.zeros(self.nz)
+        x1 = m.Ad @ self._prev[0] + m.Bd @ self._prev[1]
+        z_pred = np.r_[m.Cy @ x1, m.Ct @ x1] if self.use_ties else m.Cy @ x1
+        return z_meas - z_pred
+
+    def step(self, x_hat: np.ndarray, y: np.ndarray, p: np.ndarray | None = None) -> StepInfo:
+        """x_hat: model state; y: measured speed deviations of the area's units; p: tie powers (dev.)."""
+        s = self.settings
+        self.stats["solves"] += 1
+        if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(y)) and (p is None or np.all(np.isfinite(p)))):
+            self.stats["nonfinite"] += 1
+            self._prev = None
+            return self._fallback("non-finite state or measurement")
+        t0 = time.perf_counter()
+        try:
+            d = self.offset(y, p)
+            res = self.qp.solve(x_hat, self._r, d)
+        except MPCError as exc:
+            self.stats["failures"] += 1
+            return self._fallback(f"QP failed: {exc}", x_hat)
+        dt_s = time.perf_counter() - t0
+        self.solve_times.append(dt_s)
+        u = res.u0
+        if not np.all(np.isfinite(u)):
+            self.stats["nonfinite"] += 1
+            return self._fallback("non-finite solution", x_hat)
+        if dt_s > (s.deadline if s.deadline is not None else s.dt):
+            self.stats["late"] += 1
+            return self._fallback(f"solve took {dt_s * 1e3:.1f} ms > deadline", x_hat)
+        self._prev = (x_hat.copy(), u.copy())
+        return StepInfo(u=u, mode="mpc", solve_ms=dt_s * 1e3)
+
+    def _fallback(self, reason: str, x_hat: np.ndarray | None = None) -> StepInfo:
+        log.warning("%s: fallback to zero input (%s)", self.name, reason)
+        self._prev = (x_hat.copy(), self._zero) if x_hat is not None else None
+        return StepInfo(u=self._zero.copy(), mode="fallback", solve_ms=float("nan"), reason=reason)

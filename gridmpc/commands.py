@@ -1,0 +1,114 @@
+"""The closed-loop commands: ``gridmpc run`` and ``gridmpc compare``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+SCHEME_ORDER = ("none", "central", "implicit", "coord1", "coord2")
+
+
+def _settings(args):
+    from area_controller.schemes import MPCSettings
+
+    kw = {}
+    for name in ("r_tie", "r_input", "feedback", "discretization"):
+        v = getattr(args, name, None)
+        if v is not None:
+            kw[name] = v
+    return MPCSettings(**kw).validate()
+
+
+def _setup(args):
+    from plant.case import load_case
+    from plant.scenario import load_scenario
+    from plant.system import PowerSystem
+
+    ps = PowerSystem(load_case(args.case))
+    sc = load_scenario(args.scenario)
+    return ps, sc
+
+
+def write_run(out: Path, res, title: str = "") -> dict:
+    from .results import plot_response, timeseries_table, write_csv, write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    cols, data = timeseries_table(res.ps, res.rec, with_inputs=True)
+    write_csv(out / "timeseries.csv", cols, data)
+    write_json(out / "summary.json", res.summary)
+    plot_response(out / "response.png", cols, data, title=title or f"{res.ps.case.name} / {res.scheme}")
+    return res.summary
+
+
+def cmd_run(args) -> int:
+    from .runner import run_closed_loop
+
+    ps, sc = _setup(args)
+    settings = _settings(args)
+    res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
+                          step=args.step, progress=_bar(f"{args.scheme}", enabled=not args.quiet))
+    s = write_run(Path(args.out), res)
+    print(f"{args.scheme}: J_omega = {s['J_omega']:.4e} pu^2 s, J_tie = {s['J_tie']:.4f} pu^2 s, "
+          f"damping of P_1_2 = {100 * s['damping_tie']:.1f} %, wall {res.wall_s:.2f} s; results in {args.out}")
+    return 0
+
+
+def _bar(desc: str, enabled: bool = True):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    state = {"bar": None}
+
+    def update(k, n):
+        if state["bar"] is None:
+            state["bar"] = tqdm(total=n, desc=desc, unit="step", leave=False)
+        state["bar"].update(k - state["bar"].n)
+        if k == n:
+            state["bar"].close()
+    return update
+
+
+def cmd_compare(args) -> int:
+    from .report import write_comparison
+    from .runner import run_closed_loop
+
+    ps, sc = _setup(args)
+    settings = _settings(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    from tqdm import tqdm
+
+    with tqdm(total=len(SCHEME_ORDER), desc="schemes", unit="scheme", disable=args.quiet) as bar:
+        for scheme in SCHEME_ORDER:
+            bar.set_postfix_str(scheme)
+            res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step)
+            write_run(out / scheme, res)
+            results[scheme] = res
+            bar.update(1)
+    table = write_comparison(out, results)
+    print(table)
+    return 0
+
+
+def register(sub) -> None:
+    def common(sp):
+        sp.add_argument("--case", default="paper70")
+        sp.add_argument("--scenario", default="fault-bus1", help="scenario name or .toml path")
+        sp.add_argument("--duration", type=float, default=20.0, help="run length [s]")
+        sp.add_argument("--areas", default="paper70-2areas", help="area configuration name or .toml path")
+        sp.add_argument("--step", type=float, default=0.005, help="plant integration step [s]")
+        sp.add_argument("--r-tie", dest="r_tie", type=float, default=None, help="coord2 tie-line weight")
+        sp.add_argument("--r-input", dest="r_input", type=float, default=None, help="input weight")
+        sp.add_argument("--feedback", choices=("innovation", "paper"), default=None,
+                        help="coord1/coord2 output-error term")
+        sp.add_argument("--discretization", choices=("zoh", "euler"), default=None)
+        sp.add_argument("--out", required=True)
+        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+    r = sub.add_parser("run", help="closed-loop run of one scheme")
+    common(r)
+    r.add_argument("--scheme", required=True, choices=SCHEME_ORDER)
+    r.set_defaults(func=cmd_run)
+    c = sub.add_parser("compare", help="run all five schemes, write the comparison and the figures")
+    common(c)
+    c.set_defaults(func=cmd_compare)

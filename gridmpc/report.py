@@ -1,0 +1,80 @@
+"""Comparison table and the paper-style figures (line 1-2 power and G1 speed, scheme vs scheme)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .results import write_csv
+
+FIGURES = (
+    ("fig4_none.png", ("none",), "No MPC (PSSs only)"),
+    ("fig5_implicit_vs_none.png", ("implicit", "none"), "Implicit coordination vs no MPC"),
+    ("fig6_implicit_vs_central.png", ("implicit", "central"), "Implicit coordination vs centralized MPC"),
+    ("fig7_coord1_vs_implicit.png", ("coord1", "implicit"), "Weak coordination I vs implicit coordination"),
+    ("fig8_coord2_vs_implicit.png", ("coord2", "implicit"), "Weak coordination II vs implicit coordination"),
+)
+
+
+def improvement(J: float, J_none: float, J_central: float) -> float:
+    """100 (J_none - J) / (J_none - J_central): share of the centralized MPC's improvement [%]."""
+    den = J_none - J_central
+    return float(100.0 * (J_none - J) / den) if abs(den) > 0 else float("nan")
+
+
+def write_comparison(out: Path, results: dict) -> str:
+    """comparison.csv, comparison.md and the figures; returns the markdown table."""
+    out = Path(out)
+    s = {k: r.summary for k, r in results.items()}
+    Jn, Jc = s["none"]["J_omega"], s["central"]["J_omega"]
+    rows = []
+    for k in results:
+        e = s[k]
+        rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc), e["damping_tie"],
+                     e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan")))
+    with open(out / "comparison.csv", "w") as fh:
+        fh.write("scheme,J_omega,J_tie,improvement_pct,damping_tie,qp_ms_p99\n")
+        for r in rows:
+            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f}\n")
+    lines = ["| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | damping of P_1_2 [%] | QP p99 [ms] |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r[0]} | {r[1]:.4e} | {r[2]:.4f} | {r[3]:.1f} | {100 * r[4]:.1f} | "
+                     f"{'' if np.isnan(r[5]) else f'{r[5]:.3f}'} |")
+    sc = next(iter(results.values()))
+    head = (f"Case {sc.ps.case.name}, scenario {s['none']['scenario']}, {s['none']['duration_s']:.0f} s. "
+            f"J from the fault clearing ({s['none']['clearing_time_s']:g} s) to the end; improvement = "
+            f"100 (J_none - J)/(J_none - J_central) on J_omega.\n\n")
+    table = "\n".join(lines)
+    (out / "comparison.md").write_text(head + table + "\n")
+    for fname, pair, title in FIGURES:
+        if all(p in results for p in pair):
+            figure(out / fname, [results[p] for p in pair], title)
+    return table
+
+
+def figure(path: Path, runs: list, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    styles = ["-", "--"]
+    for r, ls in zip(runs, styles):
+        rec = r.rec
+        ax[0].plot(rec.t, rec.line("1-2").real, ls, lw=1.2, label=r.scheme)
+        ax[1].plot(rec.t, rec.omega()[:, r.ps.gen_idx[1]], ls, lw=1.2, label=r.scheme)
+    ax[0].set_ylabel("P 1-2 [pu]")
+    ax[1].set_ylabel("speed G1 [pu]")
+    ax[1].set_xlabel("t [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+__all__ = ["write_comparison", "improvement", "figure", "write_csv"]
