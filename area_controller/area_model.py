@@ -43,6 +43,9 @@ class AreaModel:
     tie_names: list[str]
     ref_machine: str
     T: np.ndarray            # plant deviation -> model state:  x = T (x_plant - x0_plant)
+    P: np.ndarray            # full-angle model state -> model state (relative angles)
+    Tfull: np.ndarray        # plant deviation -> full-angle model state
+    full_names: list[str]    # full-angle model state names
     dt: float
     Ad: np.ndarray
     Bd: np.ndarray
@@ -95,7 +98,8 @@ def build_model(ps_model: PowerSystem, area: Area, plant: PowerSystem, area_case
     Ad, Bd = discretize(A, B, dt, method=method, delta=delta)
     Tmap = _plant_map(ps_model, lm, plant, area_case)
     return AreaModel(name=area.name, A=A, B=B, Cy=C[:ny], Ct=C[ny:], state_names=names, input_names=list(area.inputs),
-                     speed_names=speeds, tie_names=ties, ref_machine=ref, T=P @ Tmap, dt=dt, Ad=Ad, Bd=Bd,
+                     speed_names=speeds, tie_names=ties, ref_machine=ref, T=P @ Tmap, P=P, Tfull=Tmap,
+                     full_names=list(lm.state_names), dt=dt, Ad=Ad, Bd=Bd,
                      p0=lm.y0[ny:], linear=lm)
 
 

@@ -11,7 +11,7 @@ from plant.system import PowerSystem
 from .area_model import AreaModel, build_model
 from .areas import Area, AreaSet, central_area, load_areas
 from .equivalent import build_area_case
-from .estimators import IdealEstimator
+from .estimators import BoundaryEstimator, IdealEstimator
 from .schemes import SCHEMES, MPCController, MPCSettings
 
 
@@ -21,7 +21,7 @@ class ControllerBundle:
 
     area: Area
     model: AreaModel
-    estimator: IdealEstimator
+    estimator: IdealEstimator | BoundaryEstimator
     mpc: MPCController
     u_index: np.ndarray      # positions of its inputs in the plant input vector
     gen_index: np.ndarray    # plant machine indices of its units (speeds y)
@@ -34,8 +34,16 @@ class ControllerBundle:
 
 
 def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None = None,
-                      settings: MPCSettings | None = None, equivalent: str = "aggregate") -> list[ControllerBundle]:
-    """Controllers of ``scheme`` for the plant ``ps`` (areas: an AreaSet or a configuration name)."""
+                      settings: MPCSettings | None = None, equivalent: str = "aggregate",
+                      estimator: str = "boundary") -> list[ControllerBundle]:
+    """Controllers of ``scheme`` for the plant ``ps`` (areas: an AreaSet or a configuration name).
+
+    estimator: "boundary" (own states exact, the equivalents from the area's boundary PMUs: local
+    information only) or "coi" (the equivalents' states are the neighbours' true centre of inertia:
+    an idealization that hands each area non-local information).
+    """
+    if estimator not in ("boundary", "coi"):
+        raise SettingsError(f"estimator must be 'boundary' or 'coi', got {estimator!r}")
     if scheme not in SCHEMES:
         raise SettingsError(f"unknown scheme {scheme!r}; schemes are {', '.join(SCHEMES)}")
     settings = (settings or MPCSettings()).validate()
@@ -56,18 +64,19 @@ def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None 
         ac = build_area_case(ps, areas, area.name, inertia_mode=equivalent)
         model = build_model(ac.ps, area, ps, ac, dt=settings.dt, method=settings.discretization,
                             delta=settings.euler_delta if settings.discretization == "euler" else None)
-        out.append(_bundle(ps, area, model, settings, feedback=feedback, use_ties=(scheme == "coord2")))
+        est = BoundaryEstimator(model, ac, ps.state_names, ps.x0, ps.omega_b) if estimator == "boundary" else None
+        out.append(_bundle(ps, area, model, settings, feedback=feedback, use_ties=(scheme == "coord2"), est=est))
     return out
 
 
-def _bundle(ps, area, model, settings, feedback, use_ties) -> ControllerBundle:
+def _bundle(ps, area, model, settings, feedback, use_ties, est=None) -> ControllerBundle:
     net = ps.network
     rows, at_from = [], []
     for t in area.ties:
         rows.append(t.row)
         at_from.append(net.lf[t.row] == ps.bus_idx[t.bus])
     return ControllerBundle(
-        area=area, model=model, estimator=IdealEstimator(model, ps.state_names, ps.x0),
+        area=area, model=model, estimator=est if est is not None else IdealEstimator(model, ps.state_names, ps.x0),
         mpc=MPCController(name=area.name, model=model, settings=settings, feedback=feedback, use_ties=use_ties),
         u_index=np.array([ps.input_index[n] for n in model.input_names], int),
         gen_index=np.array([ps.gen_idx[g] for g in area.generators], int),

@@ -61,6 +61,10 @@ class AreaCase:
     boundary: list[int]       # external boundary bus numbers
     ps: PowerSystem | None = None
     max_pf_error: float = 0.0
+    # what a local estimator needs to infer the equivalents' angles from boundary measurements:
+    Ybb: np.ndarray | None = None     # external network seen from the boundary: I_ext = Ybb V_b - J e^{j d}
+    J0: np.ndarray | None = None      # (boundary buses, groups) injections of the groups at the operating point
+    ties: list = field(default_factory=list)   # (area bus, boundary index, y_aa, y_ab, y_ba, y_bb) per tie
 
 
 class EquivalentError(GridMPCError):
@@ -246,7 +250,18 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
                 options=dict(full.options), line_alias=dict(full.line_alias), origin=f"area {name} of {full.name}",
                 source=f"equivalent of {full.name} for area {name}")
     validate(case)
-    ac = AreaCase(area=area, case=case, groups=groups, boundary=boundary)
+    J0 = np.zeros((nb, len(groups)), complex)
+    for j, (nbr, members) in enumerate(zip(group_names, group_members)):
+        cols = [ext_gens.index(g) for g in members]
+        J0[:, j] = -(Ybg[:, cols] @ E0[[gidx[g] for g in members]])
+    ties = []
+    for t in area.ties:
+        r = t.row
+        if int(line[r, 0]) == t.bus:
+            ties.append((t.bus, boundary.index(t.far), yff[r], yft[r], ytf[r], ytt[r]))
+        else:
+            ties.append((t.bus, boundary.index(t.far), ytt[r], ytf[r], yft[r], yff[r]))
+    ac = AreaCase(area=area, case=case, groups=groups, boundary=boundary, Ybb=Ybb, J0=J0, ties=ties)
     ac.ps = PowerSystem(case)
     # the area's operating point must be the full system's
     err = 0.0

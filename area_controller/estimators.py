@@ -37,3 +37,85 @@ class IdealEstimator:
     def select(self, x_plant: np.ndarray) -> np.ndarray:
         """The subset of a full plant state vector this estimator needs."""
         return x_plant[self.cols]
+
+
+class BoundaryEstimator:
+    """Own states exact, the equivalents' states from the area's own boundary PMUs only.
+
+    At each tie's area end a PMU gives the voltage V_a and the power S_a into the tie. The tie's
+    two-port gives the far-end voltage V_b and the current the tie delivers into the external system;
+    the equivalent (``AreaCase.Ybb``, ``J0``) says that  Ybb V_b - I_ext = sum_j J0_j exp(j d_j),  which a
+    few Gauss-Newton steps solve for the neighbours' angle deviations d_j (least squares over the
+    boundary buses). Their speed deviations come from two such estimates ``tau`` apart (a PMU's
+    reporting interval); the equivalents' governor states, which no boundary quantity reveals, are
+    taken from the model's own one-step prediction (``x_pred``).
+    """
+
+    def __init__(self, model: AreaModel, area_case, plant_state_names: list[str], x0_plant: np.ndarray,
+                 omega_b: float):
+        self.model = model
+        self.ac = area_case
+        self.omega_b = omega_b
+        eq_heads = {f"G{g.gen}" for g in area_case.groups} | {f"GOV_G{g.gen}" for g in area_case.groups}
+        own_rows = [i for i, nm in enumerate(model.full_names) if nm.split(".")[0] not in eq_heads]
+        Town = np.zeros_like(model.Tfull)
+        Town[own_rows] = model.Tfull[own_rows]
+        cols = np.flatnonzero(np.any(Town != 0, axis=0))
+        self.cols = cols
+        self.needed = [plant_state_names[i] for i in cols]
+        self.Town = Town[:, cols]
+        self.x0 = x0_plant[cols]
+        names = model.full_names
+        self.i_delta = [names.index(f"G{g.gen}.delta") for g in area_case.groups]
+        self.i_omega = [names.index(f"G{g.gen}.omega") for g in area_case.groups]
+        gov_heads = {f"GOV_G{g.gen}" for g in area_case.groups}
+        self.i_gov = [i for i, nm in enumerate(names) if nm.split(".")[0] in gov_heads]
+        self.i_gov_rel = [model.state_names.index(names[i]) for i in self.i_gov]
+        self.tie_bus = [t[0] for t in area_case.ties]
+        self._phi = np.zeros(len(area_case.groups))
+        self.Pinv_rows = None
+
+    def angles(self, Va: np.ndarray, Sa: np.ndarray, phi0: np.ndarray | None = None) -> np.ndarray:
+        """Neighbour angle deviations d_j [rad] from tie-end voltages Va and powers Sa (per tie)."""
+        ac = self.ac
+        nb = len(ac.boundary)
+        Vb = np.zeros(nb, complex)
+        cnt = np.zeros(nb)
+        Iext = np.zeros(nb, complex)
+        Ia = np.conj(Sa / Va)
+        for k, (_bus, b, yaa, yab, yba, ybb) in enumerate(ac.ties):
+            Vb[b] += (Ia[k] - yaa * Va[k]) / yab
+            cnt[b] += 1
+        Vb /= np.maximum(cnt, 1)
+        for k, (_bus, b, yaa, yab, yba, ybb) in enumerate(ac.ties):
+            Iext[b] -= yba * Va[k] + ybb * Vb[b]
+        R = ac.Ybb @ Vb - Iext
+        J = ac.J0
+        phi = (self._phi if phi0 is None else phi0).copy()
+        for _ in range(8):
+            e = np.exp(1j * phi)
+            r = J @ e - R
+            G = 1j * J * e[None, :]
+            A = np.vstack([G.real, G.imag])
+            step = np.linalg.lstsq(A, -np.r_[r.real, r.imag], rcond=None)[0]
+            phi += step
+            if np.max(np.abs(step)) < 1e-10:
+                break
+        return phi
+
+    def estimate(self, t: float, own: np.ndarray, Va: np.ndarray, Sa: np.ndarray, Va_prev: np.ndarray,
+                 Sa_prev: np.ndarray, tau: float, x_pred: np.ndarray | None = None) -> np.ndarray:
+        """Model state: own = the ``needed`` plant states; Va, Sa at t and t - tau (per tie);
+        x_pred: the model's prediction of this state from the previous step (relative angles)."""
+        x = self.Town @ (own - self.x0)
+        phi_prev = self.angles(Va_prev, Sa_prev)
+        phi = self.angles(Va, Sa, phi_prev)
+        self._phi = phi
+        x[self.i_delta] = phi
+        x[self.i_omega] = (phi - phi_prev) / (tau * self.omega_b)
+        if x_pred is not None and self.i_gov:
+            x[self.i_gov] = x_pred[self.i_gov_rel]
+        return self.model.P @ x
+
+    def select(self, x_plant: np.ndarray) -> np.ndarray:
+        return x_plant[self.cols]

@@ -45,6 +45,7 @@ class MPCSettings:
     r_tie: float = 0.03          # coord2: weight on predicted tie-line power deviations [1/pu^2 rel. to Q]
     r_input: float = 0.0         # weight on u^2 relative to Q (0: the paper's cost, regularized only)
     feedback: str = "innovation"  # coord1/coord2 output-error term: "innovation" or "paper"
+    demean: bool = False         # remove the area-mean (common frequency) from the speed error term
     discretization: str = "zoh"  # or "euler"
     euler_delta: float = 0.001   # sub-step of the Euler discretization [s]
     deadline: float | None = None  # a solve slower than this [s] is discarded (default: dt)
@@ -106,6 +107,12 @@ class MPCController:
     def reset(self) -> None:
         self._prev = None
 
+    def predicted_state(self) -> np.ndarray | None:
+        """The model's prediction of the current state from the previous step's estimate and input."""
+        if self._prev is None:
+            return None
+        return self.model.Ad @ self._prev[0] + self.model.Bd @ self._prev[1]
+
     def offset(self, y: np.ndarray, p: np.ndarray | None) -> np.ndarray | None:
         """The output-error term d (held over the horizon), or None."""
         if self.feedback is None:
@@ -119,7 +126,11 @@ class MPCController:
             return np.zeros(self.nz)
         x1 = m.Ad @ self._prev[0] + m.Bd @ self._prev[1]
         z_pred = np.r_[m.Cy @ x1, m.Ct @ x1] if self.use_ties else m.Cy @ x1
-        return z_meas - z_pred
+        d = z_meas - z_pred
+        if self.settings.demean:
+            ny = m.Cy.shape[0]
+            d[:ny] -= d[:ny].mean()
+        return d
 
     def step(self, x_hat: np.ndarray, y: np.ndarray, p: np.ndarray | None = None) -> StepInfo:
         """x_hat: model state; y: measured speed deviations of the area's units; p: tie powers (dev.)."""

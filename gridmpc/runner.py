@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from area_controller.build import ControllerBundle, build_controllers
+from area_controller.estimators import BoundaryEstimator
 from area_controller.schemes import MPCSettings
 from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
@@ -51,15 +52,42 @@ def measurements(ps: PowerSystem, sim: Simulator, b: ControllerBundle, need_ties
     return data, y, p
 
 
+PMU_INTERVAL = 0.02  # s: reporting interval of the PMUs the boundary estimator differentiates
+
+
+def tie_phasors(ps, sim, b: ControllerBundle, t: float, V_now: np.ndarray):
+    """Voltage at the area end of each tie and the power entering it there at time t (what the
+    area's own PMUs report): now, or the recorded sample nearest to an earlier t."""
+    rec = sim.rec
+    if abs(t - sim.t) < 1e-9 or rec.n == 0:
+        V = V_now
+    else:
+        V = rec.V[int(np.argmin(np.abs(rec.t - t)))]
+    net = ps.network
+    rows = b.tie_rows
+    f, tt = net.lf[rows], net.lt[rows]
+    S = net.line_flows(sim.net, V, rows, b.tie_from)
+    Va = np.where(b.tie_from, V[f], V[tt])
+    return Va, S
+
+
 def control_step(ps, sim, bundles, t: float, u: np.ndarray) -> np.ndarray:
     """Every controller's move at time t, written into the plant input vector u (returned)."""
     ev = None
+    V_now = None
     for b in bundles:
+        boundary = isinstance(b.estimator, BoundaryEstimator)
         need = b.mpc.use_ties
-        if need and ev is None:
+        if (need or boundary) and ev is None:
             ev = sim.evaluate_now()
+            V_now = sim.net.bus_voltages(ev.psi, ev.Vn)
         data, y, p = measurements(ps, sim, b, need, ev)
-        xhat = b.estimator.estimate(t, data)
+        if boundary:
+            Va, Sa = tie_phasors(ps, sim, b, t, V_now)
+            Vp, Sp = tie_phasors(ps, sim, b, t - PMU_INTERVAL, V_now)
+            xhat = b.estimator.estimate(t, data, Va, Sa, Vp, Sp, PMU_INTERVAL, b.mpc.predicted_state())
+        else:
+            xhat = b.estimator.estimate(t, data)
         info = b.mpc.step(xhat, y, p)
         u[b.u_index] = info.u
     return u
@@ -67,13 +95,13 @@ def control_step(ps, sim, bundles, t: float, u: np.ndarray) -> np.ndarray:
 
 def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: float | None = None,
                     areas="paper70-2areas", settings: MPCSettings | None = None, step: float = 0.005,
-                    equivalent: str = "aggregate", bundles: list[ControllerBundle] | None = None,
-                    progress=None) -> RunResult:
+                    equivalent: str = "aggregate", estimator: str = "boundary",
+                    bundles: list[ControllerBundle] | None = None, progress=None) -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
     if bundles is None:
-        bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent)
+        bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator)
     for b in bundles:
         b.mpc.reset()
     sim = Simulator(ps, scenario, step=step)
