@@ -10,9 +10,11 @@ key                                       message
 ========================================  =========================================
 gridmpc/<run>/pmu/<area>/<pmu>            PMUFrame        plant -> wams, recorder
 gridmpc/<run>/pdc/<area>                  MeasurementSet  wams -> area controller
-gridmpc/<run>/state/<area>                AreaState       plant -> area controller
+gridmpc/<run>/state/<area>                AreaState       plant -> wams (raw snapshot)
+gridmpc/<run>/dstate/<area>               AreaState       wams -> area controller (delayed)
 gridmpc/<run>/ctrl/<area>                 ControlCommand  controller -> wams
-gridmpc/<run>/act/<area>                  ControlCommand  wams -> plant (delayed)
+gridmpc/<run>/act/<area>                  Delivery        wams -> plant (delayed, or lost)
+gridmpc/<run>/trace                       Trace           plant -> recorder
 gridmpc/<run>/tie/<area>                  MeasurementSet  wams -> neighbour controllers
 gridmpc/<run>/clock                       ClockTick       launcher -> all
 gridmpc/<run>/fault                       FaultCommand    injector -> plant, wams
@@ -26,8 +28,8 @@ from __future__ import annotations
 import re
 from typing import NamedTuple
 
-from .messages import (AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
-                       MeasurementSet, Message, PMUFrame, Status)
+from .messages import (AreaState, ClockTick, ControlCommand, Delivery, FaultAck, FaultCommand,
+                       MeasurementSet, Message, PMUFrame, Status, Trace)
 
 __all__ = ["Keys", "ParsedKey", "KEY_MESSAGES", "ROOT", "check_name"]
 
@@ -36,14 +38,14 @@ _NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 #: key kind -> message type published on it (None: liveliness token without payload)
 KEY_MESSAGES: dict[str, type[Message] | None] = {
-    "pmu": PMUFrame, "pdc": MeasurementSet, "state": AreaState, "ctrl": ControlCommand,
-    "act": ControlCommand, "tie": MeasurementSet, "clock": ClockTick, "fault": FaultCommand,
-    "fault_ack": FaultAck, "status": Status, "alive": None,
+    "pmu": PMUFrame, "pdc": MeasurementSet, "state": AreaState, "dstate": AreaState, "ctrl": ControlCommand,
+    "act": Delivery, "tie": MeasurementSet, "clock": ClockTick, "fault": FaultCommand,
+    "fault_ack": FaultAck, "status": Status, "alive": None, "trace": Trace,
 }
 # kind -> number of name segments after it (pmu: area and pmu; clock: none)
-_ARITY = {"pmu": 2, "pdc": 1, "state": 1, "ctrl": 1, "act": 1, "tie": 1, "clock": 0, "fault": 0,
-          "fault_ack": 0, "status": 1, "alive": 1}
-_AREA_KINDS = {"pmu", "pdc", "state", "ctrl", "act", "tie"}
+_ARITY = {"pmu": 2, "pdc": 1, "state": 1, "dstate": 1, "ctrl": 1, "act": 1, "tie": 1, "clock": 0, "fault": 0,
+          "fault_ack": 0, "status": 1, "alive": 1, "trace": 0}
+_AREA_KINDS = {"pmu", "pdc", "state", "dstate", "ctrl", "act", "tie"}
 
 
 def check_name(label: str, v: object) -> str:
@@ -97,8 +99,12 @@ class Keys:
         return self._key("pdc", ("area", area))
 
     def state(self, area: str) -> str:
-        """AreaState of one area (ideal estimator): gridmpc/<run>/state/<area>."""
+        """AreaState of one area as the plant publishes it (to the WAMS): gridmpc/<run>/state/<area>."""
         return self._key("state", ("area", area))
+
+    def dstate(self, area: str) -> str:
+        """AreaState delivered by the WAMS to the area controller: gridmpc/<run>/dstate/<area>."""
+        return self._key("dstate", ("area", area))
 
     def tie(self, area: str) -> str:
         """Tie-line flows of one area for scheme coord2 (MeasurementSet): gridmpc/<run>/tie/<area>."""
@@ -110,8 +116,12 @@ class Keys:
         return self._key("ctrl", ("area", area))
 
     def act(self, area: str) -> str:
-        """ControlCommand delivered by the WAMS to the plant after its delay: gridmpc/<run>/act/<area>."""
+        """Delivery of a command (or its loss) by the WAMS to the plant: gridmpc/<run>/act/<area>."""
         return self._key("act", ("area", area))
+
+    def trace(self) -> str:
+        """Time-series rows, plant -> recorder: gridmpc/<run>/trace."""
+        return f"{self.prefix}/trace"
 
     # ------------------------------------------------------------ run control
     def clock(self) -> str:

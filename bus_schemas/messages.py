@@ -33,7 +33,7 @@ from .wire import MAX_MESSAGE_BYTES, decode_array, encode_array, packb
 
 __all__ = [
     "Message", "PMUFrame", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
-    "FaultCommand", "Status", "FaultAck", "MESSAGE_TYPES", "layout_hash",
+    "FaultCommand", "Status", "FaultAck", "Delivery", "Trace", "MESSAGE_TYPES", "layout_hash",
     "FLAG_INVALID", "FLAG_STALE", "FLAG_UNLOCKED", "FLAG_MASK",
     "CONTROL_MODES", "CLOCK_PHASES", "PROCESS_STATES", "TIME_TOL",
 ]
@@ -427,9 +427,74 @@ class FaultAck(Message):
             self._fail("reason", "a refusal needs a reason")
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Delivery(Message):
+    """A control command as the WAMS delivers it to the plant (on ``act``), or the notice that the
+    command link lost it. ``t_apply`` is the time from which the plant applies ``u`` (sim time under
+    the lockstep clock); ``origin``/``origin_seq`` are the sender and sequence number of the
+    controller's ControlCommand, so the plant can check who sent it and that it is not replayed.
+    A lost delivery carries the command's identification but no inputs to apply."""
+
+    TYPE: ClassVar[str] = "dlv"
+    SCHEMA: ClassVar[int] = 1
+
+    area: str = _w("ar")                    #: area id of the command
+    answers: float = _w("ans")              #: t_meas answered by the command [s]
+    t_apply: float = _w("tap")              #: apply from this time on [s] (ignored if lost)
+    lost: bool = _w("lost")                 #: the command link dropped it
+    origin: str = _w("org")                 #: sender of the ControlCommand
+    origin_seq: int = _w("oseq")            #: its sequence number
+    u: np.ndarray = _w("u", "array")        #: input values (may be empty when lost)
+    input_names: tuple[str, ...] = _w("in")  #: same length as u
+    mode: str = _w("mode")                  #: the command's mode
+
+    def _validate(self) -> None:
+        n = self._norm
+        n("area", C.name)
+        n("answers", C.real, 0.0)
+        n("t_apply", C.real, 0.0)
+        n("lost", C.boolean)
+        n("origin", C.name)
+        n("origin_seq", C.integer, 0)
+        n("u", C.array)
+        n("input_names", C.names)
+        n("mode", C.choice, CONTROL_MODES)
+        if self.u.shape[0] != len(self.input_names):
+            self._fail("u", f"{self.u.shape[0]} values for {len(self.input_names)} input_names", code="shape")
+        if not self.lost and self.u.shape[0] == 0:
+            self._fail("u", "a delivered command needs at least one input", code="shape")
+        if not self.lost and self.t_apply + TIME_TOL < self.answers:
+            self._fail("t_apply", f"t_apply={self.t_apply!r} is before the answered t_meas={self.answers!r}")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Trace(Message):
+    """Rows of the run's time series (plant -> recorder): ``data`` holds len(data)/len(columns) rows
+    of the named columns, row-major, for sample times in (t_send-period, t_meas]."""
+
+    TYPE: ClassVar[str] = "trace"
+    SCHEMA: ClassVar[int] = 1
+
+    columns: tuple[str, ...] = _w("col")    #: column names, the first is "t"
+    data: np.ndarray = _w("dat", "array")   #: rows x columns, flattened row-major
+
+    def _validate(self) -> None:
+        self._norm("columns", C.names, pattern=re.compile(r"[A-Za-z0-9_]{1,64}"))
+        self._norm("data", C.array)
+        if not self.columns or self.columns[0] != "t":
+            self._fail("columns", "the first column must be 't'")
+        if self.data.shape[0] % len(self.columns):
+            self._fail("data", f"{self.data.shape[0]} values are not whole rows of {len(self.columns)}",
+                       code="shape")
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.data.reshape(-1, len(self.columns))
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (PMUFrame, MeasurementSet, AreaState, ControlCommand, ClockTick,
-                              FaultCommand, Status, FaultAck)
+                              FaultCommand, Status, FaultAck, Delivery, Trace)
 }
 
 

@@ -5,7 +5,7 @@ helpers of other test folders, which have no __init__.py either.)"""
 import msgpack
 import numpy as np
 
-from bus_schemas import (AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
+from bus_schemas import (Delivery, Trace, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
                          MeasurementSet, PMUFrame, Status, layout_hash)
 
 
@@ -36,6 +36,11 @@ def make_samples() -> dict[str, object]:
         "cmd": ControlCommand(sender="A1", seq=11, t_meas=1.3, t_send=1.31, area="A1",
                               u=np.array([0.01, -0.02, 0.003]), input_names=("exc_G10", "exc_G12", "tcsc_1"),
                               mode="mpc", answers=1.25),
+        "dlv": Delivery(sender="wams", seq=4, t_meas=1.3, t_send=1.36, area="A1", answers=1.3, t_apply=1.36,
+                        lost=False, origin="A1", origin_seq=11, u=np.array([0.01, -0.02]),
+                        input_names=("exc_G10", "tcsc_1"), mode="mpc"),
+        "trace": Trace(sender="plant", seq=2, t_meas=0.2, t_send=0.2, columns=("t", "omega_G1", "P_1_2"),
+                       data=np.array([0.1, 1.0, -0.9, 0.2, 1.001, -0.95])),
         "tick": ClockTick(sender="launcher", seq=5, t_meas=0.05, t_send=0.05, k=5, period=0.01, phase="tick"),
         "fault": FaultCommand(sender="injector", seq=1, t_meas=0.0, t_send=1.7e9, fault_id="f1",
                               kind="trip_line", params={"line": (1, 2), "x": 1e-7, "circuit": 1,

@@ -1,7 +1,7 @@
 """Zenoh key expressions: construction, rejection of bad names, parsing."""
 import pytest
 
-from bus_schemas import (KEY_MESSAGES, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand, Keys,
+from bus_schemas import (Delivery, Trace, KEY_MESSAGES, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand, Keys,
                          MeasurementSet, ParsedKey, PMUFrame, Status, check_name)
 
 K = Keys("run42")
@@ -70,6 +70,8 @@ def test_parse_round_trip():
         K.pmu("A1", "G3"): ParsedKey("pmu", "A1", "G3"),
         K.pdc("A2"): ParsedKey("pdc", "A2"),
         K.state("A2"): ParsedKey("state", "A2"),
+        K.dstate("A2"): ParsedKey("dstate", "A2"),
+        K.trace(): ParsedKey("trace"),
         K.ctrl("A3"): ParsedKey("ctrl", "A3"),
         K.act("A3"): ParsedKey("act", "A3"),
         K.tie("A4"): ParsedKey("tie", "A4"),
@@ -113,7 +115,8 @@ def test_key_message_types():
     assert Keys.message_type("pmu") is PMUFrame
     assert KEY_MESSAGES["pdc"] is MeasurementSet and KEY_MESSAGES["tie"] is MeasurementSet
     assert KEY_MESSAGES["state"] is AreaState
-    assert KEY_MESSAGES["ctrl"] is ControlCommand and KEY_MESSAGES["act"] is ControlCommand
+    assert KEY_MESSAGES["ctrl"] is ControlCommand and KEY_MESSAGES["act"] is Delivery
+    assert KEY_MESSAGES["dstate"] is AreaState and KEY_MESSAGES["trace"] is Trace
     assert KEY_MESSAGES["clock"] is ClockTick and KEY_MESSAGES["fault"] is FaultCommand
     assert KEY_MESSAGES["fault_ack"] is FaultAck and KEY_MESSAGES["status"] is Status
     assert KEY_MESSAGES["alive"] is None

@@ -33,7 +33,7 @@ def test_round_trip_every_field(name):
 
 def test_every_type_is_sampled_and_tagged():
     assert {type(m) for m in SAMPLES.values()} == set(MESSAGE_TYPES.values())
-    assert len(MESSAGE_TYPES) == 8
+    assert len(MESSAGE_TYPES) == 10
     for tag, cls in MESSAGE_TYPES.items():
         assert cls.TYPE == tag and cls.SCHEMA == 1
 

@@ -1,0 +1,52 @@
+"""Wall seconds per simulated second of the 20 s fault-bus1 run, on data16m and paper70, with PST's
+step schedule and a uniform 5 ms step (plus 10 ms). Target: <= 0.01 s per simulated second.
+
+    .venv/bin/python benchmarks/plant_speed.py [--repeat 3]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from plant.case import load_case  # noqa: E402
+from plant.errors import SimulationError  # noqa: E402
+from plant.scenario import load_scenario  # noqa: E402
+from plant.simulator import Simulator  # noqa: E402
+from plant.system import PowerSystem  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=20.0)
+    args = ap.parse_args()
+    sc = load_scenario("fault-bus1")
+    print(f"{'case':10s} {'schedule':12s} {'steps':>6s} {'states':>6s} {'wall [s]':>9s} {'s/sim-s':>9s} {'us/stage':>9s}")
+    for name in ("data16m", "paper70"):
+        ps = PowerSystem(load_case(name))
+        for label, kw in (("pst-steps", {"pst_steps": True}), ("uniform 5ms", {"step": 0.005}),
+                          ("uniform 10ms", {"step": 0.01})):
+            best = None
+            try:
+                for _ in range(args.repeat):
+                    sim = Simulator(ps, sc, **kw)
+                    t0 = time.perf_counter()
+                    sim.run(args.duration)
+                    w = time.perf_counter() - t0
+                    best = w if best is None else min(best, w)
+                    steps = sim.n_steps
+            except SimulationError as exc:
+                print(f"{name:10s} {label:12s} diverged at t = {sim.t:.2f} s ({exc}); the explicit Heun "
+                      f"step is beyond the stability limit of this case's fastest modes")
+                continue
+            print(f"{name:10s} {label:12s} {steps:6d} {ps.n_states:6d} {best:9.3f} {best / args.duration:9.4f} "
+                  f"{best / steps / 2 * 1e6:9.1f}")
+    print("(best of", args.repeat, "runs; PST in Octave: 0.47 s per simulated second, ANDES 0.12-0.32)")
+
+
+if __name__ == "__main__":
+    main()
