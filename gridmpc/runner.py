@@ -16,11 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from area_controller.build import ControllerBundle, build_controllers
-from area_controller.estimators import BoundaryEstimator
 from area_controller.schemes import MPCSettings
 from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
+
+from .control import ControllerRuntime, MissingMeasurement
+from .driver import AreaSpec, PlantDriver
 
 from .metrics import dominant_damping, j_omega, j_tie
 
@@ -38,65 +40,15 @@ class RunResult:
     summary: dict = field(default_factory=dict)
 
 
-def measurements(ps: PowerSystem, sim: Simulator, b: ControllerBundle, need_ties: bool, ev=None):
-    """What controller b receives at the current instant: estimator data, speed deviations, tie powers."""
-    x = sim.x
-    data = b.estimator.select(x)
-    y = ps.view(x, "mac")[1, b.gen_index] - 1.0
-    p = None
-    if need_ties:
-        ev = ev if ev is not None else sim.evaluate_now()
-        Vnode = sim.net.bus_voltages(ev.psi, ev.Vn)
-        S = ps.network.line_flows(sim.net, Vnode, b.tie_rows, b.tie_from)
-        p = S.real - b.model.p0
-    return data, y, p
-
-
-PMU_INTERVAL = 0.02  # s: reporting interval of the PMUs the boundary estimator differentiates
-
-
-def tie_phasors(ps, sim, b: ControllerBundle, t: float, V_now: np.ndarray):
-    """Voltage at the area end of each tie and the power entering it there at time t (what the
-    area's own PMUs report): now, or the recorded sample nearest to an earlier t."""
-    rec = sim.rec
-    if abs(t - sim.t) < 1e-9 or rec.n == 0:
-        V = V_now
-    else:
-        V = rec.V[int(np.argmin(np.abs(rec.t - t)))]
-    net = ps.network
-    rows = b.tie_rows
-    f, tt = net.lf[rows], net.lt[rows]
-    S = net.line_flows(sim.net, V, rows, b.tie_from)
-    Va = np.where(b.tie_from, V[f], V[tt])
-    return Va, S
-
-
-def control_step(ps, sim, bundles, t: float, u: np.ndarray) -> np.ndarray:
-    """Every controller's move at time t, written into the plant input vector u (returned)."""
-    ev = None
-    V_now = None
-    for b in bundles:
-        boundary = isinstance(b.estimator, BoundaryEstimator)
-        need = b.mpc.use_ties
-        if (need or boundary) and ev is None:
-            ev = sim.evaluate_now()
-            V_now = sim.net.bus_voltages(ev.psi, ev.Vn)
-        data, y, p = measurements(ps, sim, b, need, ev)
-        if boundary:
-            Va, Sa = tie_phasors(ps, sim, b, t, V_now)
-            Vp, Sp = tie_phasors(ps, sim, b, t - PMU_INTERVAL, V_now)
-            xhat = b.estimator.estimate(t, data, Va, Sa, Vp, Sp, PMU_INTERVAL, b.mpc.predicted_state())
-        else:
-            xhat = b.estimator.estimate(t, data)
-        info = b.mpc.step(xhat, y, p)
-        u[b.u_index] = info.u
-    return u
+def specs_for(ps: PowerSystem, bundles: list[ControllerBundle], settings: MPCSettings) -> list[AreaSpec]:
+    return [AreaSpec.from_bundle(ps, b, settings.u_max) for b in bundles]
 
 
 def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: float | None = None,
                     areas="paper70-2areas", settings: MPCSettings | None = None, step: float = 0.005,
                     equivalent: str = "aggregate", estimator: str = "boundary",
-                    bundles: list[ControllerBundle] | None = None, progress=None) -> RunResult:
+                    bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = 50.0,
+                    seed: int = 1) -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
@@ -104,18 +56,28 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
         bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator)
     for b in bundles:
         b.mpc.reset()
-    sim = Simulator(ps, scenario, step=step)
-    u = np.zeros(ps.n_inputs)
+    driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed)
+    runtimes = [ControllerRuntime(b) for b in bundles]
+    sim = driver.sim
     n = int(round(T / settings.dt))
     w0 = time.perf_counter()
     for k in range(n):
         t = k * settings.dt
-        sim.advance(t)
-        if bundles:
-            sim.set_inputs(control_step(ps, sim, bundles, t, u))
+        driver.advance(t)
+        for rt in runtimes:
+            x, y = driver.area_state(rt.name)
+            now = driver.readings_at(t) if rt.needs_frames else None
+            prev = driver.readings_at(max(t - rt.tau, 0.0)) if rt.needs_frames else None
+            try:
+                info = rt.step(t, x, y, now, prev)
+                u = info.u
+            except MissingMeasurement as exc:
+                log.warning("%s: %s; zero input", rt.name, exc)
+                u = np.zeros(len(rt.b.u_index))
+            driver.schedule(rt.name, t, u)
         if progress is not None:
             progress(k + 1, n)
-    sim.advance(T)
+    driver.advance(T)
     sim.finish()
     wall = time.perf_counter() - w0
     res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall)

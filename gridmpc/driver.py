@@ -1,0 +1,168 @@
+"""Plant side of the closed loop, shared by the in-process runner and the plant process: it advances
+the simulator, takes PMU readings at every reporting instant, holds the inputs between command
+arrivals, and produces the per-area state snapshots.
+
+Both ways of running call exactly this code in the same order, so the lockstep distributed run with
+zero latency reproduces ``gridmpc run`` to rounding.
+
+PMU placement of an area: one generator PMU ``G<i>`` at each of its generators' terminal buses
+(speed and rotor angle), and one bus PMU ``B<b>`` at each of its buses carrying a tie line (voltage,
+and P/Q into each tie measured there).
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant.simulator import TIME_TOL, Simulator
+from plant.system import PowerSystem
+from wams.pmu import PMU, PMUConfig, PMUReading
+
+
+@dataclass
+class AreaSpec:
+    """What the plant knows of one controller: inputs, the states its estimator reads, its PMUs."""
+
+    name: str
+    input_index: np.ndarray        # positions of its inputs in the plant input vector
+    input_names: list[str]
+    state_cols: np.ndarray         # plant states published in its AreaState
+    state_names: list[str]
+    gen_index: np.ndarray          # plant machine indices of its units (AreaState.y = speeds - 1)
+    pmus: list[PMUConfig]
+    u_max: float
+
+    @classmethod
+    def from_bundle(cls, ps: PowerSystem, b, u_max: float) -> "AreaSpec":
+        pmus = []
+        for g in b.area.generators:
+            bus = int(ps.case.bus_numbers[ps.mac.bus[ps.gen_idx[g]]])
+            pmus.append(PMUConfig(pmu_id=f"G{g}", area=b.name, bus=bus, gen=g))
+        by_bus: dict[int, list] = {}
+        for t in b.area.ties:
+            by_bus.setdefault(t.bus, []).append((t.bus, t.far))
+        for bus, lines in sorted(by_bus.items()):
+            pmus.append(PMUConfig(pmu_id=f"B{bus}", area=b.name, bus=bus, lines=tuple(lines)))
+        cols = np.asarray(b.estimator.cols, int)
+        return cls(name=b.name, input_index=b.u_index.copy(), input_names=list(b.model.input_names),
+                   state_cols=cols, state_names=[ps.state_names[i] for i in cols], gen_index=b.gen_index.copy(),
+                   pmus=pmus, u_max=u_max)
+
+
+@dataclass(order=True)
+class Pending:
+    t_apply: float
+    order: int
+    area: str = field(compare=False)
+    u: np.ndarray = field(compare=False)
+
+
+class PlantDriver:
+    """Simulator + PMUs + input schedule."""
+
+    def __init__(self, ps: PowerSystem, scenario, specs: list[AreaSpec], step: float = 0.005,
+                 pmu_rate: float = 50.0, seed: int = 1):
+        self.ps = ps
+        self.sim = Simulator(ps, scenario, step=step)
+        self.specs = {s.name: s for s in specs}
+        self.pmu_dt = 1.0 / pmu_rate
+        self.pmus: list[tuple[AreaSpec, PMU]] = []
+        for s in specs:
+            for k, c in enumerate(s.pmus):
+                self.pmus.append((s, PMU(c, f0=ps.case.freq_hz, seed=seed * 1000 + k)))
+        net = ps.network
+        self._pmu_rows = []
+        for s, p in self.pmus:
+            rows, at_from = [], []
+            for a, b in p.config.lines:
+                r = net.line_rows(a, b)
+                if not r:
+                    raise ValueError(f"PMU {p.config.pmu_id}: no line {a}-{b}")
+                rows.append(r[0])
+                at_from.append(net.lf[r[0]] == ps.bus_idx[a])
+            self._pmu_rows.append((np.array(rows, int), np.array(at_from, bool), ps.bus_idx[p.config.bus],
+                                   None if p.config.gen is None else ps.gen_idx[p.config.gen]))
+        self.pending: list[Pending] = []
+        self._order = 0
+        self.u = ps.u0.copy()
+        self.readings: dict[float, dict[str, PMUReading]] = {}   # t -> pmu id -> reading (last second)
+        self.applied = 0
+        self.clipped = 0
+        self._next_pmu = 0
+
+    # ------------------------------------------------------------------ inputs
+    def schedule(self, area: str, t_apply: float, u: np.ndarray) -> None:
+        """Apply ``u`` (the area's inputs) from ``t_apply`` on; clipped to the area's bound (counted)."""
+        spec = self.specs[area]
+        u = np.asarray(u, float)
+        if np.any(np.abs(u) > spec.u_max + 1e-12):
+            self.clipped += 1
+            u = np.clip(u, -spec.u_max, spec.u_max)
+        self._order += 1
+        bisect.insort(self.pending, Pending(max(t_apply, self.sim.t), self._order, area, u))
+
+    def _apply_due(self) -> bool:
+        changed = False
+        while self.pending and self.pending[0].t_apply <= self.sim.t + TIME_TOL:
+            p = self.pending.pop(0)
+            self.u[self.specs[p.area].input_index] = p.u
+            self.applied += 1
+            changed = True
+        if changed:
+            self.sim.set_inputs(self.u)
+        return changed
+
+    # ------------------------------------------------------------------ time
+    def advance(self, t_end: float) -> list[PMUReading]:
+        """Integrate to t_end: inputs switch at their application times, PMUs read at every
+        reporting instant in (t, t_end]. Returns the readings taken."""
+        out = []
+        self._apply_due()
+        while True:
+            t_pmu = self._next_pmu * self.pmu_dt
+            if t_pmu <= self.sim.t + TIME_TOL and self._next_pmu * self.pmu_dt <= t_end + TIME_TOL:
+                out.extend(self.read())
+                self._next_pmu += 1
+                continue
+            if self.sim.t >= t_end - TIME_TOL:
+                break
+            nxt = min(t_end, t_pmu, self.pending[0].t_apply if self.pending else math.inf)
+            if nxt > self.sim.t + TIME_TOL:
+                self.sim.advance(nxt)
+            self._apply_due()
+        return out
+
+    def read(self) -> list[PMUReading]:
+        """PMU readings at the current instant (the network solution of the current state)."""
+        ev = self.sim.evaluate_now()
+        V = self.sim.net.bus_voltages(ev.psi, ev.Vn)
+        x = self.sim.x
+        ps = self.ps
+        t = self.sim.t
+        omega = ps.view(x, "mac")[1]
+        delta = ps.view(x, "mac")[0]
+        out = {}
+        for (spec, pmu), (rows, at_from, bi, gi) in zip(self.pmus, self._pmu_rows):
+            S = ps.network.line_flows(self.sim.net, V, rows, at_from) if rows.size else np.zeros(0, complex)
+            r = pmu.measure(t, V[bi], S, None if gi is None else float(omega[gi]), None if gi is None else float(delta[gi]))
+            if r is not None:
+                out[pmu.config.pmu_id] = r
+        key = round(t, 9)
+        self.readings[key] = out
+        for old in [k for k in self.readings if k < t - 1.0]:
+            del self.readings[old]
+        return list(out.values())
+
+    def readings_at(self, t: float) -> dict[str, PMUReading]:
+        return self.readings.get(round(t, 9), {})
+
+    # ------------------------------------------------------------------ snapshots
+    def area_state(self, area: str) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) of an area's AreaState: the plant states its estimator reads, and its units' speed
+        deviations [pu]."""
+        spec = self.specs[area]
+        x = self.sim.x
+        return x[spec.state_cols].copy(), self.ps.view(x, "mac")[1, spec.gen_index] - 1.0

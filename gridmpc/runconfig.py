@@ -1,0 +1,237 @@
+"""The configuration of a distributed run: one TOML file the launcher writes and every process reads.
+
+Every field can be overridden by an environment variable ``GRIDMPC_<SECTION>_<FIELD>`` (upper case,
+e.g. ``GRIDMPC_RUN_SCHEME=coord1``, ``GRIDMPC_WAMS_LATENCY_MS=50``), which is how docker-compose
+passes them; the launcher uses the file.
+
+    [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
+             speed, seed, out, timeout_s, startup_s
+    [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
+             pmu_rate, pdc_wait_ms
+    [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
+    [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra)
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from plant.errors import SettingsError
+
+NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+@dataclass
+class RunSection:
+    id: str = "run"
+    case: str = "paper70"
+    scenario: str = "fault-bus1"
+    scheme: str = "coord2"
+    areas: str = "paper70-2areas"
+    estimator: str = "boundary"
+    duration: float = 20.0
+    step: float = 0.005
+    control_period: float = 0.1
+    clock: str = "lockstep"        # or "realtime"
+    speed: float = 1.0             # realtime: simulated seconds per wall second
+    seed: int = 1
+    out: str = "out/launch"
+    timeout_s: float = 5.0         # lockstep: wall time the plant waits for a command
+    startup_s: float = 30.0        # wall time to wait for every process to join
+
+
+@dataclass
+class WamsSection:
+    latency_ms: float = 0.0        # measurement path, constant part
+    jitter_ms: float = 0.0         # measurement path, std dev of the random part
+    loss: float = 0.0              # measurement path, loss probability
+    cmd_latency_ms: float | None = None   # command path (default: same as measurements)
+    cmd_jitter_ms: float | None = None
+    cmd_loss: float | None = None
+    reorder: bool = False
+    pmu_rate: float = 50.0         # frames per second per PMU
+    pdc_wait_ms: float | None = None  # PDC wait window (default: 3 jitter + 20 ms)
+
+    @property
+    def cmd(self):
+        return (self.latency_ms if self.cmd_latency_ms is None else self.cmd_latency_ms,
+                self.jitter_ms if self.cmd_jitter_ms is None else self.cmd_jitter_ms,
+                self.loss if self.cmd_loss is None else self.cmd_loss)
+
+    @property
+    def wait_ms(self) -> float:
+        return 3 * self.jitter_ms + 20.0 if self.pdc_wait_ms is None else self.pdc_wait_ms
+
+
+@dataclass
+class BusSection:
+    mode: str = "peer"             # "client" under docker-compose (through a router)
+    endpoints: dict = field(default_factory=dict)   # process -> "tcp/127.0.0.1:port" it listens on
+    connect: list = field(default_factory=list)     # extra endpoints to connect to (e.g. a router)
+
+
+@dataclass
+class RunConfig:
+    run: RunSection = field(default_factory=RunSection)
+    wams: WamsSection = field(default_factory=WamsSection)
+    mpc: dict = field(default_factory=dict)
+    bus: BusSection = field(default_factory=BusSection)
+
+    # ------------------------------------------------------------------ derived
+    def controllers(self) -> list[str]:
+        """Names of the controller processes of the scheme (area names, 'central', or none)."""
+        s = self.run.scheme
+        if s == "none":
+            return []
+        if s == "central":
+            return ["central"]
+        from area_controller.areas import resolve_config_path
+
+        with open(resolve_config_path(self.run.areas), "rb") as fh:
+            doc = tomllib.load(fh)
+        return [a["name"] for a in doc.get("area", [])]
+
+    def processes(self) -> list[str]:
+        return ["plant", "wams", "recorder"] + self.controllers()
+
+    def mpc_settings(self):
+        from area_controller.schemes import MPCSettings
+
+        try:
+            return MPCSettings(dt=self.run.control_period, **self.mpc).validate()
+        except TypeError as exc:
+            raise SettingsError(f"[mpc]: {exc}") from None
+
+    # ------------------------------------------------------------------ io
+    def validate(self) -> "RunConfig":
+        r, w = self.run, self.wams
+        if not NAME_RE.fullmatch(r.id):
+            raise SettingsError(f"run id {r.id!r} must be 1-64 characters of [A-Za-z0-9_-]")
+        if r.scheme not in ("none", "central", "implicit", "coord1", "coord2"):
+            raise SettingsError(f"unknown scheme {r.scheme!r}")
+        if r.clock not in ("lockstep", "realtime"):
+            raise SettingsError(f"clock must be 'lockstep' or 'realtime', got {r.clock!r}")
+        for name, v, lo in (("duration", r.duration, 0), ("step", r.step, 0), ("control_period", r.control_period, 0),
+                            ("speed", r.speed, 0), ("timeout_s", r.timeout_s, 0), ("startup_s", r.startup_s, 0),
+                            ("pmu_rate", w.pmu_rate, 0)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
+                raise SettingsError(f"{name} must be a positive number, got {v!r}")
+        n = r.control_period / r.step
+        if abs(n - round(n)) > 1e-9:
+            raise SettingsError("control_period must be a multiple of the plant step")
+        for name, v in (("latency_ms", w.latency_ms), ("jitter_ms", w.jitter_ms)):
+            if not (math.isfinite(v) and v >= 0):
+                raise SettingsError(f"wams {name} must be >= 0, got {v!r}")
+        for name, v in (("loss", w.loss), ("cmd_loss", w.cmd[2])):
+            if not (0.0 <= v < 1.0):
+                raise SettingsError(f"wams {name} must lie in [0, 1), got {v!r}")
+        if self.bus.mode not in ("peer", "client"):
+            raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
+        self.mpc_settings()
+        return self
+
+    def to_toml(self) -> str:
+        lines = []
+        for sec in ("run", "wams", "mpc", "bus"):
+            obj = getattr(self, sec)
+            d = obj if isinstance(obj, dict) else asdict(obj)
+            lines.append(f"[{sec}]")
+            for k, v in d.items():
+                if v is None or isinstance(v, dict):
+                    continue
+                lines.append(f"{k} = {_toml_value(v)}")
+            if sec == "bus":
+                lines.append("[bus.endpoints]")
+                for k, v in self.bus.endpoints.items():
+                    lines.append(f"{k} = {_toml_value(v)}")
+            lines.append("")
+        return "\n".join(lines)
+
+    def write(self, path: Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(self.to_toml())
+        os.replace(tmp, path)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def _apply(obj, d: dict, where: str) -> None:
+    names = {f.name: f for f in fields(obj)}
+    for k, v in d.items():
+        if k not in names:
+            raise SettingsError(f"[{where}]: unknown key {k!r}")
+        setattr(obj, k, v)
+
+
+def load_run_config(path: str | Path | None = None, env: dict | None = None) -> RunConfig:
+    """Read a run configuration (file, then GRIDMPC_* environment overrides) and validate it."""
+    cfg = RunConfig()
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                doc = tomllib.load(fh)
+        except OSError as exc:
+            raise SettingsError(f"cannot read run configuration {path}: {exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+        for sec in ("run", "wams", "bus"):
+            if sec in doc:
+                d = dict(doc[sec])
+                if sec == "bus":
+                    cfg.bus.endpoints = dict(d.pop("endpoints", {}))
+                _apply(getattr(cfg, sec), d, sec)
+        cfg.mpc = dict(doc.get("mpc", {}))
+        unknown = set(doc) - {"run", "wams", "mpc", "bus"}
+        if unknown:
+            raise SettingsError(f"{path}: unknown sections {sorted(unknown)}")
+    env = os.environ if env is None else env
+    for key, val in env.items():
+        if not key.startswith("GRIDMPC_") or key == "GRIDMPC_CONFIG":
+            continue
+        parts = key[8:].lower().split("_", 1)
+        if len(parts) != 2:
+            continue
+        sec, name = parts
+        if sec == "mpc":
+            cfg.mpc[name] = _parse_env(val)
+            continue
+        if sec == "bus" and name == "connect":
+            cfg.bus.connect = [e for e in val.split(",") if e]
+            continue
+        if sec not in ("run", "wams", "bus"):
+            continue
+        obj = getattr(cfg, sec)
+        if name not in {f.name for f in fields(obj)}:
+            raise SettingsError(f"environment variable {key}: unknown setting {sec}.{name}")
+        setattr(obj, name, _parse_env(val))
+    return cfg.validate()
+
+
+def _parse_env(v: str):
+    low = v.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return int(v)
+    except ValueError:
+        pass
+    try:
+        return float(v)
+    except ValueError:
+        return v
