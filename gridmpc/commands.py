@@ -1,6 +1,7 @@
 """The closed-loop commands: ``gridmpc run`` and ``gridmpc compare``."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 SCHEME_ORDER = ("none", "central", "implicit", "coord1", "coord2")
@@ -44,7 +45,7 @@ def cmd_run(args) -> int:
     ps, sc = _setup(args)
     settings = _settings(args)
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
-                          step=args.step, progress=_bar(f"{args.scheme}", enabled=not args.quiet))
+                          step=args.step, estimator=args.estimator, progress=_bar(f"{args.scheme}", enabled=not args.quiet))
     s = write_run(Path(args.out), res)
     print(f"{args.scheme}: J_omega = {s['J_omega']:.4e} pu^2 s, J_tie = {s['J_tie']:.4f} pu^2 s, "
           f"damping of P_1_2 = {100 * s['damping_tie']:.1f} %, wall {res.wall_s:.2f} s; results in {args.out}")
@@ -81,7 +82,8 @@ def cmd_compare(args) -> int:
     with tqdm(total=len(SCHEME_ORDER), desc="schemes", unit="scheme", disable=args.quiet) as bar:
         for scheme in SCHEME_ORDER:
             bar.set_postfix_str(scheme)
-            res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step)
+            res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
+                                  estimator=args.estimator)
             write_run(out / scheme, res)
             results[scheme] = res
             bar.update(1)
@@ -102,6 +104,8 @@ def register(sub) -> None:
         sp.add_argument("--feedback", choices=("innovation", "paper"), default=None,
                         help="coord1/coord2 output-error term")
         sp.add_argument("--discretization", choices=("zoh", "euler"), default=None)
+        sp.add_argument("--estimator", choices=("boundary", "coi"), default="boundary",
+                        help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia")
         sp.add_argument("--out", required=True)
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -112,3 +116,95 @@ def register(sub) -> None:
     c = sub.add_parser("compare", help="run all five schemes, write the comparison and the figures")
     common(c)
     c.set_defaults(func=cmd_compare)
+    register_processes(sub)
+
+
+# ---------------------------------------------------------------------------------------- distributed
+
+
+def _proc_config(args):
+    from .runconfig import load_run_config
+
+    path = args.config or os.environ.get("GRIDMPC_CONFIG")
+    return load_run_config(path)
+
+
+def cmd_process(args) -> int:
+    """plant / wams / recorder / area: one process of a distributed run."""
+    from .context import build_context, setup_process
+
+    name = args.area if args.cmd == "area" else args.cmd
+    log = setup_process(name, getattr(args, "verbose", False))
+    cfg = _proc_config(args)
+    ctx = build_context(cfg, only=args.area if args.cmd == "area" else None)
+    if args.cmd == "plant":
+        from .plant_proc import main
+        return main(ctx, log)
+    if args.cmd == "wams":
+        from .wams_proc import main
+        return main(ctx, log)
+    if args.cmd == "recorder":
+        from .recorder import main
+        return main(ctx, log)
+    from .area_proc import main
+    return main(ctx, args.area, log)
+
+
+def cmd_launch(args) -> int:
+    from .launcher import launch
+    from .runconfig import RunConfig
+
+    cfg = RunConfig()
+    r, w = cfg.run, cfg.wams
+    r.case, r.scenario, r.scheme, r.areas = args.case, args.scenario, args.scheme, args.areas
+    r.duration, r.step, r.clock, r.speed, r.seed = args.duration, args.step, args.clock, args.speed, args.seed
+    r.out = args.out
+    r.estimator = args.estimator
+    w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
+    if args.timeout_s is not None:
+        r.timeout_s = args.timeout_s
+    for name in ("r_tie", "r_input", "feedback"):
+        v = getattr(args, name, None)
+        if v is not None:
+            cfg.mpc[name] = v
+    cfg.validate()
+    rc = launch(cfg, progress=not args.quiet)
+    if rc == 0:
+        import json
+
+        s = json.loads((Path(args.out) / "summary.json").read_text())
+        print(f"{args.scheme} ({args.clock}, latency {args.latency_ms:g} ms): J_omega = {s.get('J_omega', float('nan')):.4e}, "
+              f"J_tie = {s.get('J_tie', float('nan')):.4f}; results in {args.out}")
+    return rc
+
+
+def register_processes(sub) -> None:
+    for name in ("plant", "wams", "recorder"):
+        p = sub.add_parser(name, help=f"the {name} process of a distributed run")
+        p.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
+        p.set_defaults(func=cmd_process, area=None)
+    a = sub.add_parser("area", help="an area-controller process (or --area central)")
+    a.add_argument("--area", required=True)
+    a.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
+    a.set_defaults(func=cmd_process)
+    la = sub.add_parser("launch", help="run the distributed system: plant, WAMS, controllers, recorder")
+    la.add_argument("--case", default="paper70")
+    la.add_argument("--scenario", default="fault-bus1")
+    la.add_argument("--scheme", default="coord2", choices=SCHEME_ORDER)
+    la.add_argument("--areas", default="paper70-2areas")
+    la.add_argument("--estimator", default="boundary", choices=("boundary", "coi"))
+    la.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
+    la.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
+    la.add_argument("--latency-ms", dest="latency_ms", type=float, default=0.0)
+    la.add_argument("--jitter-ms", dest="jitter_ms", type=float, default=0.0)
+    la.add_argument("--loss", type=float, default=0.0)
+    la.add_argument("--duration", type=float, default=20.0)
+    la.add_argument("--step", type=float, default=0.005)
+    la.add_argument("--seed", type=int, default=1)
+    la.add_argument("--timeout-s", dest="timeout_s", type=float, default=None)
+    la.add_argument("--r-tie", dest="r_tie", type=float, default=None)
+    la.add_argument("--r-input", dest="r_input", type=float, default=None)
+    la.add_argument("--feedback", choices=("innovation", "paper"), default=None)
+    la.add_argument("--out", required=True)
+    la.add_argument("-q", "--quiet", action="store_true")
+    la.set_defaults(func=cmd_launch)

@@ -18,26 +18,29 @@ MONITOR = ("1-2", "9-8", "1-27")
 BUSES = (1, 2)
 
 
-def timeseries_table(ps, rec, with_inputs: bool = False) -> tuple[list[str], np.ndarray]:
-    """Column names and data (rows = samples) for timeseries.csv from a plant Recorder."""
+def timeseries_table(ps, rec, with_inputs: bool = False, start: int = 0) -> tuple[list[str], np.ndarray]:
+    """Column names and data (rows = samples from index ``start``) for timeseries.csv."""
     gens = [int(g) for g in ps.gen_numbers]
+    sl = slice(start, rec.n)
     cols = ["t"] + [f"omega_G{g}" for g in gens] + [f"delta_G{g}" for g in gens] + [f"Pe_G{g}" for g in gens]
-    data = [rec.t[:, None], rec.omega(), rec.delta(), rec.pe]
-    S12, S98, S127 = rec.line("1-2"), rec.line("9-8"), rec.line("1-27")
+    data = [rec.t[sl, None], rec.omega()[sl], rec.delta()[sl], rec.pe[sl]]
+    S12, S98, S127 = rec.line("1-2")[sl], rec.line("9-8")[sl], rec.line("1-27")[sl]
     cols += ["P_1_2", "Q_1_2", "P_9_8", "P_1_27"]
     data.append(np.column_stack([S12.real, S12.imag, S98.real, S127.real]))
     bi = [ps.bus_idx[b] for b in BUSES]
     cols += [f"V_{b}" for b in BUSES]
-    data.append(np.abs(rec.V[:, bi]))
+    data.append(np.abs(rec.V[sl][:, bi]))
     if with_inputs:
-        u = np.zeros((rec.n, len(gens)))
+        n = rec.n - start
+        u = np.zeros((n, len(gens)))
+        uu = rec.u[sl]
         for j, g in enumerate(gens):
             k = ps.input_index.get(f"exc_G{g}")
             if k is not None:
-                u[:, j] = rec.u[:, k]
+                u[:, j] = uu[:, k]
         cols += [f"u_G{g}" for g in gens] + ["u_TCSC"]
-        kt = [ps.input_index[n] for n in ps.input_names if n.startswith("tcsc_")]
-        ut = rec.u[:, kt[0]] if kt else np.zeros(rec.n)
+        kt = [ps.input_index[n_] for n_ in ps.input_names if n_.startswith("tcsc_")]
+        ut = uu[:, kt[0]] if kt else np.zeros(n)
         data += [u, ut[:, None]]
     return cols, np.column_stack(data)
 

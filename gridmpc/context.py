@@ -1,0 +1,58 @@
+"""What every process of a distributed run builds from the run configuration, identically."""
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+from dataclasses import dataclass
+
+from area_controller.build import ControllerBundle, build_controllers
+from bus_schemas import Registry
+from plant.case import load_case
+from plant.scenario import Scenario, load_scenario
+from plant.system import PowerSystem
+
+from .driver import AreaSpec
+from .runconfig import RunConfig
+
+
+@dataclass
+class RunContext:
+    cfg: RunConfig
+    ps: PowerSystem
+    scenario: Scenario
+    settings: object
+    bundles: list[ControllerBundle]
+    specs: list[AreaSpec]
+
+    @property
+    def areas(self) -> list[str]:
+        return [s.name for s in self.specs]
+
+    def registry(self) -> Registry:
+        pmus = {c.pmu_id for s in self.specs for c in s.pmus} | {"STATE"}
+        return Registry(areas=set(self.areas) or None, pmus=pmus or None,
+                        senders=set(self.cfg.processes()) | {"launcher", "injector"},
+                        inputs={s.name: tuple(s.input_names) for s in self.specs} or None)
+
+
+def build_context(cfg: RunConfig, only: str | None = None) -> RunContext:
+    """Case, scenario, MPC settings and the controllers of the scheme (``only``: just that one)."""
+    ps = PowerSystem(load_case(cfg.run.case))
+    sc = load_scenario(cfg.run.scenario)
+    settings = cfg.mpc_settings()
+    bundles = build_controllers(ps, cfg.run.scheme, cfg.run.areas, settings, estimator=cfg.run.estimator,
+                                only=only if only not in (None, "central") else None)
+    specs = [AreaSpec.from_bundle(ps, b, settings.u_max) for b in bundles]
+    return RunContext(cfg=cfg, ps=ps, scenario=sc, settings=settings, bundles=bundles, specs=specs)
+
+
+def setup_process(name: str, verbose: bool = False) -> logging.Logger:
+    """Logging to stderr, and SIGTERM turned into a clean exit (so Zenoh objects get closed)."""
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s", stream=sys.stderr)
+
+    def term(signum, frame):
+        raise SystemExit(128 + signum)
+    signal.signal(signal.SIGTERM, term)
+    return logging.getLogger(f"gridmpc.{name}")

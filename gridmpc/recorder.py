@@ -1,0 +1,144 @@
+"""The recorder process: listens to the whole run and writes what ``gridmpc run`` writes.
+
+``timeseries.csv`` is appended and flushed as the plant's Trace rows arrive, so after any crash the
+file is readable and complete up to the last flush; ``summary.json`` (the same figures as
+``gridmpc run``, plus message counts, drops, command latencies and every process's last status) is
+written when the plant stops the run, and refreshed every few seconds before that.
+"""
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .bus import Bus
+from .context import RunContext
+from .metrics import dominant_damping, j_omega, j_tie
+from .results import write_json
+
+
+class RecorderProcess:
+    def __init__(self, ctx: RunContext, log):
+        self.ctx = ctx
+        self.log = log
+        self.out = Path(ctx.cfg.run.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.csv = self.out / "timeseries.csv"
+        self.fh = None
+        self.cols = None
+        self.rows: list[np.ndarray] = []
+        self.t_last = -1.0
+        self.status: dict[str, dict] = {}
+        self.latency = defaultdict(list)   # area -> t_apply - answers [s]
+        self.lost = Counter()
+        self.counts = Counter()
+        self.finished = False
+
+    def on_trace(self, tr) -> None:
+        rows = tr.rows
+        if self.cols is None:
+            self.cols = list(tr.columns)
+            self.fh = open(self.csv, "w")
+            self.fh.write(",".join(self.cols) + "\n")
+        elif list(tr.columns) != self.cols:
+            self.counts["trace_columns_changed"] += 1
+            return
+        keep = rows[:, 0] > self.t_last + 1e-12
+        rows = rows[keep]
+        if not rows.size:
+            return
+        np.savetxt(self.fh, rows, delimiter=",", fmt="%.10g")
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.t_last = float(rows[-1, 0])
+        self.rows.append(rows)
+
+    def on_delivery(self, d) -> None:
+        if d.lost:
+            self.lost[d.area] += 1
+        else:
+            self.latency[d.area].append(d.t_apply - d.answers)
+
+    def summary(self, final: bool) -> dict:
+        s = {"case": self.ctx.cfg.run.case, "scenario": self.ctx.scenario.name, "scheme": self.ctx.cfg.run.scheme,
+             "clock": self.ctx.cfg.run.clock, "complete": final,
+             "wams": {"latency_ms": self.ctx.cfg.wams.latency_ms, "jitter_ms": self.ctx.cfg.wams.jitter_ms,
+                      "loss": self.ctx.cfg.wams.loss}}
+        if self.rows:
+            data = np.vstack(self.rows)
+            col = {c: data[:, i] for i, c in enumerate(self.cols)}
+            t = col["t"]
+            t0 = max((e.t for e in self.ctx.scenario.events), default=0.0)
+            om = np.column_stack([col[c] for c in self.cols if c.startswith("omega_G")])
+            p12 = col["P_1_2"]
+            zeta, f = dominant_damping(t, p12, t0 + 0.5)
+            u = np.column_stack([col[c] for c in self.cols if c.startswith("u_")])
+            s.update({"duration_s": float(t[-1]), "clearing_time_s": t0, "J_omega": j_omega(t, om, t0),
+                      "J_tie": j_tie(t, p12, t0), "damping_tie": zeta, "freq_tie_Hz": f,
+                      "u_max_abs": float(np.max(np.abs(u))), "samples": int(t.size)})
+        ctrl = {k: v for k, v in self.status.items() if k not in ("plant", "wams", "recorder", "launcher")}
+        med = [v.get("qp_us_median") for v in ctrl.values() if "qp_us_median" in v]
+        p99 = [v.get("qp_us_p99") for v in ctrl.values() if "qp_us_p99" in v]
+        s["qp_ms_median"] = float(np.median(med)) / 1e3 if med else None
+        s["qp_ms_p99"] = float(max(p99)) / 1e3 if p99 else None
+        s["qp_failures"] = int(sum(v.get("mpc_failures", 0) + v.get("mpc_late", 0) + v.get("mpc_nonfinite", 0)
+                                   for v in ctrl.values()))
+        s["messages"] = dict(self.counts)
+        s["command_latency_ms"] = {a: {"n": len(v), "median": float(np.median(v) * 1e3), "p99": float(np.percentile(v, 99) * 1e3),
+                                       "max": float(np.max(v) * 1e3)} for a, v in self.latency.items() if v}
+        s["commands_lost"] = dict(self.lost)
+        s["processes"] = self.status
+        return s
+
+    def run(self, bus: Bus) -> int:
+        last = time.monotonic()
+        try:
+            while True:
+                got = bus.recv(timeout=0.5)
+                if got is not None:
+                    kind, _key, msg, _tw = got
+                    self.counts[kind] += 1
+                    if kind == "trace":
+                        self.on_trace(msg)
+                    elif kind == "act":
+                        self.on_delivery(msg)
+                    elif kind == "status":
+                        self.status[msg.process] = {"state": msg.state, **msg.counters}
+                    elif kind == "clock" and msg.phase == "stop" and msg.sender == "plant":
+                        self.finished = True
+                        self._drain(bus, 1.0)
+                        write_json(self.out / "summary.json", self.summary(final=True))
+                        return 0
+                if time.monotonic() - last > 3.0:
+                    write_json(self.out / "summary.json", self.summary(final=False))
+                    last = time.monotonic()
+        finally:
+            if self.fh is not None:
+                self.fh.close()
+
+    def _drain(self, bus: Bus, seconds: float) -> None:
+        """Collect what is still in flight (the last statuses and rows) for a moment."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            got = bus.recv(timeout=0.1)
+            if got is None:
+                continue
+            kind, _key, msg, _tw = got
+            self.counts[kind] += 1
+            if kind == "trace":
+                self.on_trace(msg)
+            elif kind == "status":
+                self.status[msg.process] = {"state": msg.state, **msg.counters}
+            elif kind == "act":
+                self.on_delivery(msg)
+
+
+def main(ctx: RunContext, log) -> int:
+    proc = RecorderProcess(ctx, log)
+    with Bus(ctx.cfg, "recorder", ctx.registry()) as bus:
+        bus.subscribe(bus.keys.everything())
+        bus.declare_alive()
+        return proc.run(bus)

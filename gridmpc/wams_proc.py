@@ -1,0 +1,271 @@
+"""The WAMS process: the measurement path plant -> controllers and the command path back.
+
+Every PMU has its own link to its area's PDC, every area's state snapshot its own link to the
+controller, and every controller's commands a link back to the plant (latency + seeded jitter,
+loss, optional reordering: ``wams.channel.Link``). Each area's PDC (``wams.pdc.PDC``) time-aligns the
+frames and releases a complete set, or a partial one flagged as such after its wait window.
+
+``lockstep``: times are simulation times. A message sent at t arrives at t + delay; the WAMS stamps
+what it forwards with that arrival time (``t_send``) instead of waiting for it, because the plant
+cannot move past t_k before the commands answering t_k are back: when the plant's ClockTick k
+arrives, every frame of (t_k-1, t_k] has been sent, so each set's release time is known (its last
+frame's arrival, or its first frame's arrival + the wait window when frames are missing). Commands
+are forwarded as Deliveries with ``t_apply`` = arrival time, or marked lost.
+``realtime``: delays are real (wall-clock) waits; sets are released by the PDC against the wall clock.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+import time
+import zlib
+from collections import Counter
+
+from bus_schemas import AreaState, ControlCommand, Delivery, MeasurementSet, Status
+from wams.channel import Link, LinkConfig
+from wams.pdc import PDC
+
+from .bus import Bus
+from .context import RunContext
+
+TOL = 1e-9
+
+
+def _seed(base: int, name: str) -> int:
+    return (base * 1_000_003 + zlib.crc32(name.encode())) % (2**31)
+
+
+class WamsProcess:
+    def __init__(self, ctx: RunContext, log):
+        self.ctx = ctx
+        self.cfg = ctx.cfg
+        self.log = log
+        w = self.cfg.wams
+        seed = self.cfg.run.seed
+        meas = LinkConfig(latency=w.latency_ms / 1e3, jitter=w.jitter_ms / 1e3, loss=w.loss, reorder=w.reorder)
+        cl, cj, cp = w.cmd
+        cmd = LinkConfig(latency=cl / 1e3, jitter=cj / 1e3, loss=cp, reorder=w.reorder)
+        self.lockstep = self.cfg.run.clock == "lockstep"
+        self.period = 1.0 / w.pmu_rate
+        self.wait = w.wait_ms / 1e3
+        self.links = {}
+        self.pdc = {}
+        self.area_of_pmu = {}
+        for s in ctx.specs:
+            ids = {c.pmu_id for c in s.pmus}
+            self.pdc[s.name] = PDC(ids, wait=self.wait, period=self.period)
+            for c in s.pmus:
+                self.links[("pmu", c.pmu_id)] = Link(meas, seed=_seed(seed, "pmu" + c.pmu_id))
+                self.area_of_pmu[c.pmu_id] = s.name
+            self.links[("state", s.name)] = Link(meas, seed=_seed(seed, "state" + s.name))
+            self.links[("cmd", s.name)] = Link(cmd, seed=_seed(seed, "cmd" + s.name))
+        self.counters = Counter()
+        self.arrivals: dict[tuple[str, float], float] = {}   # (area, stamp) -> latest frame arrival
+        self.got: dict[tuple[str, float], set] = {}          # (area, stamp) -> ids received from the plant
+        self.state_ok: dict[tuple[str, float], bool] = {}    # (area, t_k) -> state delivered (not lost)
+        self.expect = {s.name: {c.pmu_id for c in s.pmus} for s in ctx.specs}
+        self.dt = self.cfg.run.control_period
+        self.last_tick_t = -1.0
+        self.queue: list = []                                  # realtime: (due wall time, order, key, msg)
+        self._order = 0
+
+    # ------------------------------------------------------------------ links
+    def _through(self, link_key, item, t_send: float):
+        """Send item over a link; (arrival time, item) or None if lost. Lockstep: sim times."""
+        link = self.links[link_key]
+        if not link.send(item, t_send):
+            self.counters[f"lost_{link_key[0]}"] += 1
+            return None
+        out = link.deliver(float("inf"))
+        # deliver() may return several items when reordering: keep the one just sent, queue the rest
+        for t_a, it in out:
+            if it is item:
+                return t_a
+        return None
+
+    # ------------------------------------------------------------------ lockstep handlers
+    def on_frame(self, bus: Bus, f) -> None:
+        area = self.area_of_pmu.get(f.pmu_id)
+        if area is None or area != f.area:
+            self.counters["unknown_pmu"] += 1
+            return
+        t0 = f.t_meas if self.lockstep else time.time()
+        if self.lockstep:
+            self.got.setdefault((area, round(f.t_meas, 9)), set()).add(f.pmu_id)
+        t_a = self._through(("pmu", f.pmu_id), f, t0)
+        if t_a is None:
+            return
+        if self.lockstep:
+            self.pdc[area].push(f.pmu_id, f.t_meas, (f, t_a), t_a)
+            key = (area, round(f.t_meas, 9))
+            self.arrivals[key] = max(self.arrivals.get(key, 0.0), t_a)
+        else:
+            self._later(t_a, ("frame", area), f)
+
+    def on_state(self, bus: Bus, s: AreaState) -> None:
+        if s.area not in self.pdc:
+            self.counters["unknown_area"] += 1
+            return
+        t0 = s.t_meas if self.lockstep else time.time()
+        t_a = self._through(("state", s.area), s, t0)
+        if self.lockstep:
+            self.state_ok[(s.area, round(s.t_meas, 9))] = t_a is not None
+        if t_a is None:
+            return
+        if self.lockstep:
+            fwd = AreaState(sender="wams", seq=bus.next_seq(), t_meas=s.t_meas, t_send=t_a, area=s.area, x=s.x,
+                            layout=s.layout, y=s.y)
+            bus.publish(bus.keys.dstate(s.area), fwd)
+        else:
+            self._later(t_a, ("state", s.area), s)
+
+    def on_command(self, bus: Bus, c: ControlCommand) -> None:
+        if c.area not in self.pdc:
+            self.counters["unknown_area"] += 1
+            return
+        t0 = c.t_send if self.lockstep else time.time()
+        t_a = self._through(("cmd", c.area), c, t0)
+        if self.lockstep or t_a is None:
+            self._deliver(bus, c, t_a)
+        else:
+            self._later(t_a, ("cmd", c.area), c)
+
+    def _deliver(self, bus: Bus, c: ControlCommand, t_a) -> None:
+        lost = t_a is None
+        d = Delivery(sender="wams", seq=bus.next_seq(), t_meas=c.t_meas, t_send=c.t_send if lost else t_a,
+                     area=c.area, answers=c.answers, t_apply=c.t_send if lost else max(t_a, c.answers), lost=lost,
+                     origin=c.sender, origin_seq=c.seq, u=c.u, input_names=c.input_names, mode=c.mode)
+        bus.publish(bus.keys.act(c.area), d)
+
+    def _window(self, t: float) -> list[float]:
+        """PMU stamps of the control period ending at t (all of them up to t for the first tick)."""
+        lo = self.last_tick_t
+        k0 = int(math.floor(lo / self.period + 1e-6)) + 1 if lo >= 0 else 0
+        k1 = int(math.floor(t / self.period + 1e-6))
+        return [round(k * self.period, 9) for k in range(k0, k1 + 1)]
+
+    def _all_in(self, t: float) -> bool:
+        stamps = self._window(t)
+        for area, ids in self.expect.items():
+            for st in stamps:
+                if not ids <= self.got.get((area, st), set()):
+                    return False
+            if (area, round(t, 9)) not in self.state_ok and t < self.cfg.run.duration - 1e-9:
+                return False
+        return True
+
+    def on_tick(self, bus: Bus, tick) -> None:
+        """Lockstep: the plant has sent everything up to the tick's time. Wait until it has all been
+        received (messages on different keys may overtake each other), then release the PDC sets."""
+        deadline = time.monotonic() + 2.0
+        while not self._all_in(tick.t_meas):
+            if time.monotonic() > deadline:
+                self.counters["tick_incomplete"] += 1
+                break
+            got = bus.recv(timeout=0.05)
+            if got is not None:
+                self.dispatch(bus, got)
+        self.last_tick_t = tick.t_meas
+        t_poll = max([tick.t_meas] + list(self.arrivals.values())) + self.wait + 1e-9
+        for area, pdc in self.pdc.items():
+            for s in pdc.poll(t_poll):
+                stamp = round(s.t_meas, 9)
+                t_first = s.t_first if s.t_first is not None else s.t_meas
+                rel = self.arrivals.pop((area, stamp), t_first) if s.complete else t_first + self.wait
+                self.got.pop((area, stamp), None)
+                self._publish_set(bus, area, s, rel)
+
+    def _publish_set(self, bus: Bus, area: str, s, t_release: float) -> None:
+        frames = tuple(v[0] if isinstance(v, tuple) else v for v in s.frames.values())
+        missing = tuple(s.missing)
+        complete = s.complete
+        key = (area, round(s.t_meas, 9))
+        if key in self.state_ok:           # a control instant: the state snapshot is part of the set
+            if not self.state_ok.pop(key):
+                missing += ("STATE",)
+                complete = False
+        ms = MeasurementSet(sender="wams", seq=bus.next_seq(), t_meas=s.t_meas, t_send=t_release, area=area,
+                            complete=complete, missing=missing, frames=frames)
+        bus.publish(bus.keys.pdc(area), ms)
+        self.counters["sets_complete" if s.complete else "sets_partial"] += 1
+
+    # ------------------------------------------------------------------ realtime
+    def _later(self, due_wall: float, what, msg) -> None:
+        self._order += 1
+        heapq.heappush(self.queue, (due_wall, self._order, what, msg))
+
+    def pump(self, bus: Bus) -> float | None:
+        """Realtime: forward everything due; return the wall time of the next due item."""
+        now = time.time()
+        while self.queue and self.queue[0][0] <= now:
+            due, _o, (kind, area), msg = heapq.heappop(self.queue)
+            if kind == "frame":
+                self.pdc[area].push(msg.pmu_id, msg.t_meas, msg, due)
+            elif kind == "state":
+                bus.publish(bus.keys.dstate(area), AreaState(sender="wams", seq=bus.next_seq(), t_meas=msg.t_meas,
+                                                             t_send=due, area=area, x=msg.x, layout=msg.layout,
+                                                             y=msg.y))
+            elif kind == "cmd":
+                self._deliver(bus, msg, due)
+        for area, pdc in self.pdc.items():
+            for s in pdc.poll(now):
+                self._publish_set(bus, area, s, now)
+        nxt = [self.queue[0][0]] if self.queue else []
+        d = [p.next_deadline() for p in self.pdc.values()]
+        nxt += [x for x in d if x is not None]
+        return min(nxt) if nxt else None
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, bus: Bus) -> int:
+        last_status = 0.0
+        while True:
+            timeout = 0.5
+            if not self.lockstep:
+                nxt = self.pump(bus)
+                if nxt is not None:
+                    timeout = max(0.0, min(timeout, nxt - time.time()))
+            got = bus.recv(timeout=timeout)
+            if got is not None and self.dispatch(bus, got) == "stop":
+                self.status(bus, "stopped")
+                time.sleep(0.2)
+                return 0
+            if time.monotonic() - last_status > 1.0:
+                self.status(bus, "running")
+                last_status = time.monotonic()
+
+    def dispatch(self, bus: Bus, got) -> str | None:
+        kind, _key, msg, _tw = got
+        if kind == "pmu":
+            self.on_frame(bus, msg)
+        elif kind == "state":
+            self.on_state(bus, msg)
+        elif kind == "ctrl":
+            self.on_command(bus, msg)
+        elif kind == "clock" and msg.sender == "plant":
+            if self.lockstep:
+                self.on_tick(bus, msg)
+            if msg.phase == "stop":
+                return "stop"
+        return None
+
+    def status(self, bus: Bus, state: str) -> None:
+        c = dict(self.counters)
+        c.update(bus.counters())
+        for (kind, name), link in self.links.items():
+            st = link.stats()
+            c[f"link_{kind}_{name}_sent"] = int(st.get("sent", 0))
+            c[f"link_{kind}_{name}_dropped"] = int(st.get("dropped", 0))
+        bus.publish(bus.keys.status("wams"), Status(sender="wams", seq=bus.next_seq(), t_meas=0.0, t_send=time.time(),
+                                                    process="wams", state=state,
+                                                    counters={k: int(v) for k, v in c.items()}))
+
+
+def main(ctx: RunContext, log) -> int:
+    proc = WamsProcess(ctx, log)
+    with Bus(ctx.cfg, "wams", ctx.registry()) as bus:
+        k = bus.keys
+        for key in (k.pmu_tree(), k.state_all(), k.ctrl_all(), k.clock()):
+            bus.subscribe(key)
+        bus.declare_alive()
+        bus.watch_alive()
+        return proc.run(bus)
