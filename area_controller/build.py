@@ -35,12 +35,12 @@ class ControllerBundle:
 
 def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None = None,
                       settings: MPCSettings | None = None, equivalent: str = "aggregate",
-                      estimator: str = "boundary") -> list[ControllerBundle]:
+                      estimator: str = "boundary", only: str | None = None) -> list[ControllerBundle]:
     """Controllers of ``scheme`` for the plant ``ps`` (areas: an AreaSet or a configuration name).
 
     estimator: "boundary" (own states exact, the equivalents from the area's boundary PMUs: local
     information only) or "coi" (the equivalents' states are the neighbours' true centre of inertia:
-    an idealization that hands each area non-local information).
+    an idealization that hands each area non-local information). only: build just this area's.
     """
     if estimator not in ("boundary", "coi"):
         raise SettingsError(f"estimator must be 'boundary' or 'coi', got {estimator!r}")
@@ -61,6 +61,8 @@ def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None 
     feedback = None if scheme == "implicit" else settings.feedback
     out = []
     for area in areas.areas:
+        if only is not None and area.name != only:
+            continue
         ac = build_area_case(ps, areas, area.name, inertia_mode=equivalent)
         model = build_model(ac.ps, area, ps, ac, dt=settings.dt, method=settings.discretization,
                             delta=settings.euler_delta if settings.discretization == "euler" else None)

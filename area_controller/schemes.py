@@ -42,10 +42,10 @@ class MPCSettings:
     Hu: int = 3                  # control horizon [moves]
     u_max: float = 0.1           # |u| bound on every input [pu]
     q_speed: float = 1.0         # Q = q_speed * I on speed deviations
-    r_tie: float = 0.03          # coord2: weight on predicted tie-line power deviations [1/pu^2 rel. to Q]
-    r_input: float = 0.0         # weight on u^2 relative to Q (0: the paper's cost, regularized only)
+    r_tie: float = 3e-6          # coord2: weight on predicted tie-line power deviations, relative to Q
+    r_input: float = 1e-3        # weight on u^2 relative to Q (0: the paper's cost, regularized only)
     feedback: str = "innovation"  # coord1/coord2 output-error term: "innovation" or "paper"
-    demean: bool = False         # remove the area-mean (common frequency) from the speed error term
+    demean: bool = True          # remove the area-mean (common frequency) from the speed error term
     discretization: str = "zoh"  # or "euler"
     euler_delta: float = 0.001   # sub-step of the Euler discretization [s]
     deadline: float | None = None  # a solve slower than this [s] is discarded (default: dt)
@@ -87,6 +87,7 @@ class MPCController:
     stats: dict = field(default_factory=lambda: {"solves": 0, "failures": 0, "late": 0, "nonfinite": 0})
     solve_times: list = field(default_factory=list)
     _prev: tuple | None = field(default=None, init=False)
+    _d: np.ndarray | None = field(default=None, init=False)
 
     def __post_init__(self):
         m, s = self.model, self.settings
@@ -106,6 +107,7 @@ class MPCController:
 
     def reset(self) -> None:
         self._prev = None
+        self._d = None
 
     def predicted_state(self) -> np.ndarray | None:
         """The model's prediction of the current state from the previous step's estimate and input."""

@@ -1,0 +1,76 @@
+"""The schemes end to end on paper70, the safety fallbacks, and the ordering of the results."""
+import numpy as np
+import pytest
+
+from area_controller.build import build_controllers
+from area_controller.errors import MPCError
+from area_controller.schemes import SCHEMES, MPCSettings
+from gridmpc.runner import run_closed_loop
+from plant.errors import SettingsError
+from plant.scenario import load_scenario
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_each_scheme_runs(ps70, scheme):
+    res = run_closed_loop(ps70, load_scenario("fault-bus1"), scheme, 2.0)
+    s = res.summary
+    assert res.rec.t[-1] == pytest.approx(2.0)
+    assert s["qp_failures"] == 0
+    assert s["u_max_abs"] <= 0.1 + 1e-12                      # |u| <= 0.1 on every input
+    if scheme == "none":
+        assert s["u_max_abs"] == 0 and not res.bundles
+    else:
+        assert s["u_max_abs"] > 1e-4                           # the MPC does act after the fault
+        assert s["qp_solves"] == 20 * len(res.bundles)
+
+
+def test_bad_settings():
+    for kw in ({"Hp": 2, "Hu": 3}, {"u_max": -1}, {"feedback": "magic"}, {"dt": 0}):
+        with pytest.raises(SettingsError):
+            MPCSettings(**kw).validate()
+
+
+def test_fallbacks(ps70, monkeypatch):
+    b = build_controllers(ps70, "implicit", "paper70-2areas")[0]
+    x = np.zeros(b.model.n)
+    y = np.zeros(len(b.area.generators))
+    info = b.mpc.step(np.full(b.model.n, np.nan), y)
+    assert info.mode == "fallback" and np.all(info.u == 0) and b.mpc.stats["nonfinite"] == 1
+
+    def boom(*a, **k):
+        raise MPCError("solver exploded")
+    monkeypatch.setattr(b.mpc.qp, "solve", boom)
+    info = b.mpc.step(x, y)
+    assert info.mode == "fallback" and np.all(info.u == 0) and b.mpc.stats["failures"] == 1
+    monkeypatch.undo()
+    b.mpc.settings.deadline = 0.0                      # every solve is late
+    info = b.mpc.step(x + 1e-3, y)
+    assert info.mode == "fallback" and b.mpc.stats["late"] == 1
+
+
+def test_euler_discretization_close_to_zoh(ps70):
+    z = build_controllers(ps70, "central", settings=MPCSettings())[0].model
+    e = build_controllers(ps70, "central", settings=MPCSettings(discretization="euler", euler_delta=0.001))[0].model
+    assert np.max(np.abs(np.linalg.eigvals(z.Ad)) - 1) < 0  # stable
+    # the sub-stepped Euler map approaches the exact one (first order in delta)
+    assert np.max(np.abs(e.Ad - z.Ad)) < 0.05 * np.max(np.abs(z.Ad))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["fault-bus1", "fault-bus29", "fault-bus36"])
+def test_ordering(ps70, scenario):
+    """What holds on every disturbance (see the closing note for what does not): every MPC scheme
+    beats PSSs alone, the centralized MPC is best, the distributed schemes reach most of its
+    improvement, and penalizing the tie-line increments (coord2) lowers J_tie below implicit."""
+    sc = load_scenario(scenario)
+    J, T = {}, {}
+    for scheme in SCHEMES:
+        s = run_closed_loop(ps70, sc, scheme, 20.0).summary
+        J[scheme], T[scheme] = s["J_omega"], s["J_tie"]
+    for scheme in ("central", "implicit", "coord1", "coord2"):
+        assert J[scheme] < 0.7 * J["none"], scheme
+    assert J["central"] == min(J.values())
+    for scheme in ("implicit", "coord1", "coord2"):
+        imp = (J["none"] - J[scheme]) / (J["none"] - J["central"])
+        assert 0.6 < imp <= 1.0, (scheme, imp)
+    assert T["coord2"] < T["implicit"]
