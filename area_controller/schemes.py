@@ -13,7 +13,8 @@ coord2     coord1 + the predicted tie-line active-power increments penalized: su
 
 Each controller solves, every dt = 0.1 s, min sum_i |y_hat(k+i) - y_r|^2 (Q = I on the speeds, y_r = 1,
 i.e. zero speed deviation) over Hp = 15 steps with Hu = 3 moves and |u| <= 0.1, and applies the first
-move. A failed, non-finite or late solve gives zero supplementary input (counted, logged).
+move. A failed or non-finite solve, or one slower than the deadline (real-time operation), gives zero
+supplementary input (counted, logged).
 """
 from __future__ import annotations
 
@@ -48,7 +49,9 @@ class MPCSettings:
     demean: bool = True          # remove the area-mean (common frequency) from the speed error term
     discretization: str = "zoh"  # or "euler"
     euler_delta: float = 0.001   # sub-step of the Euler discretization [s]
-    deadline: float | None = None  # a solve slower than this [s] is discarded (default: dt)
+    deadline: float | None = None  # a solve slower than this wall time [s] is discarded (real-time
+                                   # operation; None: no deadline, as under a simulated clock)
+    delay: float = 0.0           # expected measurement + command delay [s]: the MPC predicts across it
 
     def validate(self) -> "MPCSettings":
         if not (0.001 <= self.dt <= 10):
@@ -100,6 +103,9 @@ class MPCController:
         self.qp = MPCQP(pred, q, R=R, u_min=-s.u_max, u_max=s.u_max)
         self._zero = np.zeros(m.nu)
         self._r = np.zeros(self.nz)
+        self._hist: list[tuple[float, np.ndarray]] = []   # (application time, u) of recent commands
+        self._maps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._k = 0
 
     @property
     def inputs(self) -> list[str]:
@@ -108,11 +114,46 @@ class MPCController:
     def reset(self) -> None:
         self._prev = None
         self._d = None
+        self._hist = []
+        self._k = 0
+
+    # ------------------------------------------------------------------ delay compensation
+    def _map(self, L: float):
+        m = self.model
+        if abs(L - self.settings.dt) < 1e-12:
+            return m.Ad, m.Bd
+        key = round(L, 9)
+        if key not in self._maps:
+            from .discretize import zoh
+
+            self._maps[key] = zoh(m.A, m.B, L)
+        return self._maps[key]
+
+    def _active(self, t: float) -> np.ndarray:
+        u = self._zero
+        for ta, uu in self._hist:
+            if ta <= t + 1e-9:
+                u = uu
+        return u
+
+    def propagate(self, x: np.ndarray, t0: float, t1: float) -> np.ndarray:
+        """Model state at t1 from x at t0 under the commands already sent (at their application times)."""
+        pts = sorted(ta for ta, _ in self._hist if t0 + 1e-9 < ta < t1 - 1e-9)
+        cur, u = t0, self._active(t0)
+        for tp in pts + [t1]:
+            L = tp - cur
+            if L > 1e-12:
+                Phi, Gam = self._map(L)
+                x = Phi @ x + Gam @ u
+            cur, u = tp, self._active(tp)
+        return x
 
     def predicted_state(self) -> np.ndarray | None:
         """The model's prediction of the current state from the previous step's estimate and input."""
         if self._prev is None:
             return None
+        if self.settings.delay > 0:
+            return self.propagate(self._prev[0], self._prev[2], self._prev[2] + self.settings.dt)
         return self.model.Ad @ self._prev[0] + self.model.Bd @ self._prev[1]
 
     def offset(self, y: np.ndarray, p: np.ndarray | None) -> np.ndarray | None:
@@ -126,7 +167,7 @@ class MPCController:
             return -z_meas
         if self._prev is None:
             return np.zeros(self.nz)
-        x1 = m.Ad @ self._prev[0] + m.Bd @ self._prev[1]
+        x1 = self.predicted_state()
         z_pred = np.r_[m.Cy @ x1, m.Ct @ x1] if self.use_ties else m.Cy @ x1
         d = z_meas - z_pred
         if self.settings.demean:
@@ -134,34 +175,50 @@ class MPCController:
             d[:ny] -= d[:ny].mean()
         return d
 
-    def step(self, x_hat: np.ndarray, y: np.ndarray, p: np.ndarray | None = None) -> StepInfo:
-        """x_hat: model state; y: measured speed deviations of the area's units; p: tie powers (dev.)."""
+    def step(self, x_hat: np.ndarray, y: np.ndarray, p: np.ndarray | None = None,
+             t: float | None = None) -> StepInfo:
+        """x_hat: model state at t; y: measured speed deviations of the area's units; p: tie powers
+        (deviations). With ``settings.delay`` > 0 the move is optimized for the state the model
+        predicts at t + delay, when the command will take effect."""
         s = self.settings
+        t = self._k * s.dt if t is None else t
+        self._k += 1
         self.stats["solves"] += 1
         if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(y)) and (p is None or np.all(np.isfinite(p)))):
             self.stats["nonfinite"] += 1
             self._prev = None
-            return self._fallback("non-finite state or measurement")
+            return self._fallback("non-finite state or measurement", t=t)
         t0 = time.perf_counter()
         try:
             d = self.offset(y, p)
-            res = self.qp.solve(x_hat, self._r, d)
+            x0 = self.propagate(x_hat, t, t + s.delay) if s.delay > 0 else x_hat
+            res = self.qp.solve(x0, self._r, d)
         except MPCError as exc:
             self.stats["failures"] += 1
-            return self._fallback(f"QP failed: {exc}", x_hat)
+            return self._fallback(f"QP failed: {exc}", x_hat, t)
         dt_s = time.perf_counter() - t0
         self.solve_times.append(dt_s)
         u = res.u0
         if not np.all(np.isfinite(u)):
             self.stats["nonfinite"] += 1
-            return self._fallback("non-finite solution", x_hat)
-        if dt_s > (s.deadline if s.deadline is not None else s.dt):
+            return self._fallback("non-finite solution", x_hat, t)
+        if s.deadline is not None and dt_s > s.deadline:
             self.stats["late"] += 1
-            return self._fallback(f"solve took {dt_s * 1e3:.1f} ms > deadline", x_hat)
-        self._prev = (x_hat.copy(), u.copy())
+            return self._fallback(f"solve took {dt_s * 1e3:.1f} ms > deadline", x_hat, t)
+        self._remember(x_hat, u, t)
         return StepInfo(u=u, mode="mpc", solve_ms=dt_s * 1e3)
 
-    def _fallback(self, reason: str, x_hat: np.ndarray | None = None) -> StepInfo:
+    def _remember(self, x_hat, u, t) -> None:
+        self._prev = (x_hat.copy(), u.copy(), t)
+        if self.settings.delay > 0:
+            self._hist.append((t + self.settings.delay, u.copy()))
+            keep = int(self.settings.delay / self.settings.dt) + 3
+            self._hist = self._hist[-keep:]
+
+    def _fallback(self, reason: str, x_hat: np.ndarray | None = None, t: float = 0.0) -> StepInfo:
         log.warning("%s: fallback to zero input (%s)", self.name, reason)
-        self._prev = (x_hat.copy(), self._zero) if x_hat is not None else None
+        if x_hat is not None:
+            self._remember(x_hat, self._zero, t)
+        else:
+            self._prev = None
         return StepInfo(u=self._zero.copy(), mode="fallback", solve_ms=float("nan"), reason=reason)

@@ -40,6 +40,9 @@ class AreaProcess:
         self.counters = Counter()
         self.lockstep = self.cfg.run.clock == "lockstep"
         self.dt = self.cfg.run.control_period
+        if not self.lockstep and self.bundle.mpc.settings.deadline is None:
+            # real time: a solve slower than the control period is too late to use
+            self.bundle.mpc.settings.deadline = self.dt
 
     def is_instant(self, t: float) -> bool:
         k = round(t / self.dt)

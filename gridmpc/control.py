@@ -62,4 +62,4 @@ class ControllerRuntime:
             xhat = b.estimator.estimate(t, x_data, Va, Sa, Vp, Sp, self.tau, b.mpc.predicted_state())
         else:
             xhat = b.estimator.estimate(t, x_data)
-        return b.mpc.step(xhat, y, p)
+        return b.mpc.step(xhat, y, p, t)

@@ -50,7 +50,7 @@ class RecorderProcess:
         rows = rows[keep]
         if not rows.size:
             return
-        np.savetxt(self.fh, rows, delimiter=",", fmt="%.10g")
+        np.savetxt(self.fh, rows, delimiter=",", fmt="%.15g")
         self.fh.flush()
         os.fsync(self.fh.fileno())
         self.t_last = float(rows[-1, 0])

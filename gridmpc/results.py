@@ -51,7 +51,7 @@ def write_csv(path: Path, cols: list[str], data: np.ndarray) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     with open(tmp, "w") as fh:
         fh.write(",".join(cols) + "\n")
-        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+        np.savetxt(fh, data, delimiter=",", fmt="%.15g")
     os.replace(tmp, path)
 
 

@@ -101,8 +101,12 @@ class RunConfig:
     def mpc_settings(self):
         from area_controller.schemes import MPCSettings
 
+        kw = dict(self.mpc)
+        if "delay" not in kw:
+            # the controllers know their channels: predict across the mean measurement + command delay
+            kw["delay"] = (self.wams.latency_ms + self.wams.cmd[0]) / 1e3
         try:
-            return MPCSettings(dt=self.run.control_period, **self.mpc).validate()
+            return MPCSettings(dt=self.run.control_period, **kw).validate()
         except TypeError as exc:
             raise SettingsError(f"[mpc]: {exc}") from None
 

@@ -1,0 +1,127 @@
+"""The distributed runtime over real Zenoh on loopback: separate OS processes for the plant, the
+WAMS, each controller and the recorder (gridmpc launch)."""
+import json
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from gridmpc.launcher import launch
+from gridmpc.results import read_csv
+from gridmpc.runconfig import RunConfig, load_run_config
+
+pytestmark = pytest.mark.bus
+
+
+def config(tmp_path, name, **kw) -> RunConfig:
+    cfg = RunConfig()
+    cfg.run.out = str(tmp_path / name)
+    cfg.run.scheme = kw.pop("scheme", "coord2")
+    cfg.run.duration = kw.pop("duration", 20.0)
+    for k, v in kw.items():
+        setattr(cfg.wams if k in ("latency_ms", "jitter_ms", "loss") else cfg.run, k, v)
+    return cfg.validate()
+
+
+def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
+    from gridmpc.runner import run_closed_loop
+    from gridmpc.results import timeseries_table
+    from plant.scenario import load_scenario
+
+    cfg = config(tmp_path, "l0", duration=5.0)
+    assert launch(cfg, progress=False) == 0
+    dist = read_csv(tmp_path / "l0" / "timeseries.csv")
+    res = run_closed_loop(ps70, load_scenario("fault-bus1"), "coord2", 5.0)
+    cols, data = timeseries_table(ps70, res.rec, with_inputs=True)
+    assert list(dist) == cols
+    for i, c in enumerate(cols):
+        np.testing.assert_allclose(dist[c], data[:, i], rtol=0, atol=1e-9, err_msg=c)
+    assert np.max(np.abs(data[:, cols.index("u_G10")])) > 1e-4      # the controllers did act
+
+
+def _summary(path):
+    return json.loads((path / "summary.json").read_text())
+
+
+@pytest.mark.slow
+def test_latency_keeps_loop_stable_and_costs_damping(tmp_path):
+    J = {}
+    for lat in (0, 50, 200):
+        cfg = config(tmp_path, f"lat{lat}", latency_ms=float(lat), jitter_ms=10.0 if lat else 0.0,
+                     loss=0.01 if lat else 0.0)
+        assert launch(cfg, progress=False) == 0
+        s = _summary(tmp_path / f"lat{lat}")
+        assert s["complete"]
+        ts = read_csv(tmp_path / f"lat{lat}" / "timeseries.csv")
+        om = np.column_stack([v for k, v in ts.items() if k.startswith("omega_")])
+        late = ts["t"] > 15.0
+        assert np.max(np.abs(om[late] - 1)) < 5e-4                  # the oscillation has died out
+        J[lat] = s["J_omega"]
+        pr = s["processes"]
+        # every message the plant sent reached the WAMS; what the loss model dropped is accounted for
+        assert pr["wams"]["rx_pmu"] == pr["plant"]["tx_pmu"]
+        assert pr["wams"]["rx_state"] == pr["plant"]["tx_state"]
+        for area in ("A1", "A2"):
+            sent = pr[area]["tx_cmd"]
+            delivered = s["command_latency_ms"].get(area, {}).get("n", 0)
+            lost = s["commands_lost"].get(area, 0)
+            assert delivered + lost == sent
+            if lat == 0:
+                assert lost == 0 and s["command_latency_ms"][area]["max"] < 1e-9
+            else:
+                assert s["command_latency_ms"][area]["median"] >= 2 * lat   # measurement + command path
+        if lat:
+            assert pr["wams"].get("lost_pmu", 0) > 0                  # 1 % of some 22000 frames
+    assert J[0] < J[50] < J[200]
+
+
+def test_hostile_messages_are_dropped_and_counted(tmp_path):
+    """Garbage, wrong versions, wrong shapes, NaN, unknown areas on every key while a run goes on."""
+    import zenoh
+
+    from bus_schemas import ControlCommand, Keys
+
+    cfg = config(tmp_path, "hostile", scheme="implicit", duration=6.0)
+    result = {}
+    t = threading.Thread(target=lambda: result.setdefault("rc", launch(cfg, progress=False)))
+    t.start()
+    run_toml = tmp_path / "hostile" / "run.toml"
+    for _ in range(300):
+        if run_toml.exists():
+            break
+        time.sleep(0.05)
+    rc_cfg = load_run_config(run_toml)
+    k = Keys(rc_cfg.run.id)
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "peer", "listen": {"endpoints": []},
+        "connect": {"endpoints": list(rc_cfg.bus.endpoints.values())},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))
+    good = ControlCommand(sender="A1", seq=10**9, t_meas=0.0, t_send=0.0, area="A1", u=np.zeros(8),
+                          input_names=tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",), mode="mpc",
+                          answers=0.0).to_wire()
+    bad_version = dict(good, V=99)
+    nan = dict(good, u={"dt": "<f8", "sh": [8], "b": np.full(8, np.nan).tobytes()})
+    shape = dict(good, u={"dt": "<f8", "sh": [3], "b": np.zeros(3).tobytes()})
+    unknown_area = dict(good, ar="A9")
+    payloads = [b"\x00\xffgarbage", msgpack.packb([1, 2, 3]), msgpack.packb(bad_version), msgpack.packb(nan),
+                msgpack.packb(shape), msgpack.packb(unknown_area)]
+    keys = [k.pmu("A1", "G10"), k.state("A1"), k.dstate("A1"), k.pdc("A1"), k.ctrl("A1"), k.act("A1"),
+            k.clock(), k.trace(), k.status("plant"), k.fault(), k.pdc("A9")]
+    with zenoh.open(conf) as s:
+        time.sleep(3.0)   # the run is under way
+        for _ in range(5):
+            for key in keys:
+                for p in payloads:
+                    s.put(key, p)
+            time.sleep(0.2)
+    t.join(timeout=180)
+    assert result.get("rc") == 0
+    sm = _summary(tmp_path / "hostile")
+    assert sm["complete"] and np.isfinite(sm["J_omega"])
+    pr = sm["processes"]
+    for proc in ("plant", "wams", "A1", "A2"):
+        assert pr[proc]["dropped"] > 0, proc
+    # nothing hostile was applied: the plant rejected nothing because nothing invalid got through
+    assert pr["plant"].get("applied", 0) == pr["A1"]["tx_cmd"] + pr["A2"]["tx_cmd"]
