@@ -73,24 +73,47 @@ class BoundaryEstimator:
         self.i_gov_rel = [model.state_names.index(names[i]) for i in self.i_gov]
         self.tie_bus = [t[0] for t in area_case.ties]
         self._phi = np.zeros(len(area_case.groups))
-        self.Pinv_rows = None
+        self._w = np.zeros(len(area_case.groups))
+        self._t_last = None
+        self._Vb_last = None
+        self.degraded = 0
 
-    def angles(self, Va: np.ndarray, Sa: np.ndarray, phi0: np.ndarray | None = None) -> np.ndarray:
-        """Neighbour angle deviations d_j [rad] from tie-end voltages Va and powers Sa (per tie)."""
+    def angles(self, Va: np.ndarray, Sa: np.ndarray, phi0: np.ndarray | None = None) -> np.ndarray | None:
+        """Neighbour angle deviations d_j [rad] from tie-end voltages Va and powers Sa (per tie).
+
+        Missing readings are NaN: a boundary bus enters the fit only if all its ties were read;
+        None if no bus is left."""
         ac = self.ac
         nb = len(ac.boundary)
+        ok = np.isfinite(Va) & np.isfinite(Sa) & (np.abs(Va) > 0)
         Vb = np.zeros(nb, complex)
         cnt = np.zeros(nb)
+        usable = np.ones(nb, bool)
         Iext = np.zeros(nb, complex)
-        Ia = np.conj(Sa / Va)
+        Ia = np.where(ok, np.conj(Sa / np.where(ok, Va, 1.0)), 0.0)
         for k, (_bus, b, yaa, yab, yba, ybb) in enumerate(ac.ties):
+            if not ok[k]:
+                usable[b] = False
+                continue
             Vb[b] += (Ia[k] - yaa * Va[k]) / yab
             cnt[b] += 1
+        usable &= cnt > 0
+        if not usable.any():
+            return None
         Vb /= np.maximum(cnt, 1)
         for k, (_bus, b, yaa, yab, yba, ybb) in enumerate(ac.ties):
-            Iext[b] -= yba * Va[k] + ybb * Vb[b]
-        R = ac.Ybb @ Vb - Iext
-        J = ac.J0
+            if ok[k]:
+                Iext[b] -= yba * Va[k] + ybb * Vb[b]
+        # the external network couples the boundary buses: Ybb V_b needs every bus's voltage, so an
+        # unread bus is filled with its value from the last complete reading (good over a few ms)
+        if not usable.all() and self._Vb_last is not None:
+            Vb = np.where(usable, Vb, self._Vb_last)
+        elif not usable.all():
+            return None
+        else:
+            self._Vb_last = Vb.copy()
+        R = (ac.Ybb @ Vb - Iext)[usable]
+        J = ac.J0[usable]
         phi = (self._phi if phi0 is None else phi0).copy()
         for _ in range(8):
             e = np.exp(1j * phi)
@@ -105,14 +128,26 @@ class BoundaryEstimator:
 
     def estimate(self, t: float, own: np.ndarray, Va: np.ndarray, Sa: np.ndarray, Va_prev: np.ndarray,
                  Sa_prev: np.ndarray, tau: float, x_pred: np.ndarray | None = None) -> np.ndarray:
-        """Model state: own = the ``needed`` plant states; Va, Sa at t and t - tau (per tie);
-        x_pred: the model's prediction of this state from the previous step (relative angles)."""
+        """Model state: own = the ``needed`` plant states; Va, Sa at t and t - tau (per tie, NaN where
+        missing); x_pred: the model's prediction of this state from the previous step (relative
+        angles). Without usable boundary readings the equivalents' angles are extrapolated from the
+        last estimate and their speeds held (counted in ``self.degraded``)."""
         x = self.Town @ (own - self.x0)
         phi_prev = self.angles(Va_prev, Sa_prev)
         phi = self.angles(Va, Sa, phi_prev)
-        self._phi = phi
+        if phi is None:
+            self.degraded += 1
+            dt_last = t - self._t_last if self._t_last is not None else 0.0
+            phi = self._phi + self._w * self.omega_b * dt_last
+            w = self._w
+        elif phi_prev is None:
+            self.degraded += 1
+            w = self._w
+        else:
+            w = (phi - phi_prev) / (tau * self.omega_b)
+        self._phi, self._w, self._t_last = phi, w, t
         x[self.i_delta] = phi
-        x[self.i_omega] = (phi - phi_prev) / (tau * self.omega_b)
+        x[self.i_omega] = w
         if x_pred is not None and self.i_gov:
             x[self.i_gov] = x_pred[self.i_gov_rel]
         return self.model.P @ x

@@ -83,22 +83,25 @@ class AreaProcess:
         u = np.zeros(len(self.bundle.u_index))
         mode = "fallback"
         st = self.state
-        if st is None or abs(st[0].t_meas - t) > TOL or (self.lockstep and st[1] > t_calc + TOL):
+        x = y = None
+        if st is None or abs(st[0].t_meas - t) > TOL:
             self.counters["missing_state"] += 1
         else:
-            now = {f.pmu_id: f for f in m.frames}
-            prev_set = self.sets.get(round(max(t - self.rt.tau, 0.0), 9))
-            prev = {f.pmu_id: f for f in prev_set[0].frames} if prev_set else None
-            if t - self.rt.tau < -TOL:
-                prev = now
-            try:
-                info = self.rt.step(t, st[0].x, st[0].y, now, prev)
-                u, mode = info.u, info.mode
-            except MissingMeasurement as exc:
-                self.counters["missing_measurement"] += 1
-                self.log.info("t=%.2f: %s", t, exc)
-        if mode != "mpc":
-            self.counters["fallback"] += 1
+            x, y = st[0].x, st[0].y
+            if self.lockstep and st[1] > t_calc:
+                t_calc = st[1]          # the controller waits for its state snapshot to arrive
+        now = {f.pmu_id: f for f in m.frames}
+        prev_set = self.sets.get(round(max(t - self.rt.tau, 0.0), 9))
+        prev = {f.pmu_id: f for f in prev_set[0].frames} if prev_set else None
+        if t - self.rt.tau < -TOL:
+            prev = now
+        try:
+            info = self.rt.step(t, x, y, now, prev)
+            u, mode = info.u, info.mode
+        except MissingMeasurement as exc:
+            self.counters["missing_measurement"] += 1
+            self.log.info("t=%.2f: %s", t, exc)
+        self.counters[f"mode_{mode}"] += 1
         cmd = ControlCommand(sender=self.name, seq=bus.next_seq(), t_meas=t, t_send=t_calc, area=self.name, u=u,
                              input_names=tuple(self.bundle.model.input_names), mode=mode, answers=t)
         bus.publish(bus.keys.ctrl(self.name), cmd)

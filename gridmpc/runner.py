@@ -48,8 +48,11 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                     areas="paper70-2areas", settings: MPCSettings | None = None, step: float = 0.005,
                     equivalent: str = "aggregate", estimator: str = "boundary",
                     bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = 50.0,
-                    seed: int = 1) -> RunResult:
-    """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers."""
+                    seed: int = 1, delay: float = 0.0) -> RunResult:
+    """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
+
+    ``delay``: a fixed dead time [s] between a measurement and the application of the command
+    computed from it (the MPC settings' ``delay`` should then be set to match)."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
     if bundles is None:
@@ -74,7 +77,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
             except MissingMeasurement as exc:
                 log.warning("%s: %s; zero input", rt.name, exc)
                 u = np.zeros(len(rt.b.u_index))
-            driver.schedule(rt.name, t, u)
+            driver.schedule(rt.name, t + delay, u)
         if progress is not None:
             progress(k + 1, n)
     driver.advance(T)

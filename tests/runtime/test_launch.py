@@ -83,7 +83,7 @@ def test_hostile_messages_are_dropped_and_counted(tmp_path):
 
     from bus_schemas import ControlCommand, Keys
 
-    cfg = config(tmp_path, "hostile", scheme="implicit", duration=6.0)
+    cfg = config(tmp_path, "hostile", scheme="implicit", duration=10.0)
     result = {}
     t = threading.Thread(target=lambda: result.setdefault("rc", launch(cfg, progress=False)))
     t.start()
@@ -110,7 +110,14 @@ def test_hostile_messages_are_dropped_and_counted(tmp_path):
     keys = [k.pmu("A1", "G10"), k.state("A1"), k.dstate("A1"), k.pdc("A1"), k.ctrl("A1"), k.act("A1"),
             k.clock(), k.trace(), k.status("plant"), k.fault(), k.pdc("A9")]
     with zenoh.open(conf) as s:
-        time.sleep(3.0)   # the run is under way
+        seen = []
+        sub = s.declare_subscriber(k.status("plant"), lambda smp: seen.append(1))
+        for _ in range(600):          # wait until the plant is running
+            if seen:
+                break
+            time.sleep(0.05)
+        sub.undeclare()
+        assert seen, "the plant never reported"
         for _ in range(5):
             for key in keys:
                 for p in payloads:
