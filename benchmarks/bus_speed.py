@@ -1,0 +1,461 @@
+"""Bus speed: what the distributed runtime pays for its messages, its Zenoh hops and its processes.
+
+1. Codec: median and p99 cost [us] of ``msg.pack()`` and ``bus_schemas.decode(raw, expected=...)``,
+   and the encoded size [bytes], of the hot-path messages: a generator PMUFrame, a bus PMUFrame
+   with one line, a MeasurementSet of one area (10 frames, as area A1 of paper70), an AreaState
+   (x of 60 floats, and 133 as area A2 of paper70), a ControlCommand and a Delivery (8 inputs).
+2. Zenoh round trip between two OS processes over loopback (peer mode, tcp/127.0.0.1, multicast
+   scouting off, one free port per process, :class:`gridmpc.bus.Bus` on both sides): the "plant"
+   publishes an AreaState, the "controller" process decodes it and answers with a ControlCommand,
+   which the plant decodes. Back to back (as under the lockstep clock) and paced every 10 ms (as
+   under the real-time clock), after a warm-up; median, p90, p99 and max [ms], and the median of each
+   leg (both processes read the same CLOCK_MONOTONIC). Target: median < 1 ms.
+3. End to end: coord2 on paper70 / fault-bus1 run in one process (``run_closed_loop``, what
+   ``gridmpc run`` calls) and distributed in lockstep with zero latency (``launcher.launch``: plant,
+   WAMS, two area controllers and the recorder as separate processes). The distributed run's startup,
+   control loop and shutdown are split by the plant's status heartbeats (status/plant, one every
+   10 control steps), which this script watches as the launcher's bus participant. Target:
+   distributed / in-process < 2 (control loop against control loop).
+
+Prints figures only (no pass/fail):
+
+    .venv/bin/python benchmarks/bus_speed.py            # 20 000 codec calls, 2000 round trips, 20 s run
+    .venv/bin/python benchmarks/bus_speed.py --quick    # 3000 codec calls, 300 round trips, 5 s run
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import multiprocessing as mp
+import os
+import secrets
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+logging.disable(logging.WARNING)
+
+from bus_schemas import (AreaState, ClockTick, ControlCommand, Delivery, MeasurementSet,  # noqa: E402
+                         PMUFrame, decode, layout_hash)
+from gridmpc.bus import Bus  # noqa: E402
+from gridmpc.launcher import free_ports, launch  # noqa: E402
+from gridmpc.runconfig import RunConfig  # noqa: E402
+
+AREA = "A1"
+N_INPUTS = 8                      # area A1 of paper70: 7 exciters + 1 TCSC
+RTT_TARGET_MS = 1.0
+RATIO_TARGET = 2.0
+PACED_PERIOD_S = 0.010
+
+
+@dataclass
+class Stats:
+    median: float
+    p90: float
+    p99: float
+    max: float
+    n: int
+
+    @classmethod
+    def of(cls, xs) -> "Stats":
+        a = np.asarray(xs, dtype=float)
+        return cls(float(np.median(a)), float(np.percentile(a, 90)), float(np.percentile(a, 99)),
+                   float(a.max()), int(a.size))
+
+
+# ============================================================================ 1. codec
+
+def _frame(pmu_id: str, bus: int, t: float, lines: tuple[str, ...] = (), gen: bool = True) -> PMUFrame:
+    rng = np.random.default_rng(bus)
+    return PMUFrame(sender="plant", seq=1000 + bus, t_meas=t, t_send=t, pmu_id=pmu_id, area=AREA, bus=bus,
+                    vm=1.01, va=0.2786, freq=60.0013, rocof=-0.012, line_ids=lines,
+                    p=rng.normal(size=len(lines)), q=rng.normal(size=len(lines)),
+                    gen_speed=1.00002 if gen else None, gen_angle=0.7877 if gen else None)
+
+
+def area_frames(t: float = 12.3) -> tuple[PMUFrame, ...]:
+    """The PMU frames of area A1 of paper70: 7 generator PMUs and 3 bus PMUs with one line each."""
+    gens = [_frame(f"G{g}", 52 + g, t) for g in range(10, 17)]
+    buses = [_frame(f"B{b}", b, t, lines=(f"{b}-{k}",), gen=False) for b, k in ((1, 27), (9, 8), (70, 2))]
+    return tuple(gens + buses)
+
+
+def area_state(n_x: int, t: float = 12.3, seq: int = 1, t_send: float | None = None) -> AreaState:
+    rng = np.random.default_rng(n_x)
+    return AreaState(sender="plant", seq=seq, t_meas=t, t_send=t if t_send is None else t_send, area=AREA,
+                     x=rng.normal(size=n_x), layout=layout_hash([f"s{i}" for i in range(n_x)]),
+                     y=rng.normal(size=7))
+
+
+INPUT_NAMES = tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",)
+
+
+def control_command(t: float = 12.3, seq: int = 1, t_send: float | None = None) -> ControlCommand:
+    return ControlCommand(sender=AREA, seq=seq, t_meas=t, t_send=t if t_send is None else t_send, area=AREA,
+                          u=np.linspace(-0.05, 0.05, N_INPUTS), input_names=INPUT_NAMES, mode="mpc", answers=t)
+
+
+def hot_path_messages() -> list[tuple[str, object]]:
+    fr = area_frames()
+    return [
+        ("PMUFrame (generator)", fr[0]),
+        ("PMUFrame (bus, 1 line)", fr[-1]),
+        (f"MeasurementSet ({len(fr)} frames)", MeasurementSet(sender="wams", seq=7, t_meas=12.3, t_send=12.3,
+                                                              area=AREA, complete=True, missing=(), frames=fr)),
+        ("AreaState (x 60, y 7)", area_state(60)),
+        ("AreaState (x 133, y 7)", area_state(133)),
+        (f"ControlCommand ({N_INPUTS} u)", control_command()),
+        (f"Delivery ({N_INPUTS} u)", Delivery(sender="wams", seq=9, t_meas=12.3, t_send=12.3, area=AREA,
+                                              answers=12.3, t_apply=12.3, lost=False, origin=AREA, origin_seq=1,
+                                              u=np.linspace(-0.05, 0.05, N_INPUTS), input_names=INPUT_NAMES,
+                                              mode="mpc")),
+    ]
+
+
+def _time_calls(fn, n: int) -> np.ndarray:
+    """Per-call wall time [us] of n calls of fn (after 200 warm-up calls)."""
+    for _ in range(200):
+        fn()
+    out = np.empty(n)
+    clock = time.perf_counter_ns
+    for i in range(n):
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return out / 1e3
+
+
+def bench_codec(n: int) -> list[dict]:
+    rows = []
+    for label, msg in hot_path_messages():
+        raw = msg.pack()
+        cls = type(msg)
+        if decode(raw, expected=cls) != msg:
+            print(f"   note: {label} does not decode to an equal message", file=sys.stderr)
+        enc = _time_calls(msg.pack, n)
+        dec = _time_calls(lambda: decode(raw, expected=cls), n)
+        rows.append({"label": label, "bytes": len(raw), "enc": Stats.of(enc), "dec": Stats.of(dec)})
+    return rows
+
+
+def print_codec(rows: list[dict], n: int) -> None:
+    print(f"\n1. codec: msg.pack() and decode(raw, expected=...), {n} calls each [us]")
+    print(f"   {'message':28s} {'bytes':>6s} {'pack med':>9s} {'pack p99':>9s} {'dec med':>8s} {'dec p99':>8s}")
+    for r in rows:
+        print(f"   {r['label']:28s} {r['bytes']:6d} {r['enc'].median:9.1f} {r['enc'].p99:9.1f} "
+              f"{r['dec'].median:8.1f} {r['dec'].p99:8.1f}")
+
+
+# ============================================================================ 2. Zenoh round trip
+
+def _bus_config(run_id: str) -> RunConfig:
+    """Peer mode on loopback, one free tcp port for each of the two processes."""
+    cfg = RunConfig()
+    cfg.run.id = run_id
+    cfg.bus.mode = "peer"
+    cfg.bus.endpoints = {name: f"tcp/127.0.0.1:{port}"
+                         for name, port in zip(("plant", "controller"), free_ports(2))}
+    return cfg
+
+
+def controller_main(cfg: RunConfig, results) -> None:
+    """The controller process: AreaState in, ControlCommand out, until the stop tick.
+
+    Sends back, per message, (t_meas, callback arrival, command built) on CLOCK_MONOTONIC."""
+    logging.disable(logging.WARNING)
+    legs = []
+    with Bus(cfg, "controller") as bus:
+        bus.subscribe(bus.keys.state(AREA))
+        bus.subscribe(bus.keys.clock())
+        bus.declare_alive()
+        idle_until = time.monotonic() + 60.0
+        while time.monotonic() < idle_until:
+            got = bus.recv(timeout=0.5)
+            if got is None:
+                continue
+            kind, _key, msg, t_arrival = got
+            if kind == "clock":
+                break
+            if kind != "state":
+                continue
+            u = np.full(N_INPUTS, 1e-3 * float(msg.x[0]))        # "uses" the decoded state
+            t_built = time.monotonic()
+            cmd = ControlCommand(sender=AREA, seq=bus.next_seq(), t_meas=msg.t_meas, t_send=t_built, area=AREA,
+                                 u=u, input_names=INPUT_NAMES, mode="mpc", answers=msg.t_meas)
+            bus.publish(bus.keys.ctrl(AREA), cmd)
+            legs.append((msg.t_meas, t_arrival, t_built))
+            idle_until = time.monotonic() + 60.0
+    results.put(legs)
+
+
+def _one_trip(bus: Bus, tag: float, n_x: int, timeout: float):
+    """Publish one AreaState tagged ``tag`` and wait for its command; None on timeout.
+    Returns (t_start, t_command_arrival, t_end) on CLOCK_MONOTONIC."""
+    t0 = time.monotonic()
+    bus.publish(bus.keys.state(AREA), area_state(n_x, t=tag, seq=bus.next_seq(), t_send=t0))
+    end = t0 + timeout
+    while True:
+        got = bus.recv(timeout=max(0.0, end - time.monotonic()))
+        if got is None:
+            return None
+        kind, _key, msg, t_arrival = got
+        if kind == "ctrl" and msg.answers == tag:
+            return t0, t_arrival, time.monotonic()
+
+
+def bench_round_trip(n_trips: int, n_paced: int, n_warm: int = 200, n_x: int = 60) -> dict:
+    cfg = _bus_config("bench" + secrets.token_hex(3))
+    ctx = mp.get_context("spawn")
+    results = ctx.Queue()
+    t_spawn = time.monotonic()
+    child = ctx.Process(target=controller_main, args=(cfg, results), name="controller", daemon=True)
+    child.start()
+    out: dict = {"endpoints": dict(cfg.bus.endpoints)}
+    try:
+        with Bus(cfg, "plant") as bus:
+            bus.subscribe(bus.keys.ctrl(AREA))
+            bus.declare_alive()
+            bus.watch_alive()
+            if not bus.wait_for(["controller"], 60.0):
+                raise RuntimeError("the controller process did not join within 60 s")
+            out["join_s"] = time.monotonic() - t_spawn
+            tag = 0.0
+            # warm-up: until the first answer (subscriptions propagated), then n_warm more
+            t_first = time.monotonic()
+            while _one_trip(bus, tag, n_x, timeout=0.2) is None:
+                tag += 1.0
+                if time.monotonic() - t_first > 30.0:
+                    raise RuntimeError("no answer from the controller within 30 s")
+            out["first_answer_s"] = time.monotonic() - t_spawn
+            for _ in range(n_warm):
+                tag += 1.0
+                _one_trip(bus, tag, n_x, timeout=1.0)
+            runs = {}
+            modes = (("back to back", n_trips, 0.0), (f"paced {PACED_PERIOD_S * 1e3:g} ms", n_paced, PACED_PERIOD_S))
+            for label, n, period in modes:
+                trips, lost = {}, 0
+                next_t = time.monotonic()
+                for _ in range(n):
+                    if period:
+                        next_t += period
+                        wait = next_t - time.monotonic()
+                        if wait > 0:
+                            time.sleep(wait)
+                    tag += 1.0
+                    r = _one_trip(bus, tag, n_x, timeout=1.0)
+                    if r is None:
+                        lost += 1
+                    else:
+                        trips[tag] = r
+                runs[label] = (trips, lost)
+            bus.publish(bus.keys.clock(), _stop_tick(bus, tag))
+        legs = {t: (b, c) for t, b, c in results.get(timeout=30.0)}
+    finally:
+        child.join(timeout=10.0)
+        if child.is_alive():
+            child.terminate()
+            child.join(timeout=5.0)
+    out["runs"] = {}
+    for label, (trips, lost) in runs.items():
+        rtt = [(e - a) * 1e3 for a, _d, e in trips.values()]
+        up, ctrl, down, recv = [], [], [], []
+        for t, (a, d, e) in trips.items():
+            if t in legs:
+                b, c = legs[t]
+                up.append((b - a) * 1e6)
+                ctrl.append((c - b) * 1e6)
+                down.append((d - c) * 1e6)
+                recv.append((e - d) * 1e6)
+        out["runs"][label] = {"rtt": Stats.of(rtt), "lost": lost,
+                              "legs_us": {k: float(np.median(v)) for k, v in
+                                          (("up", up), ("ctrl", ctrl), ("down", down), ("recv", recv)) if v}}
+    return out
+
+
+def _stop_tick(bus: Bus, t: float) -> ClockTick:
+    return ClockTick(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t, k=int(t), period=1.0, phase="stop")
+
+
+def print_round_trip(rt: dict) -> None:
+    eps = ", ".join(f"{k} {v}" for k, v in rt["endpoints"].items())
+    print(f"\n2. Zenoh round trip plant -> controller -> plant, two processes, peer mode ({eps})")
+    print(f"   AreaState (x 60) out, ControlCommand ({N_INPUTS} u) back, Bus.publish / Bus.recv on both sides")
+    print(f"   controller joined {rt['join_s']:.2f} s after spawn, first answer after {rt['first_answer_s']:.2f} s")
+    print(f"   {'mode':16s} {'trips':>6s} {'lost':>5s} {'median ms':>10s} {'p90 ms':>7s} {'p99 ms':>7s} {'max ms':>7s}"
+          f"   legs (median us): up / controller / down / plant recv")
+    for label, r in rt["runs"].items():
+        s, g = r["rtt"], r["legs_us"]
+        legs = " / ".join(f"{g[k]:.0f}" for k in ("up", "ctrl", "down", "recv")) if len(g) == 4 else "n/a"
+        print(f"   {label:16s} {s.n:6d} {r['lost']:5d} {s.median:10.3f} {s.p90:7.3f} {s.p99:7.3f} {s.max:7.2f}"
+              f"   {legs}")
+    print(f"   target: median < {RTT_TARGET_MS:g} ms")
+    print("   (up: state built+packed -> controller callback; controller: callback -> command built, incl. decode;")
+    print("    down: command built -> plant callback, incl. pack; plant recv: callback -> decoded)")
+
+
+# ============================================================================ 3. distributed vs in-process
+
+def run_in_process(duration: float) -> dict:
+    from area_controller.build import build_controllers
+    from area_controller.schemes import MPCSettings
+    from gridmpc.runner import run_closed_loop
+    from plant.case import load_case
+    from plant.scenario import load_scenario
+    from plant.system import PowerSystem
+
+    t0 = time.perf_counter()
+    ps = PowerSystem(load_case("paper70"))
+    sc = load_scenario("fault-bus1")
+    settings = MPCSettings().validate()
+    bundles = build_controllers(ps, "coord2", "paper70-2areas", settings, estimator="boundary")
+    t_setup = time.perf_counter() - t0
+    res = run_closed_loop(ps, sc, "coord2", duration, areas="paper70-2areas", settings=settings,
+                          estimator="boundary", bundles=bundles)
+    total = time.perf_counter() - t0
+    return {"setup_s": t_setup, "loop_s": res.wall_s, "total_s": total, "J_omega": res.summary["J_omega"]}
+
+
+class _HeartbeatWatcher:
+    """Wall times of the plant's first "running" and its "stopped" status (on the launcher's endpoint)."""
+
+    def __init__(self, cfg: RunConfig):
+        self.bus = Bus(cfg, "launcher")
+        self.bus.subscribe(self.bus.keys.status("plant"))
+        self.first_running = None
+        self.stopped = None
+        self.beats = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            got = self.bus.recv(timeout=0.1)
+            if got is None:
+                continue
+            _kind, _key, msg, t_arrival = got
+            self.beats += 1
+            if msg.state == "running" and self.first_running is None:
+                self.first_running = t_arrival
+            elif msg.state == "stopped" and self.stopped is None:
+                self.stopped = t_arrival
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.bus.close()
+
+
+def run_distributed(duration: float, out: Path) -> dict:
+    cfg = RunConfig()
+    r = cfg.run
+    r.case, r.scenario, r.scheme, r.areas, r.estimator = "paper70", "fault-bus1", "coord2", "paper70-2areas", "boundary"
+    r.duration, r.clock, r.out = duration, "lockstep", str(out)
+    r.id = "bench" + secrets.token_hex(3)
+    cfg.wams.latency_ms = cfg.wams.jitter_ms = cfg.wams.loss = 0.0
+    # endpoints assigned here as launcher.prepare would, so that this script can listen as "launcher"
+    names = cfg.processes() + ["launcher"]
+    cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+    cfg.validate()
+    watcher = _HeartbeatWatcher(cfg)
+    try:
+        t0 = time.monotonic()
+        rc = launch(cfg, progress=False)
+        t_end = time.monotonic()
+    finally:
+        watcher.close()
+    res = {"rc": rc, "total_s": t_end - t0, "processes": cfg.processes(), "beats": watcher.beats,
+           "startup_s": None, "loop_s": None, "shutdown_s": None, "J_omega": None}
+    if watcher.first_running is not None and watcher.stopped is not None:
+        res["startup_s"] = watcher.first_running - t0
+        res["loop_s"] = watcher.stopped - watcher.first_running
+        res["shutdown_s"] = t_end - watcher.stopped
+    summary = out / "summary.json"
+    if rc == 0 and summary.exists():
+        res["J_omega"] = json.loads(summary.read_text()).get("J_omega")
+    if rc != 0:     # the last lines of every non-empty log, read before the tempdir goes
+        res["log_tails"] = {log.stem: log.read_text(errors="replace").strip().splitlines()[-2:]
+                            for log in sorted((out / "logs").glob("*.log")) if log.stat().st_size}
+    return res
+
+
+def print_end_to_end(inp: dict, dist: dict, duration: float) -> None:
+    print(f"\n3. end to end: coord2, paper70 / fault-bus1, {duration:g} s, lockstep, zero latency")
+    print(f"   in-process (run_closed_loop): setup {inp['setup_s']:.2f} s, control loop {inp['loop_s']:.2f} s, "
+          f"total {inp['total_s']:.2f} s, J_omega {inp['J_omega']:.6e}")
+    procs = ", ".join(dist["processes"])
+    if dist["rc"] != 0:
+        print(f"   distributed ({procs}): launch returned {dist['rc']} after {dist['total_s']:.2f} s")
+        for name, tail in dist.get("log_tails", {}).items():
+            print(f"   {name}.log: " + " | ".join(line.strip() for line in tail))
+        return
+    line = f"   distributed ({procs}): total {dist['total_s']:.2f} s"
+    if dist["loop_s"] is not None:
+        line += (f" = startup {dist['startup_s']:.2f} + control loop {dist['loop_s']:.2f} + "
+                 f"shutdown {dist['shutdown_s']:.2f} s")
+    print(line + (f", J_omega {dist['J_omega']:.6e}" if dist["J_omega"] is not None else ""))
+    if dist["loop_s"] is None:
+        print(f"   (no plant heartbeats seen ({dist['beats']}): startup not determined)")
+    print("   (startup: launch() called -> plant's first heartbeat, i.e. spawn, imports, case and controllers "
+          "built in every process, all joined; shutdown: plant's last heartbeat -> launch() returned)")
+
+
+# ============================================================================ summary
+
+def print_summary(codec: list[dict], rt: dict, inp: dict, dist: dict) -> None:
+    print("\nsummary")
+    rows = []
+    for r in codec:
+        rows.append((f"pack+decode {r['label']}", f"{r['enc'].median + r['dec'].median:.1f} us",
+                     f"{r['bytes']} B"))
+    for label, r in rt["runs"].items():
+        rows.append((f"Zenoh round trip, {label}", f"median {r['rtt'].median:.3f} ms",
+                     f"p99 {r['rtt'].p99:.3f} ms (target median < {RTT_TARGET_MS:g} ms)"))
+    rows.append(("in-process run, control loop / total", f"{inp['loop_s']:.2f} s", f"{inp['total_s']:.2f} s"))
+    if dist["rc"] == 0:
+        rows.append(("distributed run, total", f"{dist['total_s']:.2f} s", ""))
+        if dist["loop_s"] is not None:
+            rows.append(("distributed startup / shutdown", f"{dist['startup_s']:.2f} s", f"{dist['shutdown_s']:.2f} s"))
+            rows.append(("ratio distributed / in-process, loop", f"{dist['loop_s'] / inp['loop_s']:.2f}",
+                         f"(target < {RATIO_TARGET:g})"))
+        rows.append(("ratio distributed / in-process, total", f"{dist['total_s'] / inp['total_s']:.2f}",
+                     "(startup included)"))
+    else:
+        rows.append(("distributed run", f"failed (rc {dist['rc']})", ""))
+    w = max(len(a) for a, _, _ in rows)
+    for a, b, c in rows:
+        print(f"   {a:{w}s}  {b:>16s}  {c}".rstrip())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer calls and round trips, a 5 s run")
+    args = ap.parse_args()
+    n_codec, n_trips, n_paced, duration = (3000, 300, 100, 5.0) if args.quick else (20000, 2000, 500, 20.0)
+    print(f"bus_speed{' --quick' if args.quick else ''}: python {sys.version.split()[0]}, {os.cpu_count()} cpus")
+
+    codec = bench_codec(n_codec)
+    print_codec(codec, n_codec)
+
+    rt = bench_round_trip(n_trips, n_paced)
+    print_round_trip(rt)
+
+    inp = run_in_process(duration)
+    sys.stdout.flush()      # launch() reports failures on stderr
+    with tempfile.TemporaryDirectory(prefix="bus_speed_") as tmp:
+        dist = run_distributed(duration, Path(tmp) / "launch")
+    print_end_to_end(inp, dist, duration)
+
+    print_summary(codec, rt, inp, dist)
+
+
+if __name__ == "__main__":
+    main()
