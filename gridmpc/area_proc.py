@@ -3,8 +3,12 @@
 It keeps the last AreaState and the recent measurement sets of its area. When the set of a control
 instant t_k arrives it computes its move from the state of t_k (if that arrived no later than the
 set) and its tie-line PMUs at t_k and t_k - 20 ms, and publishes a ControlCommand answering t_k,
-stamped (lockstep) with the set's release time. Missing or unusable data give a zero move in mode
-"fallback" (counted); the controller never stops on a bad message.
+stamped (lockstep) with the set's release time. Unusable data are treated as missing and bridged
+with the model's prediction for a few periods (``gridmpc.control``); after that the move is zero in
+mode "fallback" (counted, and announced in a Status note with the reason); the controller never
+stops on a bad message. After a stall (a hang, a slow start) it answers only the newest control
+instant waiting in its queue and skips the older ones (counted as ``skipped_backlog``); in real time
+a set older than one control period is stale and skipped too.
 """
 from __future__ import annotations
 
@@ -20,6 +24,7 @@ from .context import RunContext
 from .control import ControllerRuntime, MissingMeasurement
 
 TOL = 1e-6
+PLANT_GONE_S = 5.0   # wall s without the plant's liveliness token before a controller stops
 
 
 class AreaProcess:
@@ -40,6 +45,9 @@ class AreaProcess:
         self.counters = Counter()
         self.lockstep = self.cfg.run.clock == "lockstep"
         self.dt = self.cfg.run.control_period
+        self.mode = "mpc"
+        self.t_last = 0.0            # latest control instant answered [s]
+        self.deferred: list = []     # messages received while waiting for a state snapshot
         if not self.lockstep and self.bundle.mpc.settings.deadline is None:
             # real time: a solve slower than the control period is too late to use
             self.bundle.mpc.settings.deadline = self.dt
@@ -54,15 +62,23 @@ class AreaProcess:
             return
         self.state = (s, s.t_send)
 
-    def on_set(self, bus: Bus, m) -> None:
-        stamp = round(m.t_meas, 9)
-        self.sets[stamp] = (m, m.t_send)
+    def store_set(self, m) -> None:
+        self.sets[round(m.t_meas, 9)] = (m, m.t_send)
         for old in [k for k in self.sets if k < m.t_meas - 1.0]:
             del self.sets[old]
+
+    def on_set(self, bus: Bus, m) -> None:
+        self.store_set(m)
         if self.is_instant(m.t_meas):
-            if "STATE" not in m.missing:
-                self._await_state(bus, m.t_meas)
-            self.act(bus, m)
+            self.answer(bus, m)
+
+    def answer(self, bus: Bus, m) -> None:
+        if not self.lockstep and time.time() - m.t_send > self.dt:
+            self.counters["skipped_stale"] += 1
+            return
+        if "STATE" not in m.missing:
+            self._await_state(bus, m.t_meas)
+        self.act(bus, m)
 
     def _await_state(self, bus: Bus, t: float) -> None:
         """The set says the state of t was delivered: it may still be in flight on its own key."""
@@ -74,11 +90,12 @@ class AreaProcess:
             kind, _key, msg, _tw = got
             if kind == "dstate":
                 self.on_state(msg)
-            elif kind == "pdc":
-                self.sets[round(msg.t_meas, 9)] = (msg, msg.t_send)
+            else:
+                self.deferred.append(got)     # handled by the main loop afterwards
 
     def act(self, bus: Bus, m) -> None:
         t = m.t_meas
+        self.t_last = max(self.t_last, t)
         t_calc = m.t_send if self.lockstep else time.time()
         u = np.zeros(len(self.bundle.u_index))
         mode = "fallback"
@@ -95,47 +112,72 @@ class AreaProcess:
         prev = {f.pmu_id: f for f in prev_set[0].frames} if prev_set else None
         if t - self.rt.tau < -TOL:
             prev = now
+        why = ""
         try:
             info = self.rt.step(t, x, y, now, prev)
             u, mode = info.u, info.mode
         except MissingMeasurement as exc:
             self.counters["missing_measurement"] += 1
+            why = str(exc)
             self.log.info("t=%.2f: %s", t, exc)
         self.counters[f"mode_{mode}"] += 1
+        if mode != self.mode:
+            note = f"t={t:.2f}: mode {self.mode} -> {mode}" + (f" ({why})" if why else "")
+            self.mode = mode
+            self.status(bus, "fallback" if mode == "fallback" else "degraded" if mode != "mpc" else "running",
+                        note=note)
         cmd = ControlCommand(sender=self.name, seq=bus.next_seq(), t_meas=t, t_send=t_calc, area=self.name, u=u,
                              input_names=tuple(self.bundle.model.input_names), mode=mode, answers=t)
         bus.publish(bus.keys.ctrl(self.name), cmd)
         self.counters["commands"] += 1
 
-    def status(self, bus: Bus, state: str) -> None:
+    def status(self, bus: Bus, state: str, note: str = "") -> None:
         c = dict(self.counters)
         c.update(bus.counters())
+        c.update({f"rejected_{k}": v for k, v in self.rt.rejected.items()})
         c.update({f"mpc_{k}": v for k, v in self.bundle.mpc.stats.items()})
         ts = np.asarray(self.bundle.mpc.solve_times)
         if ts.size:
             c["qp_us_median"] = int(np.median(ts) * 1e6)
             c["qp_us_p99"] = int(np.percentile(ts, 99) * 1e6)
             c["qp_us_max"] = int(ts.max() * 1e6)
-        bus.publish(bus.keys.status(self.name), Status(sender=self.name, seq=bus.next_seq(), t_meas=0.0,
+        bus.publish(bus.keys.status(self.name), Status(sender=self.name, seq=bus.next_seq(), t_meas=self.t_last,
                                                        t_send=time.time(), process=self.name, state=state,
-                                                       counters={k: int(v) for k, v in c.items()}))
+                                                       counters={k: int(v) for k, v in c.items()}, note=note))
 
     def run(self, bus: Bus) -> int:
         last = 0.0
         while True:
-            got = bus.recv(timeout=0.5)
-            if got is not None:
-                kind, _key, msg, _tw = got
+            batch, self.deferred = self.deferred, []
+            got = bus.recv(timeout=0.0 if batch else 0.5)
+            while got is not None and len(batch) < 10_000:
+                batch.append(got)
+                got = bus.recv(timeout=0.0)
+            if not batch and bus.gone_for("plant") > PLANT_GONE_S:
+                self.log.warning("the plant has been gone for %.0f s: stopping", PLANT_GONE_S)
+                self.status(bus, "stopped", note="plant gone")
+                return 0
+            todo = None
+            for kind, _key, msg, _tw in batch:
                 if kind == "dstate":
                     self.on_state(msg)
                 elif kind == "pdc":
-                    self.on_set(bus, msg)
+                    self.store_set(msg)
+                    if self.is_instant(msg.t_meas):
+                        if todo is not None:
+                            self.counters["skipped_backlog"] += 1
+                        todo = msg
                 elif kind == "clock" and msg.phase == "stop":
+                    if todo is not None:
+                        self.answer(bus, todo)
                     self.status(bus, "stopped")
                     time.sleep(0.2)
                     return 0
+            if todo is not None:
+                self.answer(bus, todo)
             if time.monotonic() - last > 1.0:
-                self.status(bus, "running")
+                self.status(bus, "fallback" if self.mode == "fallback" else
+                            "degraded" if self.mode != "mpc" else "running")
                 last = time.monotonic()
 
 
@@ -145,5 +187,6 @@ def main(ctx: RunContext, name: str, log) -> int:
         k = bus.keys
         for key in (k.dstate(name), k.pdc(name), k.clock()):
             bus.subscribe(key)
+        bus.watch_alive()
         bus.declare_alive()
         return proc.run(bus)

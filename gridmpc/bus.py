@@ -58,7 +58,9 @@ class Bus:
         self.dropped = Counter()      # (kind, reason) -> count
         self.received = Counter()     # kind -> count
         self.sent = Counter()         # kind -> count
-        self.seq = 0
+        # sequence numbers start from the wall clock [us], so a restarted process continues upward
+        # and its receivers' "sequence must increase" checks accept it
+        self.seq = time.time_ns() // 1000
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self):
@@ -113,6 +115,13 @@ class Bus:
                 self.alive.discard(name)
                 self.lost.append((time.monotonic(), name))
         self._alive_sub = self.session.liveliness().declare_subscriber(self.keys.alive_all(), cb, history=True)
+
+    def gone_for(self, name: str) -> float:
+        """Seconds since process ``name`` lost its liveliness token (0 if it is alive or was never seen)."""
+        if name in self.alive:
+            return 0.0
+        t = [tl for tl, n in self.lost if n == name]
+        return time.monotonic() - t[-1] if t else 0.0
 
     def wait_for(self, names, timeout: float) -> bool:
         """Wait until every process in ``names`` is alive; False on timeout."""

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+import sys
+import time
 from pathlib import Path
 
 SCHEME_ORDER = ("none", "central", "implicit", "coord1", "coord2")
@@ -178,6 +180,67 @@ def cmd_launch(args) -> int:
     return rc
 
 
+def _param_value(v: str):
+    low = v.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for conv in (int, float):
+        try:
+            return conv(v)
+        except ValueError:
+            pass
+    return v
+
+
+def cmd_inject(args) -> int:
+    """Publish one fault command on the run's fault key and report the owners' answers."""
+    import secrets
+
+    from bus_schemas import FaultCommand
+
+    from .bus import Bus
+    from .faults import FaultError, parse
+
+    cfg = _proc_config(args)
+    params = {}
+    for item in args.params:
+        if "=" not in item:
+            raise FaultError(f"parameter {item!r} must be written name=value")
+        k, v = item.split("=", 1)
+        params[k.strip()] = _param_value(v)
+    fid = args.id or "i" + secrets.token_hex(3)
+    if args.no_check:
+        cmd = FaultCommand(sender="injector", seq=1, t_meas=args.at or 0.0, t_send=time.time(), fault_id=fid,
+                           kind=args.kind, params=params, t_apply=args.at)
+    else:
+        spec = parse(args.kind, params, args.at, fid)   # FaultError: printed as "error: ..."
+        cmd = None
+    with Bus(cfg, "injector") as bus:
+        bus.subscribe(bus.keys.fault_ack())
+        bus.watch_alive()
+        if not bus.wait_for({"plant"}, args.timeout):
+            print(f"inject: run {cfg.run.id} not reachable (no plant on the bus)", file=sys.stderr)
+            return 3
+        time.sleep(0.3)       # let the subscription reach the owners
+        if cmd is None:
+            cmd = spec.command(bus.next_seq(), time.time())
+        bus.publish(bus.keys.fault(), cmd)
+        end = time.monotonic() + args.timeout
+        answers = []
+        while time.monotonic() < end:
+            got = bus.recv(timeout=0.1)
+            if got is not None and got[0] == "fault_ack" and got[2].fault_id == fid:
+                a = got[2]
+                answers.append(a)
+                print(f"{fid}: {'accepted' if a.accepted else 'refused'} by {a.sender}: {a.reason}",
+                      file=sys.stdout if a.accepted else sys.stderr)
+                break
+    if not answers:
+        print(f"inject: no component answered fault {fid} within {args.timeout:g} s", file=sys.stderr)
+        return 3
+    return 0 if answers[0].accepted else 1
+
+
 def register_processes(sub) -> None:
     for name in ("plant", "wams", "recorder"):
         p = sub.add_parser(name, help=f"the {name} process of a distributed run")
@@ -208,3 +271,16 @@ def register_processes(sub) -> None:
     la.add_argument("--out", required=True)
     la.add_argument("-q", "--quiet", action="store_true")
     la.set_defaults(func=cmd_launch)
+    inj = sub.add_parser("inject", help="inject a fault into a running distributed run",
+                         description="Publish a fault command (kinds: see gridmpc.faults) on the run's fault "
+                                     "key, e.g.  gridmpc inject --config out/launch/run.toml bus_fault bus=1 "
+                                     "duration=0.05 --at 5")
+    inj.add_argument("kind", help="fault kind, e.g. bus_fault, pmu_dropout, net_partition, proc_kill")
+    inj.add_argument("params", nargs="*", help="parameters as name=value (bus=1 duration=0.05 line=1-2 ...)")
+    inj.add_argument("--at", type=float, default=None, help="simulation time to apply it [s] (default: now)")
+    inj.add_argument("--id", default=None, help="fault id (default: random)")
+    inj.add_argument("--config", help="the run's run.toml (default: $GRIDMPC_CONFIG)")
+    inj.add_argument("--timeout", type=float, default=10.0, help="wall seconds to wait for the answer")
+    inj.add_argument("--no-check", action="store_true",
+                     help="send without checking locally (the owners still refuse bad commands)")
+    inj.set_defaults(func=cmd_inject)

@@ -1,10 +1,24 @@
 """Controller side of the closed loop, shared by the in-process runner and the area-controller
 process: from an area's state snapshot and its PMU readings to the inputs to apply.
 
-Readings are anything with the attributes of a PMU frame (``vm``, ``va``, ``line_ids``, ``p``, ``q``):
-``wams.pmu.PMUReading`` in process, ``bus_schemas.PMUFrame`` over the bus.
+Readings are anything with the attributes of a PMU frame (``vm``, ``va``, ``line_ids``, ``p``, ``q``,
+``flags`` and a time stamp ``t_meas`` or ``t``): ``wams.pmu.PMUReading`` in process,
+``bus_schemas.PMUFrame`` over the bus.
+
+Degradation rules (each counted in ``rejected``, by reason):
+
+* a reading is unusable, and treated as missing, when it is flagged (invalid, stale, clock
+  unlocked), stamped at another time than the instant it is used for (too old or from the future),
+  non-finite, or out of range (``vm`` outside [0, VM_MAX] pu, a flow above S_MAX pu);
+* a state snapshot is unusable when it is non-finite, a speed deviation exceeds Y_MAX pu, or it
+  repeats the previous snapshot exactly (frozen);
+* with the snapshot unusable the controller predicts forward with its own model for at most
+  MAX_PREDICT control periods (mode "predicting"), then raises MissingMeasurement: the caller
+  sends zero (mode "fallback") until good data come back.
 """
 from __future__ import annotations
+
+from collections import Counter
 
 import numpy as np
 
@@ -14,6 +28,10 @@ from area_controller.schemes import StepInfo
 
 PMU_INTERVAL = 0.02   # s: reporting interval the boundary estimator differentiates over
 MAX_PREDICT = 5       # control periods a controller may bridge with its own model's prediction
+VM_MAX = 2.0          # pu: a voltage magnitude above this is bad data
+S_MAX = 50.0          # pu (5 GW): a line flow above this is bad data
+Y_MAX = 0.05          # pu (3 Hz): a speed deviation above this is bad data
+T_TOL = 1e-6          # s: a reading must be stamped at the instant it is used for
 
 
 class MissingMeasurement(Exception):
@@ -28,19 +46,42 @@ class ControllerRuntime:
         self.boundary = isinstance(bundle.estimator, BoundaryEstimator)
         self.needs_frames = self.boundary or bundle.mpc.use_ties
         self.n_pred = 0          # consecutive steps bridged by prediction
+        self.rejected = Counter()  # reason -> readings or snapshots rejected
+        self._last_x: np.ndarray | None = None
 
     @property
     def name(self) -> str:
         return self.b.name
 
-    def tie_phasors(self, frames: dict):
+    def reading_problem(self, f, t: float | None) -> str | None:
+        """Why reading ``f`` cannot be used at instant ``t`` (None if it can)."""
+        if getattr(f, "flags", 0):
+            return "flagged"
+        ts = getattr(f, "t_meas", getattr(f, "t", None))
+        if t is not None and ts is not None and abs(ts - t) > T_TOL:
+            return "stale" if ts < t else "future"
+        p, q = np.asarray(f.p, float), np.asarray(f.q, float)
+        if not (np.isfinite(f.vm) and np.isfinite(f.va) and np.isfinite(p).all() and np.isfinite(q).all()):
+            return "nonfinite"
+        if not (0.0 <= f.vm <= VM_MAX) or np.any(np.abs(p) > S_MAX) or np.any(np.abs(q) > S_MAX):
+            return "range"
+        return None
+
+    def tie_phasors(self, frames: dict, t: float | None = None):
         """Voltage at the area end of each tie and the power entering it, from the bus PMUs (NaN
-        where a reading is missing, invalid, stale or non-finite)."""
+        where a reading is missing or unusable at instant ``t``: see the module docstring)."""
         Va = np.full(len(self.ties), np.nan + 0j)
         Sa = np.full(len(self.ties), np.nan + 0j)
+        checked: dict[str, str | None] = {}
         for k, (pid, lid) in enumerate(self.ties):
             f = frames.get(pid)
-            if f is None or getattr(f, "flags", 0) & 3:
+            if f is None:
+                continue
+            if pid not in checked:
+                checked[pid] = self.reading_problem(f, t)
+                if checked[pid] is not None:
+                    self.rejected[f"reading_{checked[pid]}"] += 1
+            if checked[pid] is not None:
                 continue
             try:
                 i = list(f.line_ids).index(lid)
@@ -50,18 +91,36 @@ class ControllerRuntime:
             Sa[k] = f.p[i] + 1j * f.q[i]
         return Va, Sa
 
+    def state_problem(self, x: np.ndarray, y: np.ndarray | None) -> str | None:
+        """Why a state snapshot cannot be used (None if it can)."""
+        x = np.asarray(x, float)
+        if x.shape != (len(self.b.estimator.cols),):
+            return "layout"
+        if not np.isfinite(x).all() or (y is not None and not np.isfinite(y).all()):
+            return "nonfinite"
+        if y is not None and np.any(np.abs(y) > Y_MAX):
+            return "range"
+        if self._last_x is not None and np.array_equal(x, self._last_x):
+            return "frozen"
+        return None
+
     def estimate(self, t, x_data, frames_now, frames_prev):
         """(x_hat, p): model state and tie-power deviations from the data; MissingMeasurement if
         something needed is not there."""
         b = self.b
         if x_data is None:
             raise MissingMeasurement("no state snapshot")
+        why = self.state_problem(x_data, None)
+        if why is not None:
+            self.rejected[f"state_{why}"] += 1
+            raise MissingMeasurement(f"state snapshot unusable ({why})")
+        self._last_x = np.array(x_data, float)
         p = None
         Va = Sa = None
         if self.needs_frames:
-            Va, Sa = self.tie_phasors(frames_now or {})
+            Va, Sa = self.tie_phasors(frames_now or {}, t)
         if self.boundary:
-            Vp, Sp = self.tie_phasors(frames_prev or {})
+            Vp, Sp = self.tie_phasors(frames_prev or {}, max(t - self.tau, 0.0) if frames_prev is not frames_now else t)
             xhat = b.estimator.estimate(t, x_data, Va, Sa, Vp, Sp, self.tau, b.mpc.predicted_state())
         else:
             xhat = b.estimator.estimate(t, x_data)
@@ -78,6 +137,11 @@ class ControllerRuntime:
         MAX_PREDICT steps (mode "predicting"); after that MissingMeasurement propagates (the caller
         sends zero)."""
         b = self.b
+        if x_data is not None and y is not None:
+            why = self.state_problem(x_data, y)
+            if why in ("nonfinite", "range"):
+                self.rejected[f"state_{why}"] += 1
+                x_data = None
         try:
             xhat, p = self.estimate(t, x_data, frames_now, frames_prev)
             self.n_pred = 0

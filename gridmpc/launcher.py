@@ -5,8 +5,15 @@ The launcher writes ``run.toml`` (the one configuration every process reads) int
 gives every process a free loopback port (Zenoh peer mode, multicast scouting off, a full mesh of
 explicit endpoints: no router), starts each child in its own process group with its log in
 ``logs/<process>.log``, shows a progress bar from the plant's heartbeats, and shuts everything down:
-on success when the plant and the recorder have finished, on a crashed child, on a timeout and on
-Ctrl-C (SIGTERM to each group, SIGKILL after a grace period), so no orphan is left behind.
+on success when the plant and the recorder have finished, on a crashed plant, WAMS or recorder, on
+a timeout and on Ctrl-C (SIGTERM to each group, SIGKILL after a grace period), so no orphan is left
+behind. A controller that dies does not stop the run: the plant holds, then ramps its inputs to zero.
+
+Faults: the scenario's ``[[inject]]`` schedule is published to its owners (plant, WAMS) before the
+plant starts (the plant waits for the launcher's liveliness token); refusals stop the launch with
+the reasons. Process faults (``proc_kill``, ``proc_hang``, ``proc_restart``, from the schedule or
+from ``gridmpc inject``) are applied by the launcher's supervisor at the simulation time of the
+plant's clock ticks, and announced as Status notes of process "launcher".
 """
 from __future__ import annotations
 
@@ -68,14 +75,18 @@ class Supervisor:
         self.cfg_path = cfg_path
         self.children: dict[str, subprocess.Popen] = {}
         self.logs = {}
+        self.starts: dict[str, int] = {}
 
     def start(self, name: str) -> subprocess.Popen:
+        if name in self.logs and not self.logs[name].closed:
+            self.logs[name].close()
         log = open(Path(self.cfg.run.out) / "logs" / f"{name}.log", "ab")
         self.logs[name] = log
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         p = subprocess.Popen(command(name, self.cfg_path), stdout=log, stderr=subprocess.STDOUT,
                              start_new_session=True, env=env)
         self.children[name] = p
+        self.starts[name] = self.starts.get(name, 0) + 1
         return p
 
     def start_all(self) -> None:
@@ -85,10 +96,11 @@ class Supervisor:
     def stop_all(self) -> None:
         for p in self.children.values():
             if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
+                for sig in (signal.SIGCONT, signal.SIGTERM):   # a stopped child cannot handle SIGTERM
+                    try:
+                        os.killpg(p.pid, sig)
+                    except ProcessLookupError:
+                        pass
         end = time.monotonic() + GRACE_S
         for p in self.children.values():
             try:
@@ -102,35 +114,235 @@ class Supervisor:
         for f in self.logs.values():
             f.close()
 
+    def send_signal(self, name: str, sig) -> None:
+        p = self.children.get(name)
+        if p is not None and p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
+                pass
+
     def kill(self, name: str, sig=signal.SIGKILL) -> None:
         p = self.children.get(name)
         if p is not None and p.poll() is None:
-            os.killpg(p.pid, sig)
+            self.send_signal(name, sig)
+            try:
+                p.wait(timeout=GRACE_S)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def restart(self, name: str) -> subprocess.Popen:
+        """Kill ``name`` if it is running, and start it again (its log goes on in the same file)."""
+        self.kill(name)
+        return self.start(name)
+
+
+class Supervision:
+    """The launcher's own bus participant: progress bar, the scenario's fault schedule, and the
+    process faults (kill, hang, restart), applied at the simulation times of the plant's ticks."""
+
+    def __init__(self, cfg: RunConfig, sup: Supervisor, progress: bool):
+        from .bus import Bus
+        from .context import RunContext  # noqa: F401  (documentation of what the registry needs)
+
+        self.cfg = cfg
+        self.sup = sup
+        self.bus = Bus(cfg, "launcher")
+        k = self.bus.keys
+        for key in (k.status("plant"), k.clock(), k.fault(), k.fault_ack()):
+            self.bus.subscribe(key)
+        self.bus.watch_alive()
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=cfg.run.duration, unit="sim-s", desc=f"{cfg.run.scheme} {cfg.run.clock}",
+                            leave=True, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+        self.t = 0.0
+        self.pending: list = []            # process faults (FaultSpec) not yet due
+        self.resume: dict[str, float] = {}  # hung process -> sim time to continue it
+        self.acks: dict[str, list] = {}
+        self.expected_exit: set[str] = set()
+        self.notes: list[str] = []
+
+    # ------------------------------------------------------------------ schedule
+    def inject_schedule(self, specs, timeout: float = 20.0) -> list[str]:
+        """Publish the scenario's faults (grid, measurement, network) to their owners and keep the
+        process faults; returns the refusals (empty when every fault was accepted)."""
+        from .faults import FaultError, Targets  # noqa: F401
+
+        problems = []
+        bus = self.bus
+        owners = {"plant", "wams"}
+        if not bus.wait_for(owners, self.cfg.run.startup_s):
+            return [f"{sorted(owners - bus.alive)} did not join within {self.cfg.run.startup_s:g} s"]
+        time.sleep(0.3)   # let their subscriptions propagate
+        sent = []
+        for spec in specs:
+            if spec.owner == "supervisor":
+                why = self._check_process(spec)
+                if why:
+                    problems.append(f"{spec.fault_id} {spec.describe()}: {why}")
+                    continue
+                self.pending.append(spec)
+            # every fault goes on the bus, so the recorder lists it; the launcher answers its own
+            bus.publish(bus.keys.fault(), spec.command(bus.next_seq(), time.time(), sender="launcher"))
+            if spec.owner == "supervisor":
+                self._ack(spec.fault_id, True, f"{spec.kind} {spec.params['process']} at t={spec.t:g}")
+                continue
+            sent.append(spec)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not all(s.fault_id in self.acks for s in sent):
+            self.poll(0.05)
+        for s in sent:
+            acks = self.acks.get(s.fault_id)
+            if not acks:
+                problems.append(f"{s.fault_id} {s.describe()}: no answer from {s.owner}")
+            elif not any(ok for _, ok, _ in acks):
+                problems.append(f"{s.fault_id} {s.describe()}: refused by {acks[0][0]}: {acks[0][2]}")
+        self.pending.sort(key=lambda s: s.t or 0.0)
+        return problems
+
+    def _check_process(self, spec) -> str:
+        name = spec.params["process"]
+        if name not in self.cfg.controllers():
+            return f"{name!r} is not a controller of this run (controllers: {', '.join(self.cfg.controllers()) or 'none'})"
+        if spec.t is not None and spec.t > self.cfg.run.duration:
+            return f"t={spec.t:g} s is after the end of the run"
+        return ""
+
+    def start(self) -> None:
+        """Tell the plant the schedule is in place (it waits for this token before its first step)."""
+        self.bus.declare_alive()
+
+    # ------------------------------------------------------------------ events
+    def poll(self, timeout: float = 0.0) -> None:
+        got = self.bus.recv(timeout=timeout)
+        while got is not None:
+            kind, _key, msg, _tw = got
+            if kind == "status":
+                self.t = max(self.t, msg.t_meas)
+                if self.bar is not None:
+                    self.bar.n = min(self.bar.total, msg.t_meas)
+                    self.bar.refresh()
+            elif kind == "clock" and msg.sender == "plant":
+                self.t = max(self.t, msg.t_meas)
+                self.due()
+            elif kind == "fault_ack":
+                self.acks.setdefault(msg.fault_id, []).append((msg.sender, msg.accepted, msg.reason))
+                if not msg.accepted:
+                    print(f"launch: fault {msg.fault_id} refused by {msg.sender}: {msg.reason}", file=sys.stderr)
+            elif kind == "fault" and msg.sender != "launcher":
+                self.on_fault(msg)
+            got = self.bus.recv(timeout=0.0)
+
+    def on_fault(self, cmd) -> None:
+        """A process fault sent by ``gridmpc inject``."""
+        from .faults import FaultError, from_command
+
+        try:
+            spec = from_command(cmd)
+        except FaultError:
+            return
+        if spec.owner != "supervisor":
+            return
+        why = self._check_process(spec)
+        self._ack(spec.fault_id, not why, why or f"{spec.kind} {spec.params['process']} at "
+                                              f"t={'now' if spec.t is None else f'{spec.t:g}'}")
+        if not why:
+            self.pending.append(spec)
+            self.pending.sort(key=lambda s: s.t if s.t is not None else -1.0)
+            self.due()
+
+    def _ack(self, fid: str, ok: bool, reason: str) -> None:
+        from bus_schemas import FaultAck
+
+        self.bus.publish(self.bus.keys.fault_ack(), FaultAck(sender="launcher", seq=self.bus.next_seq(), t_meas=self.t,
+                                                             t_send=time.time(), fault_id=fid, accepted=ok,
+                                                             reason=reason))
+
+    def note(self, text: str) -> None:
+        from bus_schemas import Status
+
+        self.notes.append(text)
+        self.bus.publish(self.bus.keys.status("launcher"), Status(
+            sender="launcher", seq=self.bus.next_seq(), t_meas=self.t, t_send=time.time(), process="launcher",
+            state="running", counters={}, note=text))
+
+    def due(self) -> None:
+        """Apply the process faults whose time has come, and continue hung processes."""
+        for name, t_resume in list(self.resume.items()):
+            if self.t >= t_resume - 1e-9:
+                self.sup.send_signal(name, signal.SIGCONT)
+                del self.resume[name]
+                self.note(f"t={self.t:.2f}: continued {name}")
+        while self.pending and (self.pending[0].t is None or self.pending[0].t <= self.t + 1e-9):
+            spec = self.pending.pop(0)
+            name = spec.params["process"]
+            if spec.kind == "proc_kill":
+                self.expected_exit.add(name)
+                self.sup.kill(name)
+                self.note(f"t={self.t:.2f}: killed {name} ({spec.fault_id})")
+            elif spec.kind == "proc_hang":
+                self.sup.send_signal(name, signal.SIGSTOP)
+                self.resume[name] = self.t + spec.params["duration"]
+                self.note(f"t={self.t:.2f}: stopped {name} for {spec.params['duration']:g} s ({spec.fault_id})")
+            else:
+                self.expected_exit.add(name)
+                self.sup.restart(name)
+                self.expected_exit.discard(name)
+                self.note(f"t={self.t:.2f}: restarted {name} ({spec.fault_id})")
+
+    def close(self) -> None:
+        for name in list(self.resume):
+            self.sup.send_signal(name, signal.SIGCONT)
+        if self.bar is not None:
+            self.bar.close()
+        self.bus.close()
 
 
 def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = None) -> int:
-    """Run the distributed system; returns 0 on success."""
+    """Run the distributed system; returns 0 on success (3: timeout, 2: the plant, WAMS or recorder
+    failed, 4: the scenario's fault schedule was refused)."""
+    from plant.scenario import load_scenario
+
+    from .faults import schedule_from
+
+    sc = load_scenario(cfg.run.scenario)
+    specs = schedule_from(sc.inject, f"{sc.name} inject")   # FaultError before anything starts
+    cfg.run.supervised = True
     cfg_path = prepare(cfg)
     sup = Supervisor(cfg, cfg_path)
     rc = 1
-    bar = None
-    watcher = None
+    sv = None
     try:
         sup.start_all()
-        watcher = _ProgressWatcher(cfg) if progress else None
+        sv = Supervision(cfg, sup, progress)
+        problems = sv.inject_schedule(specs)
+        if problems:
+            for p in problems:
+                print(f"launch: fault schedule: {p}", file=sys.stderr)
+            return 4
+        sv.start()
         limit = wall_limit or (cfg.run.startup_s + 60 + cfg.run.duration * (30.0 if cfg.run.clock == "lockstep"
                                                                             else 2.0 / cfg.run.speed))
         t_end = time.monotonic() + limit
+        reported = set()
         while True:
-            if watcher is not None:
-                watcher.update()
+            sv.poll(0.1)
             plant = sup.children["plant"].poll()
             rec = sup.children["recorder"].poll()
-            crashed = [n for n, p in sup.children.items() if p.poll() not in (None, 0)]
-            if crashed:
-                print(f"launch: {', '.join(crashed)} exited with an error (see {cfg.run.out}/logs)", file=sys.stderr)
+            core = [n for n in ("plant", "wams", "recorder") if sup.children[n].poll() not in (None, 0)]
+            if core:
+                print(f"launch: {', '.join(core)} exited with an error (see {cfg.run.out}/logs)", file=sys.stderr)
                 rc = 2
                 break
+            for n in cfg.controllers():
+                code = sup.children[n].poll()
+                if code not in (None, 0) and n not in sv.expected_exit and (n, sup.starts[n]) not in reported:
+                    reported.add((n, sup.starts[n]))
+                    print(f"launch: controller {n} exited with code {code}; the plant holds and then ramps "
+                          f"its inputs to zero (see {cfg.run.out}/logs/{n}.log)", file=sys.stderr)
             if plant == 0 and rec == 0:
                 # controllers and WAMS stop on the plant's stop tick
                 for p in sup.children.values():
@@ -144,40 +356,11 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                 print(f"launch: timed out after {limit:.0f} s", file=sys.stderr)
                 rc = 3
                 break
-            time.sleep(0.1)
     except KeyboardInterrupt:
         print("launch: interrupted, stopping every process", file=sys.stderr)
         rc = 130
     finally:
-        if watcher is not None:
-            watcher.close()
+        if sv is not None:
+            sv.close()
         sup.stop_all()
-        del bar
     return rc
-
-
-class _ProgressWatcher:
-    """A tqdm bar fed by the plant's status heartbeats (a read-only bus participant)."""
-
-    def __init__(self, cfg: RunConfig):
-        from tqdm import tqdm
-
-        from .bus import Bus
-
-        self.bus = Bus(cfg, "launcher")
-        self.bus.subscribe(self.bus.keys.status("plant"))
-        self.bar = tqdm(total=cfg.run.duration, unit="sim-s", desc=f"{cfg.run.scheme} {cfg.run.clock}", leave=True,
-                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
-
-    def update(self) -> None:
-        while True:
-            got = self.bus.recv(timeout=0.0)
-            if got is None:
-                return
-            msg = got[2]
-            self.bar.n = min(self.bar.total, msg.t_meas)
-            self.bar.refresh()
-
-    def close(self) -> None:
-        self.bar.close()
-        self.bus.close()

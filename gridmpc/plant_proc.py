@@ -10,6 +10,18 @@ other inputs, or repeats or goes back in sequence.
 answering t_k has been delivered (or reported lost), at most ``timeout_s`` of wall time (counted).
 ``realtime``: the plant is paced to the wall clock (times ``speed``) and applies each command when it
 arrives; commands applied after the next control instant are counted as late.
+
+Silent controllers: a controller is *silent* when its liveliness token is gone, or (lockstep) when
+it missed the control deadline (``timeout_s`` of wall time). The plant stops waiting for a silent
+controller, holds its last command for ``hold_s`` of simulated time after the command's application,
+then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). A silent controller
+rejoins when its liveliness token comes back or when it answers the current instant again (a
+command one control period late counts as catching up: the plant waits for it from then on). In
+lockstep a command that arrives after its application time has passed is rejected as late.
+
+Grid faults (``gridmpc.faults``, owner "plant") become simulator events at the commanded time (at
+the current time if that has passed, said in the acknowledgement); the plant also refuses fault
+kinds no component owns. Transitions and applied faults are announced as Status notes.
 """
 from __future__ import annotations
 
@@ -18,11 +30,12 @@ from collections import Counter
 
 import numpy as np
 
-from bus_schemas import AreaState, ClockTick, Delivery, PMUFrame, Status, Trace, layout_hash
+from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUFrame, Status, Trace, layout_hash
 
 from .bus import Bus
 from .context import RunContext
 from .driver import PlantDriver
+from .faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
 from .results import timeseries_table
 
 TOL = 1e-9
@@ -47,12 +60,25 @@ class PlantProcess:
         self.last_seq = {s.name: -1 for s in ctx.specs}
         self.trace_at = 0
         self.cols = None
+        self.targets = Targets.of(ctx)
+        self.silent: dict[str, bool] = {a: False for a in self.answered}
+        self.t_cmd = {a: 0.0 for a in self.answered}          # application time of the last command
+        self.u_cmd = {s.name: np.zeros(len(s.input_names)) for s in ctx.specs}
+        self.ramp = {a: 1.0 for a in self.answered}           # current hold/ramp factor
+        self.was_alive: set[str] = set()
+        self.grace = {a: -1.0 for a in self.answered}         # no waiting for a rejoined one until then
+        self.pending_notes: list[str] = []
 
     # ------------------------------------------------------------------ messages
     def on_delivery(self, d: Delivery) -> None:
         spec = self.driver.specs.get(d.area)
         if spec is None:
             self.counters["rejected_area"] += 1
+            return
+        if d.lost and d.origin == "wams" and d.sender == "wams":
+            # no measurements reached the area's controller for this instant
+            self.answered[d.area] = max(self.answered[d.area], d.answers)
+            self.counters["no_data"] += 1
             return
         if d.origin != d.area:
             self.counters["rejected_sender"] += 1
@@ -69,13 +95,107 @@ class PlantProcess:
         if tuple(d.input_names) != tuple(spec.input_names):
             self.counters["rejected_inputs"] += 1
             return
-        t_apply = d.t_apply if self.cfg.run.clock == "lockstep" else self.driver.sim.t
-        if self.cfg.run.clock == "realtime" and t_apply > d.answers + self.cfg.run.control_period + TOL:
+        lockstep = self.cfg.run.clock == "lockstep"
+        t_now = self.driver.sim.t
+        dt = self.cfg.run.control_period
+        t_apply = d.t_apply if lockstep else t_now
+        if lockstep and t_apply < t_now - TOL:
+            self.counters["rejected_late"] += 1
+            if self.silent[d.area] and d.answers >= t_now - dt - TOL:
+                self._rejoin(d.area, t_now, "caught up")
+            return
+        if not lockstep and d.answers < t_now - 2 * dt - TOL:
+            self.counters["rejected_late"] += 1    # computed from data older than two periods
+            return
+        if not lockstep and t_apply > d.answers + dt + TOL:
             self.counters["late"] += 1
+        if self.silent[d.area] and d.answers >= t_now - TOL - (0 if lockstep else dt):
+            self._rejoin(d.area, t_now, "answers on time")
         before = self.driver.clipped
         self.driver.schedule(d.area, t_apply, d.u)
         self.counters["clipped"] += self.driver.clipped - before
         self.counters["applied"] += 1
+        self.t_cmd[d.area] = max(self.t_cmd[d.area], t_apply)
+        self.u_cmd[d.area] = np.clip(np.asarray(d.u, float), -spec.u_max, spec.u_max)
+        self.ramp[d.area] = 1.0
+
+    # ------------------------------------------------------------------ silent controllers
+    def _note(self, text: str) -> None:
+        self.log.warning(text)
+        self.pending_notes.append(text)
+
+    def _rejoin(self, area: str, t: float, why: str) -> None:
+        if self.silent[area]:
+            self.silent[area] = False
+            self.counters["rejoined"] += 1
+            self._note(f"t={t:.2f}: {area} rejoined ({why})")
+
+    def _silence(self, area: str, t: float, why: str) -> None:
+        if not self.silent[area]:
+            self.silent[area] = True
+            self.counters["silent"] += 1
+            self._note(f"t={t:.2f}: {area} silent ({why}); holding its last command")
+
+    def watch_liveliness(self, bus: Bus, t: float) -> None:
+        alive = {a for a in self.answered if a in bus.alive}
+        for a in self.was_alive - alive:
+            self._silence(a, t, "liveliness token lost")
+        for a in alive - self.was_alive:
+            # a (re)started controller may miss the instant it joins at: wait for it from the next one
+            self.grace[a] = t + self.cfg.run.control_period
+            if self.silent[a]:
+                self._rejoin(a, t, "liveliness token back")
+        self.was_alive = alive
+
+    def hold_and_ramp(self, t: float) -> None:
+        """Inputs of controllers without a recent command: hold, then a linear ramp to zero."""
+        hold, ramp = self.cfg.run.hold_s, self.cfg.run.ramp_s
+        for a in self.answered:
+            gap = t - self.t_cmd[a]
+            if gap <= hold + TOL or self.ramp[a] == 0.0:
+                continue
+            f = max(0.0, 1.0 - (gap - hold) / ramp) if ramp > 0 else 0.0
+            if f < self.ramp[a]:
+                if self.ramp[a] == 1.0:
+                    self.counters["ramps"] += 1
+                    self._note(f"t={t:.2f}: no command from {a} for {gap:.2f} s: ramping its inputs to zero")
+                self.ramp[a] = f
+                self.driver.schedule(a, t, self.u_cmd[a] * f)
+                if f == 0.0:
+                    self._note(f"t={t:.2f}: inputs of {a} at zero")
+
+    # ------------------------------------------------------------------ faults
+    def on_fault(self, bus: Bus, cmd) -> None:
+        t_now = self.driver.sim.t
+        try:
+            spec = parse(cmd.kind, dict(cmd.params), cmd.t_apply, cmd.fault_id)
+        except FaultError as exc:
+            if cmd.kind in KINDS:          # bad parameters: the owner answers, unless it is us
+                if KINDS[cmd.kind].owner != "plant":
+                    return
+            self._fault_ack(bus, cmd.fault_id, False, str(exc))
+            return
+        if spec.owner != "plant":
+            return
+        try:
+            check_targets(spec, self.targets)
+            t = t_now if spec.t is None or spec.t < t_now else spec.t
+            events = grid_events(spec, t)
+            for ev in events:
+                self.driver.sim.add_event(ev)
+        except Exception as exc:  # noqa: BLE001 - any refusal goes back to the injector
+            self._fault_ack(bus, spec.fault_id, False, str(exc))
+            return
+        late = "" if spec.t is None or spec.t >= t_now else f" (late: asked for t={spec.t:.3f})"
+        self.counters["faults_applied"] += 1
+        self._fault_ack(bus, spec.fault_id, True, "; ".join(e.describe() for e in events) + late)
+
+    def _fault_ack(self, bus: Bus, fid: str, ok: bool, reason: str) -> None:
+        if not ok:
+            self.counters["faults_refused"] += 1
+            self.log.warning("fault %s refused: %s", fid, reason)
+        bus.publish(bus.keys.fault_ack(), FaultAck(sender="plant", seq=bus.next_seq(), t_meas=self.driver.sim.t,
+                                                   t_send=time.time(), fault_id=fid, accepted=ok, reason=reason))
 
     def drain(self, bus: Bus, timeout: float = 0.0) -> None:
         while True:
@@ -85,6 +205,8 @@ class PlantProcess:
             kind, _key, msg, _tw = got
             if kind == "act":
                 self.on_delivery(msg)
+            elif kind == "fault":
+                self.on_fault(bus, msg)
             timeout = 0.0
 
     # ------------------------------------------------------------------ publishing
@@ -113,6 +235,10 @@ class PlantProcess:
             bus.publish(bus.keys.trace(), Trace(sender="plant", seq=bus.next_seq(), t_meas=float(chunk[-1, 0]),
                                                 t_send=t_send, columns=tuple(cols), data=chunk.ravel()))
 
+    def flush_notes(self, bus: Bus) -> None:
+        while self.pending_notes:
+            self.status(bus, "degraded" if any(self.silent.values()) else "running", note=self.pending_notes.pop(0))
+
     def status(self, bus: Bus, state: str, note: str = "") -> None:
         c = dict(self.counters)
         c.update(bus.counters())
@@ -129,6 +255,7 @@ class PlantProcess:
         n = int(round(T / dt))
         lockstep = cfg.run.clock == "lockstep"
         expected = set(self.answered)
+        self.was_alive = {a for a in expected if a in bus.alive}
         wall0 = time.monotonic()
         for k in range(n + 1):
             t = min(k * dt, T)
@@ -141,24 +268,28 @@ class PlantProcess:
                 self.driver.sim.finish()
             self.publish_instant(bus, t, k, readings, stop)
             if k % 10 == 0 or stop:
-                self.status(bus, "stopped" if stop else "running")
+                self.status(bus, "stopped" if stop else "degraded" if any(self.silent.values()) else "running")
             if stop:
                 break
             if lockstep:
                 deadline = time.monotonic() + cfg.run.timeout_s
                 while True:
-                    live = {a for a in expected if a in bus.alive}
+                    self.watch_liveliness(bus, t)
+                    live = {a for a in expected if a in bus.alive and not self.silent[a] and t > self.grace[a] + TOL}
                     if all(self.answered[a] >= t - TOL for a in live):
                         break
                     left = deadline - time.monotonic()
                     if left <= 0:
                         self.counters["timeouts"] += 1
-                        self.log.warning("t=%.2f: no command from %s within %.1f s", t,
-                                         sorted(a for a in live if self.answered[a] < t - TOL), cfg.run.timeout_s)
+                        for a in sorted(a for a in live if self.answered[a] < t - TOL):
+                            self._silence(a, t, f"no command within the {cfg.run.timeout_s:g} s deadline")
                         break
-                    self.drain(bus, timeout=min(left, 0.5))
+                    self.drain(bus, timeout=min(left, 0.05))
             else:
                 self.drain(bus)
+                self.watch_liveliness(bus, t)
+            self.hold_and_ramp(t)
+            self.flush_notes(bus)
         return 0
 
     def _advance_realtime(self, bus: Bus, t_end: float, wall0: float):
@@ -188,9 +319,12 @@ def main(ctx: RunContext, log) -> int:
     cfg = ctx.cfg
     with Bus(cfg, "plant", ctx.registry()) as bus:
         bus.subscribe(bus.keys.act_all())
+        bus.subscribe(bus.keys.fault())
         bus.declare_alive()
         bus.watch_alive()
         others = set(cfg.processes()) - {"plant"}
+        if cfg.run.supervised:
+            others.add("launcher")   # it injects the scenario's fault schedule before the start
         if not bus.wait_for(others, cfg.run.startup_s):
             log.error("processes %s did not join within %.0f s", sorted(others - bus.alive), cfg.run.startup_s)
             proc.status(bus, "stopped", note="startup timeout")

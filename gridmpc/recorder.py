@@ -4,6 +4,11 @@
 file is readable and complete up to the last flush; ``summary.json`` (the same figures as
 ``gridmpc run``, plus message counts, drops, command latencies and every process's last status) is
 written when the plant stops the run, and refreshed every few seconds before that.
+
+Faults: every FaultCommand seen on the bus is listed with its acknowledgements and with J_omega and
+J_tie over the ``FAULT_WINDOW`` seconds before and after its application time; the Status notes of
+every process (fallback entered or left, a controller silent or rejoined, inputs ramped, processes
+killed or restarted) are listed in time order as ``events``.
 """
 from __future__ import annotations
 
@@ -16,8 +21,10 @@ import numpy as np
 
 from .bus import Bus
 from .context import RunContext
-from .metrics import dominant_damping, j_omega, j_tie
+from .metrics import dominant_damping, integral, j_omega, j_tie
 from .results import write_json
+
+FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this window
 
 
 class RecorderProcess:
@@ -36,6 +43,8 @@ class RecorderProcess:
         self.lost = Counter()
         self.counts = Counter()
         self.finished = False
+        self.faults: dict[str, dict] = {}
+        self.events: list[dict] = []
 
     def on_trace(self, tr) -> None:
         rows = tr.rows
@@ -62,6 +71,36 @@ class RecorderProcess:
         else:
             self.latency[d.area].append(d.t_apply - d.answers)
 
+    def on_fault(self, f) -> None:
+        e = self.faults.setdefault(f.fault_id, {"id": f.fault_id, "acks": []})
+        e.update({"kind": f.kind, "params": dict(f.params), "t_apply": f.t_apply, "sender": f.sender})
+
+    def on_ack(self, a) -> None:
+        e = self.faults.setdefault(a.fault_id, {"id": a.fault_id, "acks": []})
+        e["acks"].append({"by": a.sender, "accepted": a.accepted, "reason": a.reason, "t": a.t_meas})
+
+    def on_status(self, msg) -> None:
+        self.status[msg.process] = {"state": msg.state, **msg.counters}
+        if msg.note:
+            self.events.append({"t": msg.t_meas, "process": msg.process, "state": msg.state, "note": msg.note})
+
+    def fault_report(self, t, om, p12) -> list[dict]:
+        out = []
+        for e in sorted(self.faults.values(), key=lambda e: (e.get("t_apply") is None, e.get("t_apply") or 0.0)):
+            e = dict(e)
+            ta = e.get("t_apply")
+            if ta is None:
+                ta = min((a["t"] for a in e["acks"] if a["accepted"]), default=None)
+            e["accepted"] = any(a["accepted"] for a in e["acks"])
+            if ta is not None and t.size:
+                for label, lo, hi in (("before", ta - FAULT_WINDOW, ta), ("after", ta, ta + FAULT_WINDOW)):
+                    m = (t >= lo) & (t <= hi)
+                    if m.sum() > 2:
+                        e[f"J_omega_{label}"] = j_omega(t[m], om[m], float(t[m][0]))
+                        e[f"J_tie_{label}"] = integral(t[m], (p12[m] - p12[0]) ** 2, float(t[m][0]))
+            out.append(e)
+        return out
+
     def summary(self, final: bool) -> dict:
         s = {"case": self.ctx.cfg.run.case, "scenario": self.ctx.scenario.name, "scheme": self.ctx.cfg.run.scheme,
              "clock": self.ctx.cfg.run.clock, "complete": final,
@@ -79,6 +118,10 @@ class RecorderProcess:
             s.update({"duration_s": float(t[-1]), "clearing_time_s": t0, "J_omega": j_omega(t, om, t0),
                       "J_tie": j_tie(t, p12, t0), "damping_tie": zeta, "freq_tie_Hz": f,
                       "u_max_abs": float(np.max(np.abs(u))), "samples": int(t.size)})
+            s["faults"] = self.fault_report(t, om, p12)
+        else:
+            s["faults"] = self.fault_report(np.zeros(0), None, None)
+        s["events"] = sorted(self.events, key=lambda e: e["t"])
         ctrl = {k: v for k, v in self.status.items() if k not in ("plant", "wams", "recorder", "launcher")}
         med = [v.get("qp_us_median") for v in ctrl.values() if "qp_us_median" in v]
         p99 = [v.get("qp_us_p99") for v in ctrl.values() if "qp_us_p99" in v]
@@ -106,7 +149,11 @@ class RecorderProcess:
                     elif kind == "act":
                         self.on_delivery(msg)
                     elif kind == "status":
-                        self.status[msg.process] = {"state": msg.state, **msg.counters}
+                        self.on_status(msg)
+                    elif kind == "fault":
+                        self.on_fault(msg)
+                    elif kind == "fault_ack":
+                        self.on_ack(msg)
                     elif kind == "clock" and msg.phase == "stop" and msg.sender == "plant":
                         self.finished = True
                         self._drain(bus, 1.0)
@@ -118,6 +165,11 @@ class RecorderProcess:
         finally:
             if self.fh is not None:
                 self.fh.close()
+            if not self.finished:     # stopped early (SIGTERM, crash of the run): keep what we have
+                try:
+                    write_json(self.out / "summary.json", self.summary(final=False))
+                except Exception as exc:  # noqa: BLE001 - never lose the time series over the summary
+                    self.log.error("could not write summary.json: %s", exc)
 
     def _drain(self, bus: Bus, seconds: float) -> None:
         """Collect what is still in flight (the last statuses and rows) for a moment."""
@@ -131,9 +183,13 @@ class RecorderProcess:
             if kind == "trace":
                 self.on_trace(msg)
             elif kind == "status":
-                self.status[msg.process] = {"state": msg.state, **msg.counters}
+                self.on_status(msg)
             elif kind == "act":
                 self.on_delivery(msg)
+            elif kind == "fault":
+                self.on_fault(msg)
+            elif kind == "fault_ack":
+                self.on_ack(msg)
 
 
 def main(ctx: RunContext, log) -> int:

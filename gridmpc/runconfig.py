@@ -5,7 +5,7 @@ e.g. ``GRIDMPC_RUN_SCHEME=coord1``, ``GRIDMPC_WAMS_LATENCY_MS=50``), which is ho
 passes them; the launcher uses the file.
 
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
-             speed, seed, out, timeout_s, startup_s
+             speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, supervised
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
@@ -42,6 +42,9 @@ class RunSection:
     out: str = "out/launch"
     timeout_s: float = 5.0         # lockstep: wall time the plant waits for a command
     startup_s: float = 30.0        # wall time to wait for every process to join
+    hold_s: float = 0.5            # sim time the plant holds a silent controller's last command
+    ramp_s: float = 0.5            # then ramps its inputs to zero over this sim time
+    supervised: bool = False       # set by the launcher: the plant waits for it before starting
 
 
 @dataclass
@@ -124,6 +127,11 @@ class RunConfig:
                             ("pmu_rate", w.pmu_rate, 0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
                 raise SettingsError(f"{name} must be a positive number, got {v!r}")
+        for name, v in (("hold_s", r.hold_s), ("ramp_s", r.ramp_s)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 3600):
+                raise SettingsError(f"{name} must be a number of seconds in [0, 3600], got {v!r}")
+        if not isinstance(r.supervised, bool):
+            raise SettingsError(f"supervised must be true or false, got {r.supervised!r}")
         n = r.control_period / r.step
         if abs(n - round(n)) > 1e-9:
             raise SettingsError("control_period must be a multiple of the plant step")

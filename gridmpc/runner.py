@@ -60,6 +60,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     for b in bundles:
         b.mpc.reset()
     driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed)
+    _inject_grid_faults(driver.sim, scenario)
     runtimes = [ControllerRuntime(b) for b in bundles]
     sim = driver.sim
     n = int(round(T / settings.dt))
@@ -88,14 +89,33 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     return res
 
 
-def clearing_time(sim: Simulator) -> float:
-    """End of the disturbance: the last event applied (0 if none)."""
-    return max((t for t, _ in sim.applied), default=0.0)
+def _inject_grid_faults(sim: Simulator, scenario: Scenario) -> None:
+    """Grid faults of the scenario's ``[[inject]]`` schedule become plant events; the other kinds
+    need the distributed runtime (``gridmpc launch``) and are skipped with a warning."""
+    if not scenario.inject:
+        return
+    from .faults import grid_events, schedule_from
+
+    skipped = []
+    for spec in schedule_from(scenario.inject, f"{scenario.name} inject"):
+        if spec.owner == "plant":
+            for ev in grid_events(spec, spec.t or 0.0):
+                sim.add_event(ev)
+        else:
+            skipped.append(spec.kind)
+    if skipped:
+        log.warning("in-process run: %d injected faults (%s) need gridmpc launch and are skipped",
+                    len(skipped), ", ".join(sorted(set(skipped))))
+
+
+def clearing_time(scenario: Scenario) -> float:
+    """End of the scenario's disturbance: its last event (0 if none); injected faults do not move it."""
+    return max((e.t for e in scenario.events), default=0.0)
 
 
 def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings) -> dict:
     rec = res.rec
-    t0 = clearing_time(res.sim)
+    t0 = clearing_time(scenario)
     p12 = rec.line("1-2").real
     zeta, f = dominant_damping(rec.t, p12, t0 + 0.5)
     times = np.concatenate([np.asarray(b.mpc.solve_times) for b in res.bundles]) if res.bundles else np.zeros(0)

@@ -12,6 +12,12 @@ arrives, every frame of (t_k-1, t_k] has been sent, so each set's release time i
 frame's arrival, or its first frame's arrival + the wait window when frames are missing). Commands
 are forwarded as Deliveries with ``t_apply`` = arrival time, or marked lost.
 ``realtime``: delays are real (wall-clock) waits; sets are released by the PDC against the wall clock.
+
+Faults (``gridmpc.faults``, owner "wams"): measurement faults tamper with frames and snapshots in
+transit (``wams.tamper``), network faults open fault windows on the area's links (extra latency,
+loss burst, partition). In lockstep, a control instant for which an area's measurements never
+reached its PDC (all frames lost, e.g. a partition) is reported to the plant as a "no data"
+Delivery (origin "wams"), so the plant does not wait for a command that cannot come.
 """
 from __future__ import annotations
 
@@ -21,14 +27,19 @@ import time
 import zlib
 from collections import Counter
 
-from bus_schemas import AreaState, ControlCommand, Delivery, MeasurementSet, Status
+import numpy as np
+
+from bus_schemas import AreaState, ControlCommand, Delivery, FaultAck, MeasurementSet, Status
 from wams.channel import Link, LinkConfig
 from wams.pdc import PDC
+from wams.tamper import MeasurementFaults
 
 from .bus import Bus
 from .context import RunContext
+from .faults import FaultError, Targets, check_targets, from_command
 
 TOL = 1e-9
+EPS = 1e-7   # s: fault windows start and end this much early
 
 
 def _seed(base: int, name: str) -> int:
@@ -53,7 +64,9 @@ class WamsProcess:
         self.area_of_pmu = {}
         for s in ctx.specs:
             ids = {c.pmu_id for c in s.pmus}
-            self.pdc[s.name] = PDC(ids, wait=self.wait, period=self.period)
+            # lockstep: receiver time is sim time, so a frame stamped in the future is recognized
+            lead = self.period / 2 if self.lockstep else None
+            self.pdc[s.name] = PDC(ids, wait=self.wait, period=self.period, max_lead=lead)
             for c in s.pmus:
                 self.links[("pmu", c.pmu_id)] = Link(meas, seed=_seed(seed, "pmu" + c.pmu_id))
                 self.area_of_pmu[c.pmu_id] = s.name
@@ -68,6 +81,65 @@ class WamsProcess:
         self.last_tick_t = -1.0
         self.queue: list = []                                  # realtime: (due wall time, order, key, msg)
         self._order = 0
+        self.tamper = MeasurementFaults(seed=_seed(seed, "tamper"))
+        self.targets = Targets.of(ctx)
+        self.t_sim = 0.0                                       # latest measurement time seen [s]
+        self.faults: list[dict] = []
+
+    # ------------------------------------------------------------------ faults
+    def on_fault(self, bus: Bus, cmd) -> None:
+        """Apply a measurement or network fault (other owners' kinds are ignored)."""
+        try:
+            spec = from_command(cmd)
+        except FaultError:
+            return            # the plant refuses kinds nobody owns
+        if spec.owner != "wams":
+            return
+        try:
+            check_targets(spec, self.targets)
+            t0 = self.t_sim if spec.t is None else spec.t
+            t1 = t0 + spec.duration
+            # windows cover the PMU and control instants in [t0, t1) despite rounding of k * period
+            w0, w1 = t0 - EPS, t1 - EPS
+            p = spec.params
+            if spec.kind.startswith("pmu_"):
+                self.tamper.set(p["area"], p["pmu"], spec.kind[4:], w0, w1, p.get("value"))
+            else:
+                for link in self._area_links(p["area"], p.get("path", "all")):
+                    a, b = self._link_time(w0), self._link_time(w1)
+                    if spec.kind == "net_latency":
+                        link.set_extra_latency(p["value"] / 1e3, b, start=a)
+                    elif spec.kind == "net_loss":
+                        link.set_loss_burst(p["value"], b, start=a)
+                    else:
+                        link.set_partition(b, start=a)
+        except (FaultError, ValueError) as exc:
+            self.counters["faults_refused"] += 1
+            bus.publish(bus.keys.fault_ack(), FaultAck(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim,
+                                                       t_send=time.time(), fault_id=spec.fault_id, accepted=False,
+                                                       reason=str(exc)))
+            self.log.warning("fault %s refused: %s", spec.fault_id, exc)
+            return
+        self.counters["faults_applied"] += 1
+        self.faults.append({"id": spec.fault_id, "kind": spec.kind, "from": t0, "until": t1})
+        bus.publish(bus.keys.fault_ack(), FaultAck(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim,
+                                                   t_send=time.time(), fault_id=spec.fault_id, accepted=True,
+                                                   reason=f"{spec.kind} for t in [{t0:.3f}, {t1:.3f}) s"))
+
+    def _area_links(self, area: str, path: str) -> list[Link]:
+        out = []
+        if path in ("meas", "all"):
+            out += [self.links[("pmu", pid)] for pid, a in self.area_of_pmu.items() if a == area]
+            out.append(self.links[("state", area)])
+        if path in ("cmd", "all"):
+            out.append(self.links[("cmd", area)])
+        return out
+
+    def _link_time(self, t_sim: float) -> float:
+        """A sim time on the links' clock (sim time in lockstep, wall time in real time)."""
+        if self.lockstep:
+            return t_sim
+        return time.time() + (t_sim - self.t_sim) / self.cfg.run.speed
 
     # ------------------------------------------------------------------ links
     def _through(self, link_key, item, t_send: float):
@@ -90,15 +162,20 @@ class WamsProcess:
             self.counters["unknown_pmu"] += 1
             return
         t0 = f.t_meas if self.lockstep else time.time()
+        self.t_sim = max(self.t_sim, f.t_meas)
         if self.lockstep:
             self.got.setdefault((area, round(f.t_meas, 9)), set()).add(f.pmu_id)
+        f = self.tamper.frame(f)
+        if f is None:
+            self.counters["frames_withheld"] += 1
+            return
         t_a = self._through(("pmu", f.pmu_id), f, t0)
         if t_a is None:
             return
         if self.lockstep:
-            self.pdc[area].push(f.pmu_id, f.t_meas, (f, t_a), t_a)
-            key = (area, round(f.t_meas, 9))
-            self.arrivals[key] = max(self.arrivals.get(key, 0.0), t_a)
+            if self.pdc[area].push(f.pmu_id, f.t_meas, (f, t_a), t_a):
+                key = (area, round(f.t_meas, 9))
+                self.arrivals[key] = max(self.arrivals.get(key, 0.0), t_a)
         else:
             self._later(t_a, ("frame", area), f)
 
@@ -107,9 +184,16 @@ class WamsProcess:
             self.counters["unknown_area"] += 1
             return
         t0 = s.t_meas if self.lockstep else time.time()
+        key = (s.area, round(s.t_meas, 9))
+        s = self.tamper.state(s)
+        if s is None:
+            self.counters["states_withheld"] += 1
+            if self.lockstep:
+                self.state_ok[key] = False
+            return
         t_a = self._through(("state", s.area), s, t0)
         if self.lockstep:
-            self.state_ok[(s.area, round(s.t_meas, 9))] = t_a is not None
+            self.state_ok[key] = t_a is not None
         if t_a is None:
             return
         if self.lockstep:
@@ -167,13 +251,25 @@ class WamsProcess:
                 self.dispatch(bus, got)
         self.last_tick_t = tick.t_meas
         t_poll = max([tick.t_meas] + list(self.arrivals.values())) + self.wait + 1e-9
+        stamp_k = round(tick.t_meas, 9)
         for area, pdc in self.pdc.items():
+            served = False
             for s in pdc.poll(t_poll):
                 stamp = round(s.t_meas, 9)
                 t_first = s.t_first if s.t_first is not None else s.t_meas
                 rel = self.arrivals.pop((area, stamp), t_first) if s.complete else t_first + self.wait
                 self.got.pop((area, stamp), None)
                 self._publish_set(bus, area, s, rel)
+                served |= abs(s.t_meas - tick.t_meas) < 1e-6
+            self.got.pop((area, stamp_k), None)
+            if not served and tick.phase != "stop":
+                # nothing of this instant reached the area's PDC: no command can answer it
+                self.state_ok.pop((area, stamp_k), None)
+                self.counters["no_data"] += 1
+                bus.publish(bus.keys.act(area), Delivery(
+                    sender="wams", seq=bus.next_seq(), t_meas=tick.t_meas, t_send=tick.t_meas, area=area,
+                    answers=tick.t_meas, t_apply=tick.t_meas, lost=True, origin="wams", origin_seq=bus.seq,
+                    u=np.zeros(0), input_names=(), mode="zero"))
 
     def _publish_set(self, bus: Bus, area: str, s, t_release: float) -> None:
         frames = tuple(v[0] if isinstance(v, tuple) else v for v in s.frames.values())
@@ -225,6 +321,10 @@ class WamsProcess:
                 if nxt is not None:
                     timeout = max(0.0, min(timeout, nxt - time.time()))
             got = bus.recv(timeout=timeout)
+            if got is None and bus.gone_for("plant") > 5.0:
+                self.log.warning("the plant is gone: stopping")
+                self.status(bus, "stopped")
+                return 0
             if got is not None and self.dispatch(bus, got) == "stop":
                 self.status(bus, "stopped")
                 time.sleep(0.2)
@@ -241,6 +341,8 @@ class WamsProcess:
             self.on_state(bus, msg)
         elif kind == "ctrl":
             self.on_command(bus, msg)
+        elif kind == "fault":
+            self.on_fault(bus, msg)
         elif kind == "clock" and msg.sender == "plant":
             if self.lockstep:
                 self.on_tick(bus, msg)
@@ -255,7 +357,13 @@ class WamsProcess:
             st = link.stats()
             c[f"link_{kind}_{name}_sent"] = int(st.get("sent", 0))
             c[f"link_{kind}_{name}_dropped"] = int(st.get("dropped", 0))
-        bus.publish(bus.keys.status("wams"), Status(sender="wams", seq=bus.next_seq(), t_meas=0.0, t_send=time.time(),
+        for k, v in self.tamper.applied.items():
+            c[f"tampered_{k}"] = v
+        for area, pdc in self.pdc.items():
+            for k, v in pdc.stats().items():
+                if k in ("late", "future", "bad_time", "duplicate", "unknown", "stale") and v:
+                    c[f"pdc_{area}_{k}"] = int(v)
+        bus.publish(bus.keys.status("wams"), Status(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim, t_send=time.time(),
                                                     process="wams", state=state,
                                                     counters={k: int(v) for k, v in c.items()}))
 
@@ -264,7 +372,7 @@ def main(ctx: RunContext, log) -> int:
     proc = WamsProcess(ctx, log)
     with Bus(ctx.cfg, "wams", ctx.registry()) as bus:
         k = bus.keys
-        for key in (k.pmu_tree(), k.state_all(), k.ctrl_all(), k.clock()):
+        for key in (k.pmu_tree(), k.state_all(), k.ctrl_all(), k.clock(), k.fault()):
             bus.subscribe(key)
         bus.declare_alive()
         bus.watch_alive()

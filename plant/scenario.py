@@ -14,6 +14,12 @@ A scenario file (TOML, ``scenarios/<name>.toml``) looks like::
     t = 0.15
     kind = "clear_fault"
     bus = 1
+    [[inject]]                            # optional: faults the launcher injects over the bus
+    at = 5.0                              # (kinds and parameters: gridmpc.faults)
+    kind = "pmu_dropout"
+    area = "A1"
+    pmu = "B1"
+    duration = 1.0
 
 Event kinds (times in s, powers in pu on the system base):
 
@@ -76,6 +82,7 @@ class Scenario:
     duration: float = 20.0
     pst_steps: list[tuple[float, float]] | None = None
     description: str = ""
+    inject: list[dict] = field(default_factory=list)   # faults to inject over the bus (gridmpc.faults)
 
     def sorted_events(self) -> list[Event]:
         return sorted(self.events, key=lambda e: e.t)
@@ -140,7 +147,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             doc = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{org}: not valid TOML: {exc}") from None
-    known = {"name", "description", "duration", "pst_steps", "events"}
+    known = {"name", "description", "duration", "pst_steps", "events", "inject"}
     unknown = set(doc) - known
     if unknown:
         raise ScenarioError(f"{org}: unknown keys {', '.join(sorted(unknown))}")
@@ -151,8 +158,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     steps = doc.get("pst_steps")
     if steps is not None:
         steps = validate_step_schedule(steps, org)
+    inject = doc.get("inject", [])
+    if not isinstance(inject, list) or not all(isinstance(r, dict) for r in inject):
+        raise ScenarioError(f"{org}: inject must be an array of tables ([[inject]])")
     return Scenario(name=doc.get("name", path.stem), events=events, duration=float(dur), pst_steps=steps,
-                    description=doc.get("description", ""))
+                    description=doc.get("description", ""), inject=[dict(r) for r in inject])
 
 
 def validate_step_schedule(rows, origin: str = "pst_steps") -> list[tuple[float, float]]:

@@ -110,15 +110,18 @@ def test_hostile_messages_are_dropped_and_counted(tmp_path):
     keys = [k.pmu("A1", "G10"), k.state("A1"), k.dstate("A1"), k.pdc("A1"), k.ctrl("A1"), k.act("A1"),
             k.clock(), k.trace(), k.status("plant"), k.fault(), k.pdc("A9")]
     with zenoh.open(conf) as s:
-        seen = []
+        seen, alive = [], set()
         sub = s.declare_subscriber(k.status("plant"), lambda smp: seen.append(1))
-        for _ in range(600):          # wait until the plant is running
-            if seen:
+        tok = s.liveliness().declare_subscriber(k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))),
+                                               history=True)
+        for _ in range(600):          # wait until the plant is running and every peer is connected to us
+            if seen and {"plant", "wams", "A1", "A2", "recorder"} <= alive:
                 break
             time.sleep(0.05)
         sub.undeclare()
+        tok.undeclare()
         assert seen, "the plant never reported"
-        for _ in range(5):
+        for _ in range(10):
             for key in keys:
                 for p in payloads:
                     s.put(key, p)
