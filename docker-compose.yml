@@ -11,6 +11,24 @@
 # The local equivalent without Docker (Zenoh peers on loopback, no router) is `gridmpc launch`:
 #   gridmpc launch --scheme coord2 --latency-ms 50 --jitter-ms 10 --loss 0.01 --out out/launch
 #
+# Access control: the router (docker/zenohd.json5) admits only the users of docker/auth/users.txt
+# (Zenoh user/password login; every service logs in as its own user, GRIDMPC_BUS_USER = the service
+# name, with the password file mounted from docker/auth/<user>.password at GRIDMPC_BUS_PASSWORD_FILE)
+# and enforces per-key rules, default deny: only the plant may put on pmu/**, state/*, clock and
+# trace, only the WAMS on pdc/*, dstate/*, act/* and tie/*, only controller a1 on ctrl/A1 (a2 on
+# ctrl/A2), every process only on its own status/<process> and liveliness token alive/<process>,
+# only the injector on fault, only plant and WAMS on fault_ack; everybody may subscribe to
+# everything. A put on a key its user may not use is dropped by the router, silently for the sender
+# (tests/runtime/test_acl.py runs these very rules in a Zenoh router). The router sees keys, not
+# payloads: the plant's own checks reject and count a command whose sender is not the area's
+# controller (origin == area, increasing sequence numbers, registry of known senders), and in peer
+# mode (`gridmpc launch`: no router, no access control) they are the only ones. See "Access control"
+# in bus_schemas/README.md.
+# The credentials in docker/auth/ are DEMO credentials, to be replaced (and kept out of the
+# repository, e.g. as Docker secrets) in production. A fault injection runs as user injector:
+#   docker compose run --rm --no-deps -e GRIDMPC_BUS_USER=injector -e GRIDMPC_BUS_PASSWORD_FILE=/run/gridmpc/injector \
+#     -v "$PWD/docker/auth/injector.password:/run/gridmpc/injector:ro" recorder inject bus_fault bus=1 duration=0.05
+#
 # Keep this file to plain block mappings, block lists and scalars (no anchors, aliases, merge keys,
 # flow style or multi-line scalars): tests/runtime/test_compose.py parses and checks it without
 # PyYAML or a Docker engine.
@@ -29,6 +47,7 @@ services:
       - --no-multicast-scouting
     volumes:
       - ./docker/zenohd.json5:/etc/zenoh/zenohd.json5:ro
+      - ./docker/auth/users.txt:/etc/zenoh/users.txt:ro
     expose:
       - "7447"
 
@@ -37,6 +56,11 @@ services:
     command:
       - plant
     env_file: docker/run.env
+    environment:
+      GRIDMPC_BUS_USER: plant
+      GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+    volumes:
+      - ./docker/auth/plant.password:/run/gridmpc/password:ro
     depends_on:
       - router
       - wams
@@ -49,6 +73,11 @@ services:
     command:
       - wams
     env_file: docker/run.env
+    environment:
+      GRIDMPC_BUS_USER: wams
+      GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+    volumes:
+      - ./docker/auth/wams.password:/run/gridmpc/password:ro
     depends_on:
       - router
 
@@ -57,8 +86,12 @@ services:
     command:
       - recorder
     env_file: docker/run.env
+    environment:
+      GRIDMPC_BUS_USER: recorder
+      GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
     volumes:
       - ./out:/out
+      - ./docker/auth/recorder.password:/run/gridmpc/password:ro
     depends_on:
       - router
 
@@ -69,6 +102,11 @@ services:
       - --area
       - A1
     env_file: docker/run.env
+    environment:
+      GRIDMPC_BUS_USER: a1
+      GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+    volumes:
+      - ./docker/auth/a1.password:/run/gridmpc/password:ro
     depends_on:
       - router
 
@@ -79,5 +117,10 @@ services:
       - --area
       - A2
     env_file: docker/run.env
+    environment:
+      GRIDMPC_BUS_USER: a2
+      GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+    volumes:
+      - ./docker/auth/a2.password:/run/gridmpc/password:ro
     depends_on:
       - router

@@ -3,10 +3,11 @@ receive with validation, drop counting, liveliness tokens.
 
 Peer mode on 127.0.0.1 with multicast scouting off: every process listens on its own endpoint and
 connects to all the others' (a full mesh, no router). Under docker-compose every process is a client
-of the router instead. Received samples go through a callback into a queue; ``recv`` decodes them and
-drops (and counts, per key kind and reason) anything that does not validate, so no message can crash
-a receiver. Subscribers and tokens are undeclared on close (a declared callback keeps Zenoh from
-exiting).
+of the router instead, logged in with its own user and password (bus.user, bus.password_file), and
+the router's access control restricts the keys each user may put on (docker/zenohd.json5). Received
+samples go through a callback into a queue; ``recv`` decodes them and drops (and counts, per key kind
+and reason) anything that does not validate, so no message can crash a receiver. Subscribers and
+tokens are undeclared on close (a declared callback keeps Zenoh from exiting).
 """
 from __future__ import annotations
 
@@ -29,6 +30,11 @@ def zenoh_config(cfg, me: str) -> zenoh.Config:
     if b.mode == "client":
         conf = {"mode": "client", "connect": {"endpoints": list(b.connect)},
                 "scouting": {"multicast": {"enabled": False}}}
+        if b.user:
+            # Zenoh usrpwd login at the router, whose access control grants this user its keys
+            with open(b.password_file, encoding="utf-8") as fh:
+                password = fh.readline().strip()
+            conf["transport"] = {"auth": {"usrpwd": {"user": b.user, "password": password}}}
     else:
         listen = [b.endpoints[me]] if me in b.endpoints else []
         others = [ep for name, ep in b.endpoints.items() if name != me] + list(b.connect)

@@ -9,7 +9,8 @@ passes them; the launcher uses the file.
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
-    [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra)
+    [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra),
+             user, password_file (client mode: Zenoh user/password login at the router)
 """
 from __future__ import annotations
 
@@ -75,6 +76,8 @@ class BusSection:
     mode: str = "peer"             # "client" under docker-compose (through a router)
     endpoints: dict = field(default_factory=dict)   # process -> "tcp/127.0.0.1:port" it listens on
     connect: list = field(default_factory=list)     # extra endpoints to connect to (e.g. a router)
+    user: str = ""                 # client mode: Zenoh usrpwd user name at the router ("" = no login)
+    password_file: str = ""        # file holding that user's password (first line)
 
 
 @dataclass
@@ -143,8 +146,29 @@ class RunConfig:
                 raise SettingsError(f"wams {name} must lie in [0, 1), got {v!r}")
         if self.bus.mode not in ("peer", "client"):
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
+        self._validate_login()
         self.mpc_settings()
         return self
+
+    def _validate_login(self) -> None:
+        b = self.bus
+        if not isinstance(b.user, str) or not isinstance(b.password_file, str):
+            raise SettingsError("bus user and password_file must be strings")
+        if not b.user:
+            if b.password_file:
+                raise SettingsError("bus password_file is set but bus user is not")
+            return
+        if not NAME_RE.fullmatch(b.user):
+            raise SettingsError(f"bus user {b.user!r} must be 1-64 characters of [A-Za-z0-9_-]")
+        if not b.password_file:
+            raise SettingsError(f"bus user {b.user!r} needs a password_file (GRIDMPC_BUS_PASSWORD_FILE)")
+        try:
+            with open(b.password_file, encoding="utf-8") as fh:
+                ok = bool(fh.readline().strip())
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SettingsError(f"bus password_file {b.password_file!r} of user {b.user!r} cannot be read: {exc}") from None
+        if not ok:
+            raise SettingsError(f"bus password_file {b.password_file!r} of user {b.user!r} is empty")
 
     def to_toml(self) -> str:
         lines = []

@@ -1,6 +1,9 @@
 """docker-compose.yml, checked without a Docker engine and without network: the services are the
 processes of the configured scheme, each runs an existing gridmpc subcommand of the one image, all
-are Zenoh clients of the router, and the env block is a valid run configuration.
+are Zenoh clients of the router, and the env block is a valid run configuration. Each process logs
+in at the router as its own user (GRIDMPC_BUS_USER = its service name, the password file mounted
+from the repository), a user of the router's dictionary with its access-control subject
+(docker/zenohd.json5; tests/runtime/test_acl.py checks what the rules let through).
 
 The compose file is kept to a simple YAML subset (block mappings, block lists, scalars, comments;
 no anchors, aliases, merge keys, flow style or multi-line scalars) so that the small parser below
@@ -28,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
 ROUTER_PORT = 7447
 PROCESS_COMMANDS = ("plant", "wams", "recorder", "area")   # the subcommands of one process of a run
+PER_SERVICE_ENV = ("GRIDMPC_BUS_USER", "GRIDMPC_BUS_PASSWORD_FILE")   # the login differs between services
 ROUTER_IMAGE = re.compile(r"(docker\.io/)?eclipse/zenoh(:[A-Za-z0-9_.-]+)?")
 TOP_KEYS = {"name", "services", "volumes", "networks", "configs", "secrets"}
 SERVICE_KEYS = {"image", "build", "command", "entrypoint", "environment", "env_file", "depends_on", "volumes",
@@ -243,12 +247,13 @@ def check_dockerfile(path: Path) -> list[str]:
     return problems
 
 
-def _router_problems(name: str, svc: dict, root: Path) -> tuple[set[int], list[str]]:
-    """Ports the router listens on (tcp, from --listen/-l), and problems."""
-    problems, ports = [], set()
+def _router_problems(name: str, svc: dict, root: Path) -> tuple[set[int], dict, list[str]]:
+    """Ports the router listens on (tcp, from --listen/-l), its logins (user -> (password, whether
+    the access control has a subject for the user)), and problems."""
+    problems, ports, logins = [], set(), {}
     cmd = _command(svc)
     if cmd is None:
-        return ports, [f"{name}: the router needs a command (list of str) with --listen"]
+        return ports, logins, [f"{name}: the router needs a command (list of str) with --listen"]
     for flag, val in zip(cmd, cmd[1:]):
         if flag in ("--listen", "-l"):
             m = re.fullmatch(r"tcp/(\[[0-9a-fA-F:]*\]|[A-Za-z0-9_.-]+):([0-9]+)", val)
@@ -263,11 +268,9 @@ def _router_problems(name: str, svc: dict, root: Path) -> tuple[set[int], list[s
     if "build" in svc:
         problems.append(f"{name}: the router runs the eclipse/zenoh image, it is not built")
     # a router config mounted from the repository must exist and agree with the command line
-    mounts = {}
-    for v in _as_list(svc.get("volumes")):
-        if isinstance(v, str) and v.count(":") >= 1:
-            host, container = v.split(":")[:2]
-            mounts[container] = host
+    mounts = _volume_targets(svc)
+    if not any(flag in ("--config", "-c") for flag in cmd):
+        problems.append(f"{name}: no router config (--config): no login, no access control")
     for flag, val in zip(cmd, cmd[1:]):
         if flag in ("--config", "-c"):
             host = mounts.get(val)
@@ -287,7 +290,40 @@ def _router_problems(name: str, svc: dict, root: Path) -> tuple[set[int], list[s
             eps = conf.get("listen", {}).get("endpoints", [])
             if not any(str(e).endswith(f":{ROUTER_PORT}") for e in eps):
                 problems.append(f"{name}: {host} does not listen on port {ROUTER_PORT}")
-    return ports, problems
+            l, p = _router_logins(name, host, conf, mounts, root)
+            logins.update(l)
+            problems += p
+    return ports, logins, problems
+
+
+def _router_logins(name: str, host: str, conf: dict, mounts: dict, root: Path) -> tuple[dict, list[str]]:
+    """The users of the router's usrpwd dictionary (mounted from the repository), each with its
+    password and whether the router's access control names it in a subject."""
+    problems = []
+    acl = conf.get("access_control", {})
+    if acl.get("enabled") is not True:
+        problems.append(f"{name}: {host} does not enable access_control")
+    if acl.get("default_permission") != "deny":
+        problems.append(f"{name}: {host}: access_control default_permission is not 'deny'")
+    subject_users = {u for subj in acl.get("subjects") or [] for u in subj.get("usernames") or []}
+    dictionary = conf.get("transport", {}).get("auth", {}).get("usrpwd", {}).get("dictionary_file")
+    if not dictionary:
+        return {}, problems + [f"{name}: {host} has no transport.auth.usrpwd.dictionary_file (no login)"]
+    dhost = mounts.get(dictionary)
+    if dhost is None:
+        return {}, problems + [f"{name}: the user dictionary {dictionary} is not mounted from the repository"]
+    try:
+        text = (root / dhost).read_text()
+    except OSError as exc:
+        return {}, problems + [f"{name}: cannot read the user dictionary {dhost}: {exc}"]
+    logins = {}
+    for no, line in enumerate(text.splitlines(), 1):
+        user, colon, password = line.partition(":")
+        if not colon or not user or not password:
+            problems.append(f"{name}: {dhost} line {no} is not user:password")
+            continue
+        logins[user] = (password, user in subject_users)
+    return logins, problems
 
 
 def _volume_targets(svc) -> dict[str, str]:
@@ -353,7 +389,7 @@ def check_compose(doc, root: Path = ROOT) -> list[str]:
     if len(routers) != 1:
         return problems + [f"expected exactly one router service (image eclipse/zenoh), found {routers}"]
     router = routers[0]
-    ports, p = _router_problems(router, services[router], root)
+    ports, logins, p = _router_problems(router, services[router], root)
     problems += p
 
     parser = build_parser()
@@ -419,14 +455,17 @@ def check_compose(doc, root: Path = ROOT) -> list[str]:
                 problems.append(f"{name}: GRIDMPC_BUS_CONNECT endpoint {ep!r} is not the router "
                                 f"(tcp/{router}:{ROUTER_PORT})")
         envs[name] = {k: v for k, v in env.items() if k.startswith("GRIDMPC_")}
+        host_env, p = _login_problems(name, svc, envs[name], procs.get(name), logins, root)
+        problems += p
         try:
-            cfgs[name] = load_run_config(env=envs[name])
+            cfgs[name] = load_run_config(env=host_env)
         except SettingsError as exc:
             problems.append(f"{name}: the environment is not a valid run configuration: {exc}")
     for path in sorted(dockerfiles):
         problems += check_dockerfile(path)
 
-    # one run: every process sees the same configuration
+    # one run: every process sees the same configuration (but for its own login)
+    envs = {n: {k: v for k, v in e.items() if k not in PER_SERVICE_ENV} for n, e in envs.items()}
     if len({json.dumps(e, sort_keys=True) for e in envs.values()}) > 1:
         first = next(iter(envs))
         for n, e in envs.items():
@@ -483,6 +522,43 @@ def check_compose(doc, root: Path = ROOT) -> list[str]:
     return problems
 
 
+def _login_problems(name: str, svc: dict, env: dict, proc: str | None, logins: dict,
+                    root: Path) -> tuple[dict, list[str]]:
+    """The service's login at the router: GRIDMPC_BUS_USER is its service name (the process name in
+    lower case), a user of the router's dictionary named by the access control, and
+    GRIDMPC_BUS_PASSWORD_FILE, an absolute container path, is mounted from a file of the repository
+    holding that user's password. Returns the environment with the password file's host path (to
+    load as a run configuration here) and the problems."""
+    problems = []
+    host_env = dict(env)
+    user, pw_file = env.get("GRIDMPC_BUS_USER", ""), env.get("GRIDMPC_BUS_PASSWORD_FILE", "")
+    if not user:
+        return host_env, [f"{name}: GRIDMPC_BUS_USER is not set (every process logs in at the router)"]
+    if user != name or (proc is not None and user != proc.lower()):
+        problems.append(f"{name}: GRIDMPC_BUS_USER is {user!r}; the service logs in as its process "
+                        f"({name!r}), whose keys the access control grants")
+    if user not in logins:
+        problems.append(f"{name}: user {user!r} is not in the router's user dictionary")
+    elif not logins[user][1]:
+        problems.append(f"{name}: user {user!r} has no access_control subject in the router config")
+    if not pw_file:
+        return host_env, problems + [f"{name}: GRIDMPC_BUS_PASSWORD_FILE is not set"]
+    if not pw_file.startswith("/"):
+        return host_env, problems + [f"{name}: GRIDMPC_BUS_PASSWORD_FILE={pw_file!r} is not an absolute path"]
+    host = _volume_targets(svc).get(pw_file)
+    if host is None or not host.startswith((".", "/")):
+        return host_env, problems + [f"{name}: GRIDMPC_BUS_PASSWORD_FILE={pw_file} is not mounted from a file "
+                                     f"of the repository"]
+    path = root / host
+    if not path.is_file():
+        return host_env, problems + [f"{name}: password file {host} does not exist"]
+    host_env["GRIDMPC_BUS_PASSWORD_FILE"] = str(path)
+    lines = path.read_text().splitlines()
+    if user in logins and (not lines or lines[0].strip() != logins[user][0]):
+        problems.append(f"{name}: {host} does not hold user {user!r}'s password of the router's dictionary")
+    return host_env, problems
+
+
 def _launcher_args(proc: str) -> list[str]:
     """The gridmpc arguments the local launcher gives process ``proc``, without --config."""
     argv = launcher.command(proc, Path("run.toml"))[3:]       # drop "python -m gridmpc.cli"
@@ -515,7 +591,8 @@ def test_the_compose_file_passes_every_check(compose):
 def test_services_are_the_processes_of_the_configured_run(compose):
     env, problems = service_env("plant", compose["services"]["plant"], ROOT)
     assert problems == []
-    cfg = load_run_config(env=env)
+    assert env["GRIDMPC_BUS_PASSWORD_FILE"] == "/run/gridmpc/password"     # in the container
+    cfg = load_run_config(env=dict(env, GRIDMPC_BUS_PASSWORD_FILE=str(ROOT / "docker/auth/plant.password")))
     r = cfg.run
     assert (r.case, r.scenario, r.scheme, r.areas, r.clock, r.out) == \
         ("paper70", "fault-bus1", "coord2", "paper70-2areas", "lockstep", "/out")
@@ -523,6 +600,32 @@ def test_services_are_the_processes_of_the_configured_run(compose):
     assert cfg.processes() == ["plant", "wams", "recorder", "A1", "A2"]
     assert set(compose["services"]) == {"router", "plant", "wams", "recorder", "a1", "a2"}
     assert compose["services"]["a2"]["command"] == ["area", "--area", "A2"]
+
+
+def test_each_service_logs_in_as_its_process(compose):
+    services = compose["services"]
+    router = services["router"]
+    _, logins, problems = _router_problems("router", router, ROOT)
+    assert problems == []
+    assert _volume_targets(router)["/etc/zenoh/users.txt"] == "./docker/auth/users.txt"
+    conf = json.loads("\n".join(ln for ln in (ROOT / "docker/zenohd.json5").read_text().splitlines()
+                                if not ln.strip().startswith("//")))
+    assert conf["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/etc/zenoh/users.txt"
+    procs = {"plant": "plant", "wams": "wams", "recorder": "recorder", "a1": "A1", "a2": "A2"}
+    for name, proc in procs.items():
+        env, problems = service_env(name, services[name], ROOT)
+        assert problems == []
+        user, pw_file = env["GRIDMPC_BUS_USER"], env["GRIDMPC_BUS_PASSWORD_FILE"]
+        assert user == name == proc.lower()
+        host = _volume_targets(services[name])[pw_file]
+        assert host == f"./docker/auth/{user}.password" and (ROOT / host).is_file()
+        assert (ROOT / host).read_text().strip() == logins[user][0] and logins[user][1]
+        cfg = load_run_config(env=dict(env, GRIDMPC_BUS_PASSWORD_FILE=str(ROOT / host)))
+        assert (cfg.bus.mode, cfg.bus.user) == ("client", user)
+    # the demo credentials are marked as such and stay out of the image
+    assert "DEMO" in (ROOT / "docker/auth/README.md").read_text()
+    ignored = {ln.strip() for ln in (ROOT / ".dockerignore").read_text().splitlines()}
+    assert "docker/auth" in ignored
 
 
 def test_image_and_build_context():
@@ -576,6 +679,24 @@ BROKEN = {
     "plant starts first": (lambda d: _svc(d, "plant").update(depends_on=["router"]), "plant: does not depend on"),
     "entrypoint": (lambda d: _svc(d, "wams").update(entrypoint=["python"]), "entrypoint"),
     "typo": (lambda d: _svc(d, "wams").update(depend_on=["router"]), "unknown service key 'depend_on'"),
+    "no login": (lambda d: _svc(d, "a1")["environment"].pop("GRIDMPC_BUS_USER"), "GRIDMPC_BUS_USER is not set"),
+    "another process's user": (lambda d: _svc(d, "a1")["environment"].update(GRIDMPC_BUS_USER="a2"),
+                               "logs in as its process"),
+    "unknown user": (lambda d: _svc(d, "a1")["environment"].update(GRIDMPC_BUS_USER="intruder"),
+                     "not in the router's user dictionary"),
+    "no password file": (lambda d: _svc(d, "a1")["environment"].pop("GRIDMPC_BUS_PASSWORD_FILE"),
+                         "GRIDMPC_BUS_PASSWORD_FILE is not set"),
+    "relative password file": (lambda d: _svc(d, "a1")["environment"].update(GRIDMPC_BUS_PASSWORD_FILE="pw"),
+                               "not an absolute path"),
+    "password not mounted": (lambda d: _svc(d, "wams").pop("volumes"), "is not mounted from a file"),
+    "password file missing": (lambda d: _svc(d, "a1").update(volumes=["./docker/auth/nobody.password:/run/gridmpc/password:ro"]),
+                              "does not exist"),
+    "another user's password": (lambda d: _svc(d, "a1").update(volumes=["./docker/auth/a2.password:/run/gridmpc/password:ro"]),
+                                "does not hold user 'a1'"),
+    "router without config": (lambda d: _svc(d, "router").update(command=["--listen", "tcp/[::]:7447",
+                                                                          "--no-multicast-scouting"]),
+                              "no login, no access control"),
+    "router without dictionary": (lambda d: _svc(d, "router")["volumes"].pop(), "user dictionary"),
     "no name": (lambda d: d.pop("name"), "top-level name"),
 }
 
@@ -594,7 +715,10 @@ name: gridmpc
 services:
   router:
     image: eclipse/zenoh
-    command: --listen tcp/[::]:7447 --no-multicast-scouting
+    command: --config /etc/zenoh/zenohd.json5 --listen tcp/[::]:7447 --no-multicast-scouting
+    volumes:
+      - ./docker/zenohd.json5:/etc/zenoh/zenohd.json5:ro
+      - ./docker/auth/users.txt:/etc/zenoh/users.txt:ro
   plant:
     build: .
     command: gridmpc frobnicate
@@ -602,6 +726,10 @@ services:
       GRIDMPC_RUN_ID: broken
       GRIDMPC_BUS_MODE: client
       GRIDMPC_BUS_CONNECT: tcp/router:7447
+      GRIDMPC_BUS_USER: plant
+      GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+    volumes:
+      - ./docker/auth/plant.password:/run/gridmpc/password:ro
     depends_on:
       - router
       - simulator
@@ -620,6 +748,33 @@ def test_a_broken_compose_text_is_rejected():
     fixed = load_compose(BROKEN_TEXT.replace("gridmpc frobnicate", "plant").replace("      - simulator\n", ""))
     assert [p for p in check_compose(fixed) if "not the processes" not in p and "does not depend on" not in p
             and "GRIDMPC_RUN_OUT" not in p and "no volume" not in p] == []
+
+
+@pytest.mark.parametrize("change, expect", [
+    (lambda c: c["access_control"].update(enabled=False), "does not enable access_control"),
+    (lambda c: c["access_control"].update(default_permission="allow"), "is not 'deny'"),
+    (lambda c: c["transport"].pop("auth"), "no transport.auth.usrpwd.dictionary_file"),
+])
+def test_a_router_config_without_login_or_access_control_is_rejected(change, expect):
+    text = (ROOT / "docker/zenohd.json5").read_text()
+    conf = json.loads("\n".join(ln for ln in text.splitlines() if not ln.strip().startswith("//")))
+    mounts = {"/etc/zenoh/users.txt": "./docker/auth/users.txt"}
+    logins, problems = _router_logins("router", "zenohd.json5", conf, mounts, ROOT)
+    assert problems == [] and logins["a1"][1]
+    change(conf)
+    _, problems = _router_logins("router", "zenohd.json5", conf, mounts, ROOT)
+    assert any(expect in p for p in problems), problems
+
+
+def test_a_user_without_an_access_control_subject_is_rejected(compose):
+    text = (ROOT / "docker/zenohd.json5").read_text()
+    conf = json.loads("\n".join(ln for ln in text.splitlines() if not ln.strip().startswith("//")))
+    for subj in conf["access_control"]["subjects"]:
+        subj["usernames"] = [u for u in subj["usernames"] if u != "a2"]
+    logins, _ = _router_logins("router", "zenohd.json5", conf, {"/etc/zenoh/users.txt": "./docker/auth/users.txt"}, ROOT)
+    env, _ = service_env("a2", compose["services"]["a2"], ROOT)
+    _, problems = _login_problems("a2", compose["services"]["a2"], env, "A2", logins, ROOT)
+    assert any("no access_control subject" in p for p in problems), problems
 
 
 @pytest.mark.parametrize("text", [
