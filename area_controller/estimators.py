@@ -71,6 +71,14 @@ class BoundaryEstimator:
         gov_heads = {f"GOV_G{g.gen}" for g in area_case.groups}
         self.i_gov = [i for i, nm in enumerate(names) if nm.split(".")[0] in gov_heads]
         self.i_gov_rel = [model.state_names.index(names[i]) for i in self.i_gov]
+        # embedding of the model's relative state into full angles (reference angle 0), and the own
+        # machines' angle rows, which fix the additive constant when an estimate comes from x_pred
+        rel = {nm: j for j, nm in enumerate(model.state_names)}
+        self.E = np.zeros((len(names), len(rel)))
+        for i, nm in enumerate(names):
+            if nm in rel:
+                self.E[i, rel[nm]] = 1.0
+        self.i_own_delta = [i for i in own_rows if names[i].endswith(".delta")]
         self.tie_bus = [t[0] for t in area_case.ties]
         self._phi = np.zeros(len(area_case.groups))
         self._w = np.zeros(len(area_case.groups))
@@ -82,7 +90,9 @@ class BoundaryEstimator:
         """Neighbour angle deviations d_j [rad] from tie-end voltages Va and powers Sa (per tie).
 
         Missing readings are NaN: a boundary bus enters the fit only if all its ties were read;
-        None if no bus is left."""
+        None if no bus is left. ``self.complete`` says whether every boundary bus was read (else
+        the unread ones were filled with their last complete values)."""
+        self.complete = False
         ac = self.ac
         nb = len(ac.boundary)
         ok = np.isfinite(Va) & np.isfinite(Sa) & (np.abs(Va) > 0)
@@ -112,6 +122,7 @@ class BoundaryEstimator:
             return None
         else:
             self._Vb_last = Vb.copy()
+            self.complete = True
         R = (ac.Ybb @ Vb - Iext)[usable]
         J = ac.J0[usable]
         phi = (self._phi if phi0 is None else phi0).copy()
@@ -130,12 +141,26 @@ class BoundaryEstimator:
                  Sa_prev: np.ndarray, tau: float, x_pred: np.ndarray | None = None) -> np.ndarray:
         """Model state: own = the ``needed`` plant states; Va, Sa at t and t - tau (per tie, NaN where
         missing); x_pred: the model's prediction of this state from the previous step (relative
-        angles). Without usable boundary readings the equivalents' angles are extrapolated from the
-        last estimate and their speeds held (counted in ``self.degraded``)."""
+        angles). Unless both instants read every boundary bus, the equivalents' speeds (and, if
+        this instant is incomplete, their angles) are the model's prediction; without a prediction
+        the angles are extrapolated from the last estimate and the speeds held (counted in
+        ``self.degraded``)."""
         x = self.Town @ (own - self.x0)
         phi_prev = self.angles(Va_prev, Sa_prev)
+        c_prev = self.complete
         phi = self.angles(Va, Sa, phi_prev)
-        if phi is None:
+        c_now = self.complete
+        if not (c_now and c_prev) and x_pred is not None:
+            # a speed from two fits over different sets of buses (or a stale fill) is an angle
+            # error divided by tau: take the model's prediction instead, and its angle too unless
+            # this instant's fit is complete
+            self.degraded += 1
+            xf = self.E @ x_pred
+            w = xf[self.i_omega]
+            if phi is None or not c_now:
+                c = np.mean(x[self.i_own_delta] - xf[self.i_own_delta])
+                phi = xf[self.i_delta] + c
+        elif phi is None:
             self.degraded += 1
             dt_last = t - self._t_last if self._t_last is not None else 0.0
             phi = self._phi + self._w * self.omega_b * dt_last

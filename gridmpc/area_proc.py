@@ -6,7 +6,8 @@ set) and its tie-line PMUs at t_k and t_k - 20 ms, and publishes a ControlComman
 stamped (lockstep) with the set's release time. Unusable data are treated as missing and bridged
 with the model's prediction for a few periods (``gridmpc.control``); after that the move is zero in
 mode "fallback" (counted, and announced in a Status note with the reason); the controller never
-stops on a bad message. After a stall (a hang, a slow start) it answers only the newest control
+stops on a bad message. A set whose data are older than ``RunConfig.max_meas_age()`` when the move
+is computed (a latency spike) is stale and treated as missing. After a stall (a hang, a slow start) it answers only the newest control
 instant waiting in its queue and skips the older ones (counted as ``skipped_backlog``); in real time
 a set older than one control period is stale and skipped too.
 """
@@ -48,6 +49,7 @@ class AreaProcess:
         self.mode = "mpc"
         self.t_last = 0.0            # latest control instant answered [s]
         self.deferred: list = []     # messages received while waiting for a state snapshot
+        self.max_age = self.cfg.max_meas_age()
         if not self.lockstep and self.bundle.mpc.settings.deadline is None:
             # real time: a solve slower than the control period is too late to use
             self.bundle.mpc.settings.deadline = self.dt
@@ -93,6 +95,14 @@ class AreaProcess:
             else:
                 self.deferred.append(got)     # handled by the main loop afterwards
 
+    def age(self, m, t_calc: float) -> float:
+        """Age of a set's data when the move is computed [s]: release minus measurement time in
+        lockstep, wall time now minus the frames' send (measurement) times in real time."""
+        if self.lockstep:
+            return t_calc - m.t_meas
+        sent = [f.t_send for f in m.frames]
+        return time.time() - min(sent) if sent else 0.0
+
     def act(self, bus: Bus, m) -> None:
         t = m.t_meas
         self.t_last = max(self.t_last, t)
@@ -112,6 +122,11 @@ class AreaProcess:
         prev = {f.pmu_id: f for f in prev_set[0].frames} if prev_set else None
         if t - self.rt.tau < -TOL:
             prev = now
+        if self.age(m, t_calc) > self.max_age:
+            # too old to act on (a latency spike): as if nothing had arrived
+            self.counters["rejected_stale_set"] += 1
+            x = y = None
+            now, prev = {}, {}
         why = ""
         try:
             info = self.rt.step(t, x, y, now, prev)

@@ -173,7 +173,7 @@ class Supervision:
 
         problems = []
         bus = self.bus
-        owners = {"plant", "wams"}
+        owners = {"plant", "wams", "recorder"}   # the recorder lists every fault it sees
         if not bus.wait_for(owners, self.cfg.run.startup_s):
             return [f"{sorted(owners - bus.alive)} did not join within {self.cfg.run.startup_s:g} s"]
         time.sleep(0.3)   # let their subscriptions propagate
@@ -240,9 +240,13 @@ class Supervision:
         """A process fault sent by ``gridmpc inject``."""
         from .faults import FaultError, from_command
 
+        from .faults import KINDS
+
         try:
             spec = from_command(cmd)
-        except FaultError:
+        except FaultError as exc:
+            if KINDS.get(cmd.kind) is not None and KINDS[cmd.kind].owner == "supervisor":
+                self._ack(cmd.fault_id, False, str(exc))
             return
         if spec.owner != "supervisor":
             return
@@ -363,4 +367,18 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
         if sv is not None:
             sv.close()
         sup.stop_all()
+        _write_report(cfg, sup, sv, rc)
     return rc
+
+
+def _write_report(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
+    """``launcher.json``: how each process ended (exit code of its last start, number of starts)
+    and the supervisor's notes; written after every launch, successful or not."""
+    import json
+
+    procs = {n: {"starts": sup.starts.get(n, 0), "exit": p.poll()} for n, p in sup.children.items()}
+    doc = {"rc": rc, "processes": procs, "notes": sv.notes if sv is not None else []}
+    path = Path(cfg.run.out) / "launcher.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, path)

@@ -17,7 +17,9 @@ controller, holds its last command for ``hold_s`` of simulated time after the co
 then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). A silent controller
 rejoins when its liveliness token comes back or when it answers the current instant again (a
 command one control period late counts as catching up: the plant waits for it from then on). In
-lockstep a command that arrives after its application time has passed is rejected as late.
+lockstep a command that arrives after its application time has passed is rejected as late, and one
+applied later than ``RunConfig.max_cmd_age()`` after the measurements it answers is rejected as
+stale (the control deadline); in real time a command answering data older than two periods is late.
 
 Grid faults (``gridmpc.faults``, owner "plant") become simulator events at the commanded time (at
 the current time if that has passed, said in the acknowledgement); the plant also refuses fault
@@ -61,6 +63,7 @@ class PlantProcess:
         self.trace_at = 0
         self.cols = None
         self.targets = Targets.of(ctx)
+        self.max_age = self.cfg.max_cmd_age() if self.cfg.run.clock == "lockstep" else float("inf")
         self.silent: dict[str, bool] = {a: False for a in self.answered}
         self.t_cmd = {a: 0.0 for a in self.answered}          # application time of the last command
         self.u_cmd = {s.name: np.zeros(len(s.input_names)) for s in ctx.specs}
@@ -99,6 +102,9 @@ class PlantProcess:
         t_now = self.driver.sim.t
         dt = self.cfg.run.control_period
         t_apply = d.t_apply if lockstep else t_now
+        if t_apply - d.answers > self.max_age:
+            self.counters["rejected_stale"] += 1   # computed from data too old to act on
+            return
         if lockstep and t_apply < t_now - TOL:
             self.counters["rejected_late"] += 1
             if self.silent[d.area] and d.answers >= t_now - dt - TOL:
@@ -325,7 +331,10 @@ def main(ctx: RunContext, log) -> int:
         others = set(cfg.processes()) - {"plant"}
         if cfg.run.supervised:
             others.add("launcher")   # it injects the scenario's fault schedule before the start
-        if not bus.wait_for(others, cfg.run.startup_s):
+        end = time.monotonic() + cfg.run.startup_s
+        while not others <= bus.alive and time.monotonic() < end:
+            proc.drain(bus, timeout=0.05)      # the launcher's fault schedule arrives meanwhile
+        if not others <= bus.alive:
             log.error("processes %s did not join within %.0f s", sorted(others - bus.alive), cfg.run.startup_s)
             proc.status(bus, "stopped", note="startup timeout")
             return 3

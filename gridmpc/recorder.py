@@ -41,6 +41,7 @@ class RecorderProcess:
         self.status: dict[str, dict] = {}
         self.latency = defaultdict(list)   # area -> t_apply - answers [s]
         self.lost = Counter()
+        self.no_data = Counter()
         self.counts = Counter()
         self.finished = False
         self.faults: dict[str, dict] = {}
@@ -66,7 +67,9 @@ class RecorderProcess:
         self.rows.append(rows)
 
     def on_delivery(self, d) -> None:
-        if d.lost:
+        if d.lost and d.origin == "wams":
+            self.no_data[d.area] += 1     # no measurements reached the controller: nothing was sent
+        elif d.lost:
             self.lost[d.area] += 1
         else:
             self.latency[d.area].append(d.t_apply - d.answers)
@@ -133,6 +136,7 @@ class RecorderProcess:
         s["command_latency_ms"] = {a: {"n": len(v), "median": float(np.median(v) * 1e3), "p99": float(np.percentile(v, 99) * 1e3),
                                        "max": float(np.max(v) * 1e3)} for a, v in self.latency.items() if v}
         s["commands_lost"] = dict(self.lost)
+        s["instants_without_data"] = dict(self.no_data)
         s["processes"] = self.status
         return s
 

@@ -5,7 +5,7 @@ e.g. ``GRIDMPC_RUN_SCHEME=coord1``, ``GRIDMPC_WAMS_LATENCY_MS=50``), which is ho
 passes them; the launcher uses the file.
 
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
-             speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, supervised
+             speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, supervised, stale_margin_s
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
@@ -46,6 +46,7 @@ class RunSection:
     hold_s: float = 0.5            # sim time the plant holds a silent controller's last command
     ramp_s: float = 0.5            # then ramps its inputs to zero over this sim time
     supervised: bool = False       # set by the launcher: the plant waits for it before starting
+    stale_margin_s: float = 0.1    # data older than the expected WAMS delay + this are stale
 
 
 @dataclass
@@ -104,6 +105,18 @@ class RunConfig:
     def processes(self) -> list[str]:
         return ["plant", "wams", "recorder"] + self.controllers()
 
+    def max_meas_age(self) -> float:
+        """Age [s] beyond which a controller treats a measurement set as stale: the expected
+        measurement latency, the PDC wait window and ``stale_margin_s``."""
+        w = self.wams
+        return (w.latency_ms + 3 * w.jitter_ms + w.wait_ms) / 1e3 + self.run.stale_margin_s
+
+    def max_cmd_age(self) -> float:
+        """Age [s] (application time minus the measurement time it answers) beyond which the plant
+        rejects a command as stale: the measurement limit plus the expected command latency."""
+        cl, cj, _ = self.wams.cmd
+        return self.max_meas_age() + (cl + 3 * cj) / 1e3
+
     def mpc_settings(self):
         from area_controller.schemes import MPCSettings
 
@@ -130,7 +143,7 @@ class RunConfig:
                             ("pmu_rate", w.pmu_rate, 0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
                 raise SettingsError(f"{name} must be a positive number, got {v!r}")
-        for name, v in (("hold_s", r.hold_s), ("ramp_s", r.ramp_s)):
+        for name, v in (("hold_s", r.hold_s), ("ramp_s", r.ramp_s), ("stale_margin_s", r.stale_margin_s)):
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 3600):
                 raise SettingsError(f"{name} must be a number of seconds in [0, 3600], got {v!r}")
         if not isinstance(r.supervised, bool):

@@ -36,7 +36,7 @@ from wams.tamper import MeasurementFaults
 
 from .bus import Bus
 from .context import RunContext
-from .faults import FaultError, Targets, check_targets, from_command
+from .faults import KINDS, FaultError, Targets, check_targets, from_command
 
 TOL = 1e-9
 EPS = 1e-7   # s: fault windows start and end this much early
@@ -91,8 +91,10 @@ class WamsProcess:
         """Apply a measurement or network fault (other owners' kinds are ignored)."""
         try:
             spec = from_command(cmd)
-        except FaultError:
-            return            # the plant refuses kinds nobody owns
+        except FaultError as exc:
+            if KINDS.get(cmd.kind) is not None and KINDS[cmd.kind].owner == "wams":
+                self._refuse(bus, cmd.fault_id, str(exc))
+            return            # kinds nobody owns: the plant refuses them
         if spec.owner != "wams":
             return
         try:
@@ -114,17 +116,19 @@ class WamsProcess:
                     else:
                         link.set_partition(b, start=a)
         except (FaultError, ValueError) as exc:
-            self.counters["faults_refused"] += 1
-            bus.publish(bus.keys.fault_ack(), FaultAck(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim,
-                                                       t_send=time.time(), fault_id=spec.fault_id, accepted=False,
-                                                       reason=str(exc)))
-            self.log.warning("fault %s refused: %s", spec.fault_id, exc)
+            self._refuse(bus, spec.fault_id, str(exc))
             return
         self.counters["faults_applied"] += 1
         self.faults.append({"id": spec.fault_id, "kind": spec.kind, "from": t0, "until": t1})
         bus.publish(bus.keys.fault_ack(), FaultAck(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim,
                                                    t_send=time.time(), fault_id=spec.fault_id, accepted=True,
                                                    reason=f"{spec.kind} for t in [{t0:.3f}, {t1:.3f}) s"))
+
+    def _refuse(self, bus: Bus, fid: str, reason: str) -> None:
+        self.counters["faults_refused"] += 1
+        bus.publish(bus.keys.fault_ack(), FaultAck(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim,
+                                                   t_send=time.time(), fault_id=fid, accepted=False, reason=reason))
+        self.log.warning("fault %s refused: %s", fid, reason)
 
     def _area_links(self, area: str, path: str) -> list[Link]:
         out = []

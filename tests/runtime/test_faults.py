@@ -1,0 +1,533 @@
+"""Faults injected over real Zenoh on loopback (gridmpc launch): grid, measurement, network and
+process faults, each with the behaviour it must cause; refusals; a seeded chaos run.
+
+Each group of faults shares one distributed run (a module fixture) with the faults at separate
+times, and every test asserts on that run's summary.json, its Status notes and its time series."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gridmpc.launcher import launch
+from gridmpc.results import read_csv
+from gridmpc.runconfig import RunConfig, load_run_config
+
+pytestmark = [pytest.mark.bus, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+A1_INPUTS = [f"u_G{g}" for g in range(10, 17)] + ["u_TCSC"]
+A2_INPUTS = [f"u_G{g}" for g in range(1, 10)]
+DISTURBANCE = """
+[[events]]
+t = 0.10
+kind = "fault"
+bus = 1
+[[events]]
+t = 0.15
+kind = "clear_fault"
+bus = 1
+"""
+
+
+def scenario(path: Path, name: str, duration: float, inject: str, disturbance: bool = True) -> Path:
+    path.write_text(f'name = "{name}"\nduration = {duration}\n' + (DISTURBANCE if disturbance else "") + inject)
+    return path
+
+
+def run(tmp: Path, name: str, sc: Path, duration: float, scheme: str = "coord2", **kw) -> dict:
+    cfg = RunConfig()
+    cfg.run.out = str(tmp / name)
+    cfg.run.scheme = scheme
+    cfg.run.scenario = str(sc)
+    cfg.run.duration = duration
+    cfg.run.timeout_s = 2.0
+    for k, v in kw.items():
+        setattr(cfg.run, k, v)
+    rc = launch(cfg.validate(), progress=False)
+    out = {"rc": rc, "dir": tmp / name}
+    if (tmp / name / "summary.json").exists():
+        out["summary"] = json.loads((tmp / name / "summary.json").read_text())
+    if (tmp / name / "timeseries.csv").exists():
+        out["ts"] = read_csv(tmp / name / "timeseries.csv")
+    out["launcher"] = json.loads((tmp / name / "launcher.json").read_text())
+    return out
+
+
+def survived(r, names=("plant", "wams", "recorder", "A1", "A2")) -> None:
+    """Every process's last incarnation ended normally (exit code 0)."""
+    procs = r["launcher"]["processes"]
+    for n in names:
+        assert procs[n]["exit"] == 0, (n, procs[n])
+
+
+def none_J(ps70, sc: Path, duration: float) -> float:
+    from gridmpc.runner import run_closed_loop
+    from plant.scenario import load_scenario
+
+    return run_closed_loop(ps70, load_scenario(sc), "none", duration).summary["J_omega"]
+
+
+def notes(s, process=None):
+    return [(e["t"], e["note"]) for e in s["events"] if process is None or e["process"] == process]
+
+
+def window(ts, lo, hi):
+    return (ts["t"] >= lo - 1e-9) & (ts["t"] < hi - 1e-9)
+
+
+def inputs(ts, names):
+    return np.column_stack([ts[c] for c in names])
+
+
+# ---------------------------------------------------------------------------------------- grid
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory, ps70):
+    tmp = tmp_path_factory.mktemp("grid")
+    sc = scenario(tmp / "grid.toml", "grid", 8.0, """
+[[inject]]
+at = 0.5
+kind = "bus_fault"
+bus = 1
+duration = 0.05
+[[inject]]
+at = 2.0
+kind = "line_trip"
+line = "1-27"
+duration = 1.0
+[[inject]]
+at = 4.0
+kind = "load_step"
+bus = 20
+dP = 2.0
+[[inject]]
+at = 6.5
+kind = "gen_trip"
+gen = 1
+""", disturbance=False)
+    r = run(tmp, "run", sc, 8.0)
+    r["none"] = none_J(ps70, sc, 8.0)
+    return r
+
+
+def test_grid_faults_are_applied_by_the_plant_at_their_times(grid):
+    assert grid["rc"] == 0
+    s, ts = grid["summary"], grid["ts"]
+    acks = {f["id"]: f for f in s["faults"]}
+    assert all(f["accepted"] and f["acks"][0]["by"] == "plant" for f in acks.values())
+    assert "fault(bus=1) at t=0.5 s" in acks["f1"]["acks"][0]["reason"]
+    # the bus-1 fault: voltage collapses at bus 1 for 50 ms, then recovers
+    v1 = ts["V_1"]
+    assert np.max(v1[window(ts, 0.505, 0.55)]) < 0.05 and np.min(v1[window(ts, 0.7, 2.0)]) > 0.8
+    # the tie 1-27 carries nothing while it is open, and power again after reclosing
+    p = ts["P_1_27"]
+    assert np.max(np.abs(p[window(ts, 2.005, 3.0)])) < 1e-9
+    assert np.max(np.abs(p[window(ts, 3.0, 3.9)])) > 0.02 and np.max(np.abs(p[window(ts, 1.0, 2.0)])) > 0.02
+    # the load step pulls the mean frequency down (the governors take some of it back)
+    om = np.column_stack([v for k, v in ts.items() if k.startswith("omega_G")])
+    dev = om.mean(axis=1) - 1.0
+    assert np.mean(dev[window(ts, 4.5, 6.0)]) < np.mean(dev[window(ts, 3.0, 4.0)]) - 1e-5
+    # the tripped unit delivers nothing
+    assert np.max(np.abs(ts["Pe_G1"][window(ts, 6.52, 8.0)])) < 1e-9
+    assert np.max(np.abs(ts["Pe_G1"][window(ts, 6.0, 6.5)])) > 1.0
+    # the controllers kept controlling through all of it, and did better than the PSSs alone
+    pr = s["processes"]
+    assert pr["A1"].get("mode_fallback", 0) == 0 and pr["A2"].get("mode_fallback", 0) == 0
+    assert s["J_omega"] < grid["none"]
+
+
+# ---------------------------------------------------------------------------------------- measurement
+MEAS = """
+[[inject]]
+at = 1.0
+kind = "pmu_dropout"
+area = "A1"
+pmu = "*"
+duration = 0.3
+[[inject]]
+at = 2.0
+kind = "pmu_dropout"
+area = "A2"
+pmu = "STATE"
+duration = 1.0
+[[inject]]
+at = 3.5
+kind = "pmu_freeze"
+area = "A1"
+pmu = "STATE"
+duration = 0.3
+[[inject]]
+at = 3.5
+kind = "pmu_freeze"
+area = "A2"
+pmu = "B8"
+duration = 0.3
+[[inject]]
+at = 4.5
+kind = "pmu_value"
+area = "A2"
+pmu = "B2"
+value = 10000.0
+duration = 0.5
+[[inject]]
+at = 5.5
+kind = "pmu_timestamp"
+area = "A1"
+pmu = "B9"
+value = 0.4
+duration = 0.5
+[[inject]]
+at = 6.2
+kind = "pmu_nan"
+area = "A1"
+pmu = "B1"
+duration = 0.3
+[[inject]]
+at = 6.6
+kind = "pmu_bias"
+area = "A2"
+pmu = "B27"
+value = 0.05
+duration = 0.4
+[[inject]]
+at = 7.0
+kind = "pmu_noise"
+area = "A1"
+pmu = "*"
+value = 0.01
+duration = 0.5
+"""
+
+
+@pytest.fixture(scope="module")
+def meas(tmp_path_factory, ps70):
+    tmp = tmp_path_factory.mktemp("meas")
+    sc = scenario(tmp / "meas.toml", "meas", 8.0, MEAS)
+    r = run(tmp, "run", sc, 8.0)
+    r["none"] = none_J(ps70, sc, 8.0)
+    return r
+
+
+def test_measurement_faults_are_accepted_by_the_wams(meas):
+    assert meas["rc"] == 0
+    s = meas["summary"]
+    assert len(s["faults"]) == 9 and all(f["accepted"] and f["acks"][0]["by"] == "wams" for f in s["faults"])
+    w = s["processes"]["wams"]
+    for k in ("dropout", "state_dropout", "state_freeze", "freeze", "value", "timestamp", "nan", "bias", "noise"):
+        assert w.get(f"tampered_{k}", 0) > 0, k
+
+
+def test_all_pmus_lost_means_no_command_and_the_plant_is_told(meas):
+    s = meas["summary"]
+    assert s["instants_without_data"]["A1"] == 3          # 1.0, 1.1, 1.2
+    assert s["processes"]["plant"]["no_data"] == 3
+
+
+def test_missing_state_predicts_a_bounded_number_of_periods_then_zero(meas):
+    s, ts = meas["summary"], meas["ts"]
+    a2 = notes(s, "A2")
+    assert (2.0, "t=2.00: mode mpc -> predicting") in a2
+    assert any(t == 2.5 and "predicting -> fallback (no state snapshot)" in n for t, n in a2)
+    assert any(t == 3.0 and "fallback -> mpc" in n for t, n in a2)
+    pr = s["processes"]["A2"]
+    assert pr["mode_fallback"] == 5 and pr["missing_state"] == 10
+    assert np.all(inputs(ts, A2_INPUTS)[window(ts, 2.5, 3.0)] == 0.0)       # zero input in fallback
+    assert np.any(inputs(ts, A2_INPUTS)[window(ts, 3.0, 3.5)] != 0.0)
+
+
+def test_frozen_state_and_flagged_readings_are_rejected(meas):
+    pr = meas["summary"]["processes"]
+    assert pr["A1"]["rejected_state_frozen"] == 3          # 3.5, 3.6, 3.7: bridged by prediction
+    assert pr["A1"]["mode_predicting"] >= 3
+    assert pr["A2"]["rejected_reading_flagged"] >= 3       # B8 frozen: flagged stale
+    assert pr["A1"]["rejected_reading_flagged"] >= 3       # B1 NaN: flagged invalid
+
+
+def test_bad_value_is_rejected_as_out_of_range(meas):
+    assert meas["summary"]["processes"]["A2"]["rejected_reading_range"] >= 5
+
+
+def test_wrong_timestamp_is_refused_by_the_pdc(meas):
+    pr = meas["summary"]["processes"]
+    assert pr["wams"]["pdc_A1_future"] == 25               # 0.5 s of 50 frames/s, stamped 0.4 s ahead
+
+
+def test_measurement_faults_leave_the_loop_better_than_pss_alone(meas):
+    s, ts = meas["summary"], meas["ts"]
+    assert s["J_omega"] < meas["none"]
+    pr = s["processes"]
+    assert pr["A1"]["mode_mpc"] > 60 and pr["A2"]["mode_mpc"] > 60
+    for f in s["faults"]:
+        assert np.isfinite(f["J_omega_after"])
+
+
+# ---------------------------------------------------------------------------------------- network
+NET = """
+[[inject]]
+at = 1.0
+kind = "net_latency"
+area = "A1"
+value = 300.0
+duration = 1.0
+path = "all"
+[[inject]]
+at = 2.5
+kind = "net_loss"
+area = "A2"
+value = 0.5
+duration = 1.5
+path = "meas"
+[[inject]]
+at = 4.5
+kind = "net_partition"
+area = "A1"
+duration = 1.0
+"""
+
+
+@pytest.fixture(scope="module")
+def net(tmp_path_factory, ps70):
+    tmp = tmp_path_factory.mktemp("net")
+    sc = scenario(tmp / "net.toml", "net", 8.0, NET)
+    r = run(tmp, "run", sc, 8.0)
+    r["none"] = none_J(ps70, sc, 8.0)
+    return r
+
+
+def test_latency_spike_delays_commands(net):
+    assert net["rc"] == 0
+    s = net["summary"]
+    assert s["processes"]["A1"]["rejected_stale_set"] >= 9      # 300 ms old: the controller does not act on it
+    assert s["processes"]["A1"]["mode_fallback"] >= 4          # 5 periods predicted, then zero
+    assert s["processes"]["plant"]["rejected_stale"] >= 9      # and the plant would not apply it anyway
+    assert s["command_latency_ms"]["A2"]["max"] <= 20 + 1e-6   # A2: at most the PDC wait for a partial set
+
+
+def test_loss_burst_drops_measurements(net):
+    w = net["summary"]["processes"]["wams"]
+    lost = sum(v for k, v in w.items() if k.startswith("link_pmu_B") and k.endswith("_dropped")
+               and k.split("_")[2] in ("B2", "B8", "B27"))
+    assert 0.3 * 75 * 3 < lost < 0.7 * 75 * 3                  # half of 1.5 s x 50 frames/s x 3 tie PMUs
+
+
+def test_partition_holds_then_ramps_the_cut_off_area_to_zero(net):
+    s, ts = net["summary"], net["ts"]
+    assert s["instants_without_data"]["A1"] >= 10
+    plant = notes(s, "plant")
+    assert any("no command from A1" in n and "ramping" in n for _, n in plant)
+    u1 = inputs(ts, A1_INPUTS)
+    assert np.all(u1[window(ts, 5.4, 5.5)] == 0.0)              # hold 0.5 s + ramp 0.5 s after 4.4
+    assert np.any(u1[window(ts, 5.6, 6.5)] != 0.0)              # and it came back
+    assert np.any(inputs(ts, A2_INPUTS)[window(ts, 4.6, 5.5)] != 0.0)   # A2 went on controlling
+    assert s["J_omega"] < net["none"]
+
+
+# ---------------------------------------------------------------------------------------- process
+@pytest.fixture(scope="module")
+def proc(tmp_path_factory, ps70):
+    tmp = tmp_path_factory.mktemp("proc")
+    sc = scenario(tmp / "proc.toml", "proc", 10.0, """
+[[inject]]
+at = 2.0
+kind = "proc_hang"
+process = "A2"
+duration = 1.0
+[[inject]]
+at = 4.0
+kind = "proc_restart"
+process = "A1"
+""")
+    r = run(tmp, "run", sc, 10.0)
+    r["none"] = none_J(ps70, sc, 10.0)
+    return r
+
+
+def test_hung_controller_is_detected_held_and_rejoins(proc):
+    assert proc["rc"] == 0
+    s = proc["summary"]
+    plant = notes(s, "plant")
+    t_silent = [t for t, n in plant if "A2 silent" in n]
+    t_back = [t for t, n in plant if "A2 rejoined" in n]
+    assert t_silent and 1.95 <= t_silent[0] <= 2.5
+    assert t_back and 2.95 <= t_back[0] <= 3.6
+    survived(proc)                                                # A2 (and the restarted A1) got to the end
+    assert proc["launcher"]["processes"]["A1"]["starts"] == 2
+    assert any("stopped A2" in n for _, n in notes(s, "launcher"))
+
+
+def test_restarted_controller_rejoins_and_resumes_within_a_few_periods(proc):
+    s, ts = proc["summary"], proc["ts"]
+    assert any("restarted A1" in n for _, n in notes(s, "launcher"))
+    back = [t for t, n in notes(s, "plant") if "A1 rejoined (liveliness token back)" in n]
+    assert back, notes(s)
+    t_join = back[0]
+    u1 = inputs(ts, A1_INPUTS)
+    later = ts["t"] > t_join
+    moving = np.any(u1 != 0.0, axis=1) & later
+    # the ramp zeroed A1's inputs while it was down; the new process moves them within 5 periods
+    assert np.all(u1[window(ts, t_join - 0.05, t_join)] == 0.0)
+    assert moving.any() and ts["t"][moving][0] <= t_join + 0.5
+    assert s["processes"]["A1"]["mode_mpc"] > 10
+    assert s["J_omega"] < proc["none"]
+
+
+def _kill_run(tmp, name, inject, duration):
+    sc = scenario(tmp / f"{name}.toml", name, duration, inject)
+    return run(tmp, name, sc, duration), sc
+
+
+def test_killing_one_controller_is_no_worse_than_pss_alone(tmp_path, ps70):
+    r, sc = _kill_run(tmp_path, "kill1", """
+[[inject]]
+at = 1.0
+kind = "proc_kill"
+process = "A1"
+""", 8.0)
+    assert r["rc"] == 0
+    s, ts = r["summary"], r["ts"]
+    assert s["J_omega"] <= none_J(ps70, sc, 8.0)
+    assert np.all(inputs(ts, A1_INPUTS)[ts["t"] > 2.05] == 0.0)  # held 0.5 s, ramped 0.5 s
+    a2 = s["processes"]["A2"]
+    assert a2["mode_mpc"] >= 79                                  # the other area went on to the end
+    survived(r, ("plant", "wams", "recorder", "A2"))
+    assert r["launcher"]["processes"]["A1"]["exit"] == -signal.SIGKILL
+    assert np.any(inputs(ts, A2_INPUTS)[ts["t"] > 2.05] != 0.0)
+
+
+def test_killing_both_controllers_gives_the_pss_only_run(tmp_path, ps70):
+    from gridmpc.results import timeseries_table
+    from gridmpc.runner import run_closed_loop
+    from plant.scenario import load_scenario
+
+    r, sc = _kill_run(tmp_path, "kill2", """
+[[inject]]
+at = 0.0
+kind = "proc_kill"
+process = "A1"
+[[inject]]
+at = 0.0
+kind = "proc_kill"
+process = "A2"
+""", 6.0)
+    assert r["rc"] == 0
+    ts = r["ts"]
+    u = inputs(ts, A1_INPUTS + A2_INPUTS)
+    assert np.all(u[ts["t"] > 1.05] == 0.0)
+    ref = run_closed_loop(ps70, load_scenario(sc), "none", 6.0)
+    cols, data = timeseries_table(ps70, ref.rec)
+    for c in cols:
+        if c.startswith("omega_") or c == "P_1_2":
+            # what the controllers held from the steady state before the fault is (almost) nothing
+            np.testing.assert_allclose(ts[c], data[:, cols.index(c)], rtol=0, atol=1e-6, err_msg=c)
+
+
+# ---------------------------------------------------------------------------------------- refusals
+def _cli(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "gridmpc.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+def test_invalid_fault_commands_are_refused_on_the_console_and_on_the_bus(tmp_path):
+    sc = scenario(tmp_path / "quiet.toml", "quiet", 30.0, "")
+    cfg = RunConfig()
+    cfg.run.out = str(tmp_path / "run")
+    cfg.run.scenario = str(sc)
+    cfg.run.duration = 30.0
+    res = {}
+    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
+    th.start()
+    run_toml = tmp_path / "run" / "run.toml"
+    for _ in range(600):
+        if run_toml.exists():
+            break
+        time.sleep(0.05)
+    conf = str(run_toml)
+    try:
+        p = _cli("inject", "--config", conf, "frobnicate")                 # refused locally
+        assert p.returncode == 2 and "unknown fault kind 'frobnicate'" in p.stderr
+        p = _cli("inject", "--config", conf, "--no-check", "--id", "bad1", "frobnicate", "x=1")
+        assert p.returncode == 1 and "refused by plant" in p.stderr and "unknown fault kind" in p.stderr
+        p = _cli("inject", "--config", conf, "--id", "bad2", "bus_fault", "bus=999", "duration=0.05")
+        assert p.returncode == 1 and "no bus 999 in the case" in p.stderr
+        p = _cli("inject", "--config", conf, "--no-check", "--id", "bad3", "pmu_dropout", "area=A1", "pmu=B1",
+                 "duration=-1")
+        assert p.returncode == 1 and "refused by wams" in p.stderr and "duration must be > 0" in p.stderr
+        p = _cli("inject", "--config", conf, "--id", "bad4", "pmu_dropout", "area=A1", "pmu=B2", "duration=1")
+        assert p.returncode == 1 and "no PMU 'B2' in area A1" in p.stderr
+        p = _cli("inject", "--config", conf, "--id", "bad5", "proc_kill", "process=plant")
+        assert p.returncode == 1 and "refused by launcher" in p.stderr
+        p = _cli("inject", "--config", conf, "--id", "ok1", "load_step", "bus=20", "dP=0.5")
+        assert p.returncode == 0 and "accepted by plant" in p.stdout
+    finally:
+        th.join(timeout=240)
+    assert res.get("rc") == 0
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    by_id = {f["id"]: f for f in s["faults"]}
+    for fid in ("bad1", "bad2", "bad3", "bad4", "bad5"):
+        assert not by_id[fid]["accepted"] and by_id[fid]["acks"][0]["reason"], fid
+    assert by_id["ok1"]["accepted"]
+    pr = s["processes"]
+    assert pr["plant"]["faults_refused"] == 2 and pr["wams"]["faults_refused"] == 2
+
+
+def test_a_refused_schedule_stops_the_launch_before_the_run(tmp_path, capfd):
+    sc = scenario(tmp_path / "bad.toml", "bad", 5.0, """
+[[inject]]
+at = 1.0
+kind = "pmu_nan"
+area = "A2"
+pmu = "B1"
+duration = 1.0
+""")
+    r = run(tmp_path, "bad", sc, 5.0)
+    assert r["rc"] == 4
+    err = capfd.readouterr().err
+    assert "no PMU 'B1' in area A2" in err
+    assert not (tmp_path / "bad" / "timeseries.csv").exists()
+
+
+# ---------------------------------------------------------------------------------------- recorder
+def test_recorder_output_survives_a_kill(tmp_path):
+    """SIGKILL in the middle of writing: every row written before is readable and complete."""
+    code = f"""
+import os, signal, types, logging
+import numpy as np
+from bus_schemas import Trace
+from gridmpc.recorder import RecorderProcess
+ctx = types.SimpleNamespace(cfg=types.SimpleNamespace(run=types.SimpleNamespace(out={str(tmp_path)!r})))
+rec = RecorderProcess(ctx, logging.getLogger())
+cols = ("t", "a", "b")
+for k in range(50):
+    rows = np.column_stack([np.arange(k * 10, k * 10 + 10) * 0.01, np.full(10, k), np.full(10, -k)])
+    rec.on_trace(Trace(sender="plant", seq=k + 1, t_meas=float(rows[-1, 0]), t_send=0.0, columns=cols,
+                       data=rows.ravel()))
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == -signal.SIGKILL
+    d = read_csv(tmp_path / "timeseries.csv")
+    assert d["t"].size == 500 and np.array_equal(d["a"], np.repeat(np.arange(50), 10))
+
+
+# ---------------------------------------------------------------------------------------- chaos
+def test_seeded_chaos_run_survives_and_beats_pss_alone(tmp_path, ps70):
+    from gridmpc.faults import random_schedule, to_toml_rows
+
+    areas = {"A1": ["B1", "B9", "B70"], "A2": ["B2", "B8", "B27"]}
+    specs = random_schedule(2026, 14, 1.0, 17.0, areas, ["A1", "A2"], lines=["1-27"])
+    assert len(specs) >= 10 and len({s.kind for s in specs}) >= 10
+    sc = scenario(tmp_path / "chaos.toml", "chaos", 20.0, to_toml_rows(specs))
+    r = run(tmp_path, "chaos", sc, 20.0)
+    assert r["rc"] == 0
+    s, ts = r["summary"], r["ts"]
+    assert s["complete"] and len(s["faults"]) == len(specs) and all(f["accepted"] for f in s["faults"])
+    survived(r)                                                # every process (restarted ones too) got to the end
+    om = np.column_stack([v for k, v in ts.items() if k.startswith("omega_G")])
+    assert np.max(np.abs(om[ts["t"] > 18.0] - 1.0)) < 5e-4     # the loop is stable: the swing has died out
+    assert s["J_omega"] < none_J(ps70, sc, 20.0)               # none sees the same grid faults (line trips)
