@@ -163,8 +163,9 @@ def cmd_launch(args) -> int:
     r.out = args.out
     r.estimator = args.estimator
     w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
-    if args.timeout_s is not None:
-        r.timeout_s = args.timeout_s
+    for name in ("timeout_s", "hold_s", "ramp_s"):
+        if getattr(args, name) is not None:
+            setattr(r, name, getattr(args, name))
     for name in ("r_tie", "r_input", "feedback"):
         v = getattr(args, name, None)
         if v is not None:
@@ -264,7 +265,12 @@ def register_processes(sub) -> None:
     la.add_argument("--duration", type=float, default=20.0)
     la.add_argument("--step", type=float, default=0.005)
     la.add_argument("--seed", type=int, default=1)
-    la.add_argument("--timeout-s", dest="timeout_s", type=float, default=None)
+    la.add_argument("--timeout-s", dest="timeout_s", type=float, default=None,
+                    help="lockstep: wall seconds the plant waits for a command before calling its controller silent")
+    la.add_argument("--hold-s", dest="hold_s", type=float, default=None,
+                    help="sim seconds the plant holds a silent controller's last command (default 0.5)")
+    la.add_argument("--ramp-s", dest="ramp_s", type=float, default=None,
+                    help="then ramps its inputs to zero over this time (default 0.5)")
     la.add_argument("--r-tie", dest="r_tie", type=float, default=None)
     la.add_argument("--r-input", dest="r_input", type=float, default=None)
     la.add_argument("--feedback", choices=("innovation", "paper"), default=None)

@@ -531,3 +531,62 @@ def test_seeded_chaos_run_survives_and_beats_pss_alone(tmp_path, ps70):
     om = np.column_stack([v for k, v in ts.items() if k.startswith("omega_G")])
     assert np.max(np.abs(om[ts["t"] > 18.0] - 1.0)) < 5e-4     # the loop is stable: the swing has died out
     assert s["J_omega"] < none_J(ps70, sc, 20.0)               # none sees the same grid faults (line trips)
+
+
+# ---------------------------------------------------------------------------------------- forged commands
+def test_forged_and_replayed_commands_are_rejected_and_counted(tmp_path):
+    """Well-formed commands that must not be applied: another area's controller writing on ctrl/A1,
+    A1's id with a sequence number that goes back, a command whose area disagrees with its key."""
+    import zenoh
+
+    from bus_schemas import ControlCommand, Keys
+
+    sc = scenario(tmp_path / "forge.toml", "forge", 20.0, "")
+    cfg = RunConfig()
+    cfg.run.out = str(tmp_path / "run")
+    cfg.run.scenario = str(sc)
+    cfg.run.duration = 20.0
+    res = {}
+    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
+    th.start()
+    run_toml = tmp_path / "run" / "run.toml"
+    for _ in range(600):
+        if run_toml.exists():
+            break
+        time.sleep(0.05)
+    rcfg = load_run_config(run_toml)
+    k = Keys(rcfg.run.id)
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "peer", "listen": {"endpoints": []}, "connect": {"endpoints": list(rcfg.bus.endpoints.values())},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))
+    names = tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",)
+    evil = np.full(8, 0.1)
+
+    def cmd(sender, seq, area="A1"):
+        return ControlCommand(sender=sender, seq=seq, t_meas=0.0, t_send=0.0, area=area, u=evil[:8 if area == "A1" else 9],
+                              input_names=names if area == "A1" else tuple(f"exc_G{g}" for g in range(1, 10)),
+                              mode="mpc", answers=0.0).pack()
+    with zenoh.open(conf) as s:
+        alive = set()
+        tok = s.liveliness().declare_subscriber(k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))),
+                                               history=True)
+        for _ in range(600):
+            if {"plant", "wams", "A1", "A2", "recorder", "launcher"} <= alive:
+                break
+            time.sleep(0.05)
+        tok.undeclare()
+        time.sleep(0.5)
+        for _ in range(10):
+            s.put(k.ctrl("A1"), cmd("A2", 2**62))          # another controller's id on A1's key
+            s.put(k.ctrl("A1"), cmd("A1", 1))              # A1's id, sequence far behind A1's own
+            s.put(k.ctrl("A2"), cmd("A1", 2**62))          # key says A2, message says A1
+            time.sleep(0.02)
+    th.join(timeout=240)
+    assert res.get("rc") == 0
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    pr = s["processes"]
+    assert pr["plant"]["rejected_sender"] == 10
+    assert pr["plant"]["rejected_seq"] == 10
+    assert pr["wams"]["drop_ctrl_area_mismatch"] == 10
+    ts = read_csv(tmp_path / "run" / "timeseries.csv")
+    assert not np.any(np.all(inputs(ts, A1_INPUTS) == 0.1, axis=1))   # never applied
