@@ -75,6 +75,8 @@ class AreaProcess:
             self.answer(bus, m)
 
     def answer(self, bus: Bus, m) -> None:
+        if m.t_meas >= self.cfg.run.duration - TOL:
+            return                      # the run ends at this instant: nothing will apply a move
         if not self.lockstep and time.time() - m.t_send > self.dt:
             self.counters["skipped_stale"] += 1
             return
