@@ -1,4 +1,5 @@
-"""The recorder process: listens to the whole run and writes what ``gridmpc run`` writes.
+"""The recorder process: listens to the run (time series, deliveries, statuses, clock, faults) and
+writes what ``gridmpc run`` writes.
 
 ``timeseries.csv`` is appended and flushed as the plant's Trace rows arrive, so after any crash the
 file is readable and complete up to the last flush; ``summary.json`` (the same figures as
@@ -199,6 +200,9 @@ class RecorderProcess:
 def main(ctx: RunContext, log) -> int:
     proc = RecorderProcess(ctx, log)
     with Bus(ctx.cfg, "recorder", ctx.registry()) as bus:
-        bus.subscribe(bus.keys.everything())
+        k = bus.keys
+        # only what it records: decoding every PMU frame and PDC set as well would double its CPU
+        for key in (k.trace(), k.act_all(), k.status_all(), k.clock(), k.fault(), k.fault_ack()):
+            bus.subscribe(key)
         bus.declare_alive()
         return proc.run(bus)

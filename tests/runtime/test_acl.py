@@ -392,8 +392,9 @@ def test_a_compose_run_passes_the_access_control(tmp_path):
         router.close()
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["complete"]
-    assert set(s["messages"]) >= {"pmu", "state", "dstate", "pdc", "ctrl", "act", "clock", "trace", "status"}
+    assert set(s["messages"]) >= {"act", "clock", "trace", "status"}      # what the recorder listens to
     pr = s["processes"]
+    assert pr["A1"]["rx_pdc"] > 0 and pr["A1"]["rx_dstate"] > 0 and pr["A2"]["rx_pdc"] > 0
     assert pr["wams"]["rx_pmu"] == pr["plant"]["tx_pmu"] and pr["wams"]["rx_state"] == pr["plant"]["tx_state"]
     assert pr["wams"]["rx_ctrl"] == pr["A1"]["tx_cmd"] + pr["A2"]["tx_cmd"] > 0
     assert pr["plant"]["rx_act"] == pr["wams"]["tx_dlv"] and pr["plant"]["applied"] > 0
