@@ -51,6 +51,10 @@ class BoundaryEstimator:
     taken from the model's own one-step prediction (``x_pred``).
     """
 
+    #: [pu current] a boundary bus whose fit residual exceeds this is taken as bad data: model
+    #: mismatch in a swing gives up to ~1, 0.5 % PMU noise up to ~4, a 0.05 pu bias ~10
+    bad_data_residual = 6.0
+
     def __init__(self, model: AreaModel, area_case, plant_state_names: list[str], x0_plant: np.ndarray,
                  omega_b: float):
         self.model = model
@@ -85,6 +89,7 @@ class BoundaryEstimator:
         self._t_last = None
         self._Vb_last = None
         self.degraded = 0
+        self.bad_data = 0           # boundary readings dropped as inconsistent
 
     def angles(self, Va: np.ndarray, Sa: np.ndarray, phi0: np.ndarray | None = None) -> np.ndarray | None:
         """Neighbour angle deviations d_j [rad] from tie-end voltages Va and powers Sa (per tie).
@@ -114,27 +119,39 @@ class BoundaryEstimator:
         for k, (_bus, b, yaa, yab, yba, ybb) in enumerate(ac.ties):
             if ok[k]:
                 Iext[b] -= yba * Va[k] + ybb * Vb[b]
-        # the external network couples the boundary buses: Ybb V_b needs every bus's voltage, so an
-        # unread bus is filled with its value from the last complete reading (good over a few ms)
-        if not usable.all() and self._Vb_last is not None:
-            Vb = np.where(usable, Vb, self._Vb_last)
-        elif not usable.all():
-            return None
-        else:
-            self._Vb_last = Vb.copy()
-            self.complete = True
-        R = (ac.Ybb @ Vb - Iext)[usable]
-        J = ac.J0[usable]
-        phi = (self._phi if phi0 is None else phi0).copy()
-        for _ in range(8):
-            e = np.exp(1j * phi)
-            r = J @ e - R
-            G = 1j * J * e[None, :]
-            A = np.vstack([G.real, G.imag])
-            step = np.linalg.lstsq(A, -np.r_[r.real, r.imag], rcond=None)[0]
-            phi += step
-            if np.max(np.abs(step)) < 1e-10:
-                break
+        Vread = Vb
+        for attempt in range(2):
+            # the external network couples the boundary buses: Ybb V_b needs every bus's voltage, so
+            # an unread bus is filled with its value from the last complete reading (good over a few ms)
+            complete = bool(usable.all())
+            if not complete and self._Vb_last is None:
+                return None
+            Vb = Vread if complete else np.where(usable, Vread, self._Vb_last)
+            R = (ac.Ybb @ Vb - Iext)[usable]
+            J = ac.J0[usable]
+            phi = (self._phi if phi0 is None else phi0).copy()
+            for _ in range(8):
+                e = np.exp(1j * phi)
+                r = J @ e - R
+                G = 1j * J * e[None, :]
+                A = np.vstack([G.real, G.imag])
+                step = np.linalg.lstsq(A, -np.r_[r.real, r.imag], rcond=None)[0]
+                phi += step
+                if np.max(np.abs(step)) < 1e-10:
+                    break
+            self.residual = np.abs(J @ np.exp(1j * phi) - R)     # per usable boundary bus [pu current]
+            # bad data: a residual far above what model mismatch and PMU noise give marks the worst
+            # bus's reading as wrong; it is dropped (once) and the fit repeated without it
+            if attempt == 0 and usable.sum() >= 2 and self.residual.max() > self.bad_data_residual:
+                worst = np.flatnonzero(usable)[int(np.argmax(self.residual))]
+                usable = usable.copy()
+                usable[worst] = False
+                self.bad_data += 1
+                continue
+            break
+        if complete:
+            self._Vb_last = Vread.copy()
+        self.complete = complete
         return phi
 
     def estimate(self, t: float, own: np.ndarray, Va: np.ndarray, Sa: np.ndarray, Va_prev: np.ndarray,

@@ -54,3 +54,15 @@ def ps70():
 
 
 PAPER_AREAS5 = {g: "NETS" if g <= 9 else "NYPS" if g <= 13 else f"A{g - 11}" for g in range(1, 17)}
+
+
+def observer_config(run_cfg):
+    """Zenoh configuration of a test's own session joining a running launch (peer mode, connected
+    to every process's endpoint, listening on none)."""
+    import json
+
+    import zenoh
+
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "peer", "listen": {"endpoints": []}, "connect": {"endpoints": list(run_cfg.bus.endpoints.values())},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))

@@ -4,7 +4,6 @@ process faults, each with the behaviour it must cause; refusals; a seeded chaos 
 Each group of faults shares one distributed run (a module fixture) with the faults at separate
 times, and every test asserts on that run's summary.json, its Status notes and its time series."""
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -18,6 +17,7 @@ import pytest
 from gridmpc.launcher import launch
 from gridmpc.results import read_csv
 from gridmpc.runconfig import RunConfig, load_run_config
+from tests.conftest import observer_config
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
 
@@ -67,6 +67,34 @@ def survived(r, names=("plant", "wams", "recorder", "A1", "A2")) -> None:
         assert procs[n]["exit"] == 0, (n, procs[n])
 
 
+def group_run(tmp_path_factory, ps70, name: str, inject: str, duration: float = 8.0,
+              disturbance: bool = True) -> dict:
+    """One distributed run of a group of faults, with the J of "none" under the same grid events."""
+    tmp = tmp_path_factory.mktemp(name)
+    sc = scenario(tmp / f"{name}.toml", name, duration, inject, disturbance=disturbance)
+    r = run(tmp, "run", sc, duration)
+    r["none"] = none_J(ps70, sc, duration)
+    return r
+
+
+def start_background(tmp_path: Path, duration: float):
+    """A quiet coord2 launch in a thread; returns (thread, result dict, the run's configuration)."""
+    sc = scenario(tmp_path / "bg.toml", "bg", duration, "")
+    cfg = RunConfig()
+    cfg.run.out = str(tmp_path / "run")
+    cfg.run.scenario = str(sc)
+    cfg.run.duration = duration
+    res = {}
+    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
+    th.start()
+    run_toml = tmp_path / "run" / "run.toml"
+    for _ in range(600):
+        if run_toml.exists():
+            break
+        time.sleep(0.05)
+    return th, res, run_toml
+
+
 def none_J(ps70, sc: Path, duration: float) -> float:
     from gridmpc.runner import run_closed_loop
     from plant.scenario import load_scenario
@@ -89,8 +117,7 @@ def inputs(ts, names):
 # ---------------------------------------------------------------------------------------- grid
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory, ps70):
-    tmp = tmp_path_factory.mktemp("grid")
-    sc = scenario(tmp / "grid.toml", "grid", 8.0, """
+    return group_run(tmp_path_factory, ps70, "grid", """
 [[inject]]
 at = 0.5
 kind = "bus_fault"
@@ -111,9 +138,6 @@ at = 6.5
 kind = "gen_trip"
 gen = 1
 """, disturbance=False)
-    r = run(tmp, "run", sc, 8.0)
-    r["none"] = none_J(ps70, sc, 8.0)
-    return r
 
 
 def test_grid_faults_are_applied_by_the_plant_at_their_times(grid):
@@ -207,11 +231,7 @@ duration = 0.5
 
 @pytest.fixture(scope="module")
 def meas(tmp_path_factory, ps70):
-    tmp = tmp_path_factory.mktemp("meas")
-    sc = scenario(tmp / "meas.toml", "meas", 8.0, MEAS)
-    r = run(tmp, "run", sc, 8.0)
-    r["none"] = none_J(ps70, sc, 8.0)
-    return r
+    return group_run(tmp_path_factory, ps70, "meas", MEAS)
 
 
 def test_measurement_faults_are_accepted_by_the_wams(meas):
@@ -261,6 +281,8 @@ def test_wrong_timestamp_is_refused_by_the_pdc(meas):
 def test_measurement_faults_leave_the_loop_better_than_pss_alone(meas):
     s, ts = meas["summary"], meas["ts"]
     assert s["J_omega"] < meas["none"]
+    om = np.column_stack([v for k, v in ts.items() if k.startswith("omega_G")])
+    assert np.max(np.abs(om[ts["t"] > 7.0] - 1.0)) < np.max(np.abs(om[ts["t"] < 2.0] - 1.0)) / 5   # decaying
     pr = s["processes"]
     assert pr["A1"]["mode_mpc"] > 60 and pr["A2"]["mode_mpc"] > 60
     for f in s["faults"]:
@@ -293,11 +315,7 @@ duration = 1.0
 
 @pytest.fixture(scope="module")
 def net(tmp_path_factory, ps70):
-    tmp = tmp_path_factory.mktemp("net")
-    sc = scenario(tmp / "net.toml", "net", 8.0, NET)
-    r = run(tmp, "run", sc, 8.0)
-    r["none"] = none_J(ps70, sc, 8.0)
-    return r
+    return group_run(tmp_path_factory, ps70, "net", NET)
 
 
 def test_latency_spike_delays_commands(net):
@@ -331,8 +349,7 @@ def test_partition_holds_then_ramps_the_cut_off_area_to_zero(net):
 # ---------------------------------------------------------------------------------------- process
 @pytest.fixture(scope="module")
 def proc(tmp_path_factory, ps70):
-    tmp = tmp_path_factory.mktemp("proc")
-    sc = scenario(tmp / "proc.toml", "proc", 10.0, """
+    return group_run(tmp_path_factory, ps70, "proc", """
 [[inject]]
 at = 2.0
 kind = "proc_hang"
@@ -342,10 +359,7 @@ duration = 1.0
 at = 4.0
 kind = "proc_restart"
 process = "A1"
-""")
-    r = run(tmp, "run", sc, 10.0)
-    r["none"] = none_J(ps70, sc, 10.0)
-    return r
+""", duration=10.0)
 
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
@@ -434,19 +448,7 @@ def _cli(*args, timeout=60):
 
 
 def test_invalid_fault_commands_are_refused_on_the_console_and_on_the_bus(tmp_path):
-    sc = scenario(tmp_path / "quiet.toml", "quiet", 30.0, "")
-    cfg = RunConfig()
-    cfg.run.out = str(tmp_path / "run")
-    cfg.run.scenario = str(sc)
-    cfg.run.duration = 30.0
-    res = {}
-    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
-    th.start()
-    run_toml = tmp_path / "run" / "run.toml"
-    for _ in range(600):
-        if run_toml.exists():
-            break
-        time.sleep(0.05)
+    th, res, run_toml = start_background(tmp_path, 30.0)
     conf = str(run_toml)
     try:
         p = _cli("inject", "--config", conf, "frobnicate")                 # refused locally
@@ -541,24 +543,10 @@ def test_forged_and_replayed_commands_are_rejected_and_counted(tmp_path):
 
     from bus_schemas import ControlCommand, Keys
 
-    sc = scenario(tmp_path / "forge.toml", "forge", 20.0, "")
-    cfg = RunConfig()
-    cfg.run.out = str(tmp_path / "run")
-    cfg.run.scenario = str(sc)
-    cfg.run.duration = 20.0
-    res = {}
-    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
-    th.start()
-    run_toml = tmp_path / "run" / "run.toml"
-    for _ in range(600):
-        if run_toml.exists():
-            break
-        time.sleep(0.05)
+    th, res, run_toml = start_background(tmp_path, 20.0)
     rcfg = load_run_config(run_toml)
     k = Keys(rcfg.run.id)
-    conf = zenoh.Config.from_json5(json.dumps({
-        "mode": "peer", "listen": {"endpoints": []}, "connect": {"endpoints": list(rcfg.bus.endpoints.values())},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))
+    conf = observer_config(rcfg)
     names = tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",)
     evil = np.full(8, 0.1)
 

@@ -11,6 +11,7 @@ import pytest
 from gridmpc.launcher import launch
 from gridmpc.results import read_csv
 from gridmpc.runconfig import RunConfig, load_run_config
+from tests.conftest import observer_config
 
 pytestmark = pytest.mark.bus
 
@@ -94,10 +95,7 @@ def test_hostile_messages_are_dropped_and_counted(tmp_path):
         time.sleep(0.05)
     rc_cfg = load_run_config(run_toml)
     k = Keys(rc_cfg.run.id)
-    conf = zenoh.Config.from_json5(json.dumps({
-        "mode": "peer", "listen": {"endpoints": []},
-        "connect": {"endpoints": list(rc_cfg.bus.endpoints.values())},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))
+    conf = observer_config(rc_cfg)
     good = ControlCommand(sender="A1", seq=10**9, t_meas=0.0, t_send=0.0, area="A1", u=np.zeros(8),
                           input_names=tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",), mode="mpc",
                           answers=0.0).to_wire()
