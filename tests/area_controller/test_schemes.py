@@ -61,7 +61,8 @@ def test_euler_discretization_close_to_zoh(ps70):
 def test_ordering(ps70, scenario):
     """What holds on every disturbance (see the closing note for what does not): every MPC scheme
     beats PSSs alone, the centralized MPC is best, the distributed schemes reach most of its
-    improvement, and penalizing the tie-line increments (coord2) lowers J_tie below implicit."""
+    improvement, both coordinations lower J_tie below implicit, and on the paper's fault coord2
+    also beats implicit on J_omega."""
     sc = load_scenario(scenario)
     J, T = {}, {}
     for scheme in SCHEMES:
@@ -74,3 +75,6 @@ def test_ordering(ps70, scenario):
         imp = (J["none"] - J[scheme]) / (J["none"] - J["central"])
         assert 0.6 < imp <= 1.0, (scheme, imp)
     assert T["coord2"] < T["implicit"]
+    assert T["coord1"] < T["implicit"]          # the output-error feedback lowers the tie swing too
+    if scenario == "fault-bus1":                # the paper's fault: coordination II wins on both
+        assert J["coord2"] < J["implicit"] and T["coord2"] < min(T[s] for s in ("implicit", "coord1"))
