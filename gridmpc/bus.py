@@ -41,7 +41,8 @@ def zenoh_config(cfg, me: str) -> zenoh.Config:
         conf = {"mode": "peer", "listen": {"endpoints": listen}, "connect": {"endpoints": others},
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}
     c = zenoh.Config.from_json5(json.dumps(conf))
-    c.insert_json5("transport/link/tx/lease", "1000")
+    # a peer silent for 3 s is dropped (a killed process closes its sockets and is seen at once)
+    c.insert_json5("transport/link/tx/lease", "3000")
     return c
 
 

@@ -76,6 +76,7 @@ class Supervisor:
         self.children: dict[str, subprocess.Popen] = {}
         self.logs = {}
         self.starts: dict[str, int] = {}
+        self.terminated: set[str] = set()   # still running when the launcher stopped everything
 
     def start(self, name: str) -> subprocess.Popen:
         if name in self.logs and not self.logs[name].closed:
@@ -94,8 +95,9 @@ class Supervisor:
             self.start(name)
 
     def stop_all(self) -> None:
-        for p in self.children.values():
+        for name, p in self.children.items():
             if p.poll() is None:
+                self.terminated.add(name)
                 for sig in (signal.SIGCONT, signal.SIGTERM):   # a stopped child cannot handle SIGTERM
                     try:
                         os.killpg(p.pid, sig)
@@ -143,7 +145,6 @@ class Supervision:
 
     def __init__(self, cfg: RunConfig, sup: Supervisor, progress: bool):
         from .bus import Bus
-        from .context import RunContext  # noqa: F401  (documentation of what the registry needs)
 
         self.cfg = cfg
         self.sup = sup
@@ -169,8 +170,6 @@ class Supervision:
     def inject_schedule(self, specs, timeout: float = 20.0) -> list[str]:
         """Publish the scenario's faults (grid, measurement, network) to their owners and keep the
         process faults; returns the refusals (empty when every fault was accepted)."""
-        from .faults import FaultError, Targets  # noqa: F401
-
         problems = []
         bus = self.bus
         owners = {"plant", "wams", "recorder"}   # the recorder lists every fault it sees
@@ -372,11 +371,12 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
 
 
 def _write_report(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
-    """``launcher.json``: how each process ended (exit code of its last start, number of starts)
-    and the supervisor's notes; written after every launch, successful or not."""
+    """``launcher.json``: how each process ended (exit code of its last start, number of starts,
+    whether the launcher had to stop it) and the supervisor's notes; written after every launch."""
     import json
 
-    procs = {n: {"starts": sup.starts.get(n, 0), "exit": p.poll()} for n, p in sup.children.items()}
+    procs = {n: {"starts": sup.starts.get(n, 0), "exit": p.poll(), "stopped_by_launcher": n in sup.terminated}
+             for n, p in sup.children.items()}
     doc = {"rc": rc, "processes": procs, "notes": sv.notes if sv is not None else []}
     path = Path(cfg.run.out) / "launcher.json"
     tmp = path.with_suffix(".tmp")

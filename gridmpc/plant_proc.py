@@ -70,6 +70,7 @@ class PlantProcess:
         self.ramp = {a: 1.0 for a in self.answered}           # current hold/ramp factor
         self.was_alive: set[str] = set()
         self.grace = {a: -1.0 for a in self.answered}         # no waiting for a rejoined one until then
+        self.answering: set[str] = set()                      # rejoined by answering, token or not
         self.pending_notes: list[str] = []
 
     # ------------------------------------------------------------------ messages
@@ -131,12 +132,17 @@ class PlantProcess:
         self.pending_notes.append(text)
 
     def _rejoin(self, area: str, t: float, why: str) -> None:
+        if why != "liveliness token back":
+            # it answers: wait for it again even if its token has not reached us (after a session
+            # drop Zenoh may restore the links to the WAMS before the one to the plant)
+            self.answering.add(area)
         if self.silent[area]:
             self.silent[area] = False
             self.counters["rejoined"] += 1
             self._note(f"t={t:.2f}: {area} rejoined ({why})")
 
     def _silence(self, area: str, t: float, why: str) -> None:
+        self.answering.discard(area)
         if not self.silent[area]:
             self.silent[area] = True
             self.counters["silent"] += 1
@@ -281,7 +287,8 @@ class PlantProcess:
                 deadline = time.monotonic() + cfg.run.timeout_s
                 while True:
                     self.watch_liveliness(bus, t)
-                    live = {a for a in expected if a in bus.alive and not self.silent[a] and t > self.grace[a] + TOL}
+                    live = {a for a in expected if (a in bus.alive or a in self.answering) and not self.silent[a]
+                            and t > self.grace[a] + TOL}
                     if all(self.answered[a] >= t - TOL for a in live):
                         break
                     left = deadline - time.monotonic()

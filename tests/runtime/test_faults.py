@@ -61,10 +61,13 @@ def run(tmp: Path, name: str, sc: Path, duration: float, scheme: str = "coord2",
 
 
 def survived(r, names=("plant", "wams", "recorder", "A1", "A2")) -> None:
-    """Every process's last incarnation ended normally (exit code 0)."""
+    """Every process's last incarnation ended normally: exit code 0, or (a controller restarted too
+    late to see the end) still running when the launcher stopped the run."""
     procs = r["launcher"]["processes"]
     for n in names:
-        assert procs[n]["exit"] == 0, (n, procs[n])
+        p = procs[n]
+        late = p["stopped_by_launcher"] and p["starts"] > 1 and p["exit"] in (128 + signal.SIGTERM, -signal.SIGTERM)
+        assert p["exit"] == 0 or late, (n, p)
 
 
 def group_run(tmp_path_factory, ps70, name: str, inject: str, duration: float = 8.0,
@@ -359,7 +362,7 @@ duration = 1.0
 at = 4.0
 kind = "proc_restart"
 process = "A1"
-""", duration=10.0)
+""", duration=16.0)     # lockstep runs on while the new A1 starts (3-4 s of wall time): leave it room
 
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
