@@ -381,7 +381,8 @@ def test_hung_controller_is_detected_held_and_rejoins(proc):
 def test_restarted_controller_rejoins_and_resumes_within_a_few_periods(proc):
     s, ts = proc["summary"], proc["ts"]
     assert any("restarted A1" in n for _, n in notes(s, "launcher"))
-    back = [t for t, n in notes(s, "plant") if "A1 rejoined (liveliness token back)" in n]
+    # rejoined: its token reached the plant, or its first command on time did (whichever came first)
+    back = [t for t, n in notes(s, "plant") if "A1 rejoined" in n]
     assert back, notes(s)
     t_join = back[0]
     u1 = inputs(ts, A1_INPUTS)
