@@ -222,6 +222,14 @@ def cmd_inject(args) -> int:
         if not bus.wait_for({"plant"}, args.timeout):
             print(f"inject: run {cfg.run.id} not reachable (no plant on the bus)", file=sys.stderr)
             return 3
+        # the owner answers and the recorder lists the fault: both must be listening before it is sent
+        owner = {"supervisor": "launcher"}.get(spec.owner, spec.owner) if cmd is None else "plant"
+        if not bus.wait_for({owner}, args.timeout):
+            print(f"inject: run {cfg.run.id} has no {owner} on the bus", file=sys.stderr)
+            return 3
+        if not bus.wait_for({"recorder"}, min(args.timeout, 5.0)):
+            print("inject: warning: no recorder on the bus; the fault will not be in the run's record",
+                  file=sys.stderr)
         time.sleep(0.3)       # let the subscription reach the owners
         if cmd is None:
             cmd = spec.command(bus.next_seq(), time.time())
