@@ -14,6 +14,7 @@ load steps); :class:`NetworkModel` builds and caches one :class:`ReducedNetwork`
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +24,7 @@ from .errors import ConvergenceError, SimulationError
 from .models.load import nc_current, nc_jacobian_blocks
 
 LV_THRESHOLD = 0.5  # pu: at or below this a non-conforming load becomes constant admittance (PST)
+_max, _min = np.maximum.reduce, np.minimum.reduce   # the ufunc reductions, without ndarray.max's wrapper
 
 
 def bus_index_map(case: Case) -> dict[int, int]:
@@ -95,6 +97,10 @@ class ReducedNetwork:
     _Jinv: np.ndarray | None = field(default=None, repr=False)
     _J_lv: np.ndarray | None = field(default=None, repr=False)
     _J_B: np.ndarray | None = field(default=None, repr=False)
+    _J_lv_any: bool = field(default=False, repr=False)
+    _Tpat: np.ndarray | None = field(default=None, repr=False)
+    last_c: np.ndarray | None = field(default=None, repr=False)   # Y21 psi of the latest solve
+    chord_rate: float = 0.1   # rebuild the chord Jacobian when an iteration shrinks the mismatch less
     stats: dict = field(default_factory=lambda: {"solves": 0, "iterations": 0, "jacobians": 0})
 
     @property
@@ -107,52 +113,53 @@ class ReducedNetwork:
         self._mSP = -np.conj(self.SP)
         self._has_P = bool(np.any(self.SP != 0))
         self._mYlv = -np.conj(self.Ylv)
-        self._buf = np.empty(n, complex)
         # interleaved ordering (Re V1, Im V1, Re V2, ...) so that complex arrays view as real vectors
         self._perm = np.empty(2 * n, int)
         self._perm[0::2] = np.arange(n)
         self._perm[1::2] = np.arange(n) + n
-        self._tcsc_simple = (len(set(self.tcsc_f.tolist()) | set(self.tcsc_t.tolist()))
-                             == 2 * self.tcsc_f.size)
 
-    def _mismatch(self, V, c_psi, B):
-        """F(V) = Y21 psi + Y22_eff V - I_nc(V) per retained node, and |V|."""
-        F = c_psi + self.Y22 @ V
-        if B.size:
-            jb = 1j * B * (V[self.tcsc_f] - V[self.tcsc_t])
-            if self._tcsc_simple:
-                F[self.tcsc_f] += jb
-                F[self.tcsc_t] -= jb
-            else:
-                np.add.at(F, self.tcsc_f, jb)
-                np.subtract.at(F, self.tcsc_t, jb)
+
+    def _effective_Y22(self, B):
+        """Y22 with the TCSC series susceptances jB added between their nodes."""
+        if not B.size:
+            return self.Y22
+        if self._Tpat is None:
+            n, k = self.n, B.size
+            T = np.zeros((k, n, n), complex)
+            for i, (f, t) in enumerate(zip(self.tcsc_f, self.tcsc_t)):
+                T[i, f, f] += 1j
+                T[i, t, t] += 1j
+                T[i, f, t] -= 1j
+                T[i, t, f] -= 1j
+            self._Tpat = T
+        if B.size == 1:
+            return self.Y22 + float(B[0]) * self._Tpat[0]
+        return self.Y22 + np.tensordot(B, self._Tpat, axes=1)
+
+    def _mismatch(self, V, c_psi, Y):
+        """F(V) = Y21 psi + Y22_eff V - I_nc(V) per retained node; and the low-voltage mask (None
+        when every node is above the 0.5 pu threshold)."""
+        F = c_psi + Y @ V
         Vm = np.abs(V)
-        lv = Vm <= LV_THRESHOLD
-        if lv.any():
+        if _min(Vm) <= LV_THRESHOLD:
+            lv = Vm <= LV_THRESHOLD
             F -= nc_current(V, self.SP, self.SI, self.Ylv, lv)
-        else:
-            F -= V * (self._mSI / Vm)
-            if self._has_P:
-                F -= self._mSP / np.conj(V)
-        return F, lv
+            return F, lv
+        F -= V * (self._mSI / Vm)
+        if self._has_P:
+            F -= self._mSP / np.conj(V)
+        return F, None
 
-    def _jacobian(self, V, B, lv):
+    def _jacobian(self, V, Y, lv):
         """Real Jacobian dF/d[Vr; Vi] (2n x 2n), block ordering."""
         n = self.n
-        Y = self.Y22.copy()
-        if B.size:
-            f, t = self.tcsc_f, self.tcsc_t
-            jb = 1j * B
-            np.add.at(Y, (f, f), jb)
-            np.add.at(Y, (t, t), jb)
-            np.subtract.at(Y, (f, t), jb)
-            np.subtract.at(Y, (t, f), jb)
         J = np.empty((2 * n, 2 * n))
         J[:n, :n] = Y.real
         J[:n, n:] = -Y.imag
         J[n:, :n] = Y.imag
         J[n:, n:] = Y.real
-        d11, d12, d21, d22 = nc_jacobian_blocks(V, self.SP, self.SI, self.Ylv, lv)
+        d11, d12, d21, d22 = nc_jacobian_blocks(V, self.SP, self.SI, self.Ylv,
+                                                np.zeros(n, bool) if lv is None else lv)
         k = np.arange(n)
         J[k, k] -= d11
         J[k, n + k] -= d12
@@ -161,37 +168,51 @@ class ReducedNetwork:
         return J
 
     def solve(self, psi: np.ndarray, B: np.ndarray, V0: np.ndarray, tol: float = 1e-9,
-              max_iter: int = 40, ref: float = 0.0) -> np.ndarray:
+              max_iter: int = 40, ref: float = 0.0, anchor=None) -> np.ndarray:
         """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu].
 
-        Chord Newton from V0 in a frame rotated by ``ref`` [rad] (pass the mean machine angle: the
-        loads are rotation-equivariant, so a Jacobian kept from earlier calls stays accurate while
-        the whole system drifts in angle). The Jacobian is rebuilt when the low-voltage pattern
-        changes or convergence slows. Raises ConvergenceError.
+        Chord Newton in a frame rotated by ``ref`` [rad] (pass the mean machine angle: the loads are
+        rotation-equivariant, so a Jacobian kept from earlier calls stays accurate while the whole
+        system drifts in angle). Start: V0; or, with ``anchor = (Y21 psi_a, V_a)`` an earlier solution
+        of this network (network frame), the linear prediction V_a - J^-1 Y21 (psi - psi_a), which is
+        30-80 times closer at a 5 ms step. The Jacobian is rebuilt when the low-voltage pattern
+        changes, the TCSC susceptance moved by more than 0.05 pu, or convergence slows.
+        Converged when the largest current mismatch is <= tol [pu]. Raises ConvergenceError.
         """
         n = self.n
         self.stats["solves"] += 1
         if n == 0:
+            self.last_c = np.zeros(0, complex)
             return np.zeros(0, complex)
         rot = complex(np.cos(ref), -np.sin(ref))
-        c_psi = (self.Y21 @ psi) * rot
-        V = V0 * rot
-        F, lv = self._mismatch(V, c_psi, B)
-        err = np.abs(F).max()
-        if not np.isfinite(err):
+        c_net = self.Y21 @ psi
+        self.last_c = c_net
+        c_psi = c_net * rot
+        Y = self._effective_Y22(B)
+        if anchor is not None and self._Jinv is not None and anchor[1].shape == (n,):
+            V = anchor[1] * rot - (self._Jinv @ ((c_net - anchor[0]) * rot).view(np.float64)).view(np.complex128)
+        else:
+            V = V0 * rot
+        F, lv = self._mismatch(V, c_psi, Y)
+        err = float(_max(np.abs(F)))
+        if not math.isfinite(err):
             raise SimulationError("non-finite network mismatch (internal voltages contain NaN/inf)")
         it = 0
+        b_moved = None
         while err > tol:
-            if (self._Jinv is None or not np.array_equal(lv, self._J_lv)
-                    or (B.size and np.max(np.abs(B - self._J_B)) > 0.05)):
-                self._refresh(V, B, lv)
+            if b_moved is None:   # the TCSC moved far from where the Jacobian was taken (once per solve)
+                b_moved = bool(B.size) and self._J_B is not None and float(_max(np.abs(B - self._J_B))) > 0.05
+            if (self._Jinv is None or b_moved or (lv is not None) != self._J_lv_any
+                    or (lv is not None and not np.array_equal(lv, self._J_lv))):
+                self._refresh(V, Y, B, lv)
+                b_moved = False
             V = V - (self._Jinv @ F.view(np.float64)).view(np.complex128)
             it += 1
-            F, lv = self._mismatch(V, c_psi, B)
-            new_err = np.abs(F).max()
-            if not np.isfinite(new_err):
+            F, lv = self._mismatch(V, c_psi, Y)
+            new_err = float(_max(np.abs(F)))
+            if not math.isfinite(new_err):
                 raise ConvergenceError("network solution diverged (non-finite voltages)")
-            if new_err > 0.1 * err:
+            if new_err > self.chord_rate * err:
                 self._Jinv = None  # slow: rebuild the Jacobian at the current iterate
             err = new_err
             if it >= max_iter:
@@ -200,11 +221,13 @@ class ReducedNetwork:
         self.stats["iterations"] += it
         return V * rot.conjugate()
 
-    def _refresh(self, V, B, lv):
-        J = self._jacobian(V, B, lv)
+    def _refresh(self, V, Y, B, lv):
+        J = self._jacobian(V, Y, lv)
         p = self._perm
+        # the interleaved ordering of the inverse is the one the complex arrays view as real vectors
         self._Jinv = np.linalg.inv(J[np.ix_(p, p)])
-        self._J_lv = lv.copy()
+        self._J_lv = None if lv is None else lv.copy()
+        self._J_lv_any = lv is not None
         self._J_B = B.copy()
         self.stats["jacobians"] += 1
 

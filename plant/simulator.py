@@ -175,7 +175,7 @@ class Simulator:
         self.Vn = ps.Vn0.copy()
         self.pss_prev = np.zeros(ps.pss.n)
         self._zero_pss = np.zeros(ps.pss.n)
-        self._Vn_prev, self._h_prev = None, 1.0
+        self._anchor: Evaluation | None = None   # last solution on self.net (seeds the next solve)
         self.applied: list[tuple[float, str]] = []
         self.rec = Recorder(self) if record else None
         self.n_steps = 0
@@ -227,7 +227,7 @@ class Simulator:
         if changed:
             self.net = self.ps.network.reduced(self.topo)
             self.frozen = self.ps.frozen_mask(self.topo.gens_out)
-            self._Vn_prev = None
+            self._anchor = None
             if self.Vn.size != self.net.n:
                 self.Vn = np.ones(self.net.n, complex)
         return changed
@@ -269,7 +269,7 @@ class Simulator:
         x0 = self.x
         compat = self.pst_stages
         f0, ev0 = ps.evaluate(x0, self.u, self.net, self.Vn, pss_field=self.pss_prev if compat else None,
-                              tol=self.tol, frozen=self.frozen)
+                              tol=self.tol, frozen=self.frozen, anchor=self._anchor)
         if self.rec is not None:
             Vnode, lines = self._line_flows(ev0, self.net)
             self.rec.add(self.t, x0, self.u, ev0, Vnode, lines)
@@ -280,21 +280,19 @@ class Simulator:
             net1 = ps.network.reduced(topo1)
             frozen1 = ps.frozen_mask(topo1.gens_out)
         if net1 is not self.net:
-            Vg = self._guess(net1)
-        elif self._Vn_prev is not None and self._Vn_prev.size == ev0.Vn.size:
-            Vg = ev0.Vn + (h / self._h_prev) * (ev0.Vn - self._Vn_prev)  # linear extrapolation to t_k+1
+            Vg, anchor1 = self._guess(net1), None
         else:
-            Vg = ev0.Vn
+            Vg, anchor1 = ev0.Vn, ev0
         # PST 4 reads the PSS output of the corrector stage before computing it: zeros
         f1, ev1 = ps.evaluate(x1, self.u, net1, Vg, pss_field=self._zero_pss if compat else None,
-                              tol=self.tol, frozen=frozen1)
+                              tol=self.tol, frozen=frozen1, anchor=anchor1)
         xn = x0 + (0.5 * h) * (f0 + f1)
         if not np.all(np.isfinite(xn)):
             raise SimulationError(f"state became non-finite at t = {t_next:.6g} s")
         self.x = xn
-        self._Vn_prev, self._h_prev = (ev0.Vn, h) if net1 is self.net else (None, h)
         self.pss_prev = ev1.pss_out
         self.Vn = ev1.Vn if net1 is self.net else ev0.Vn
+        self._anchor = ev1 if net1 is self.net else ev0
         self.t = t_next
         self.n_steps += 1
 

@@ -40,6 +40,7 @@ class Evaluation:
     pm: np.ndarray          # mechanical power [pu, machine base]
     pss_out: np.ndarray     # output of each PSS [pu]
     B: np.ndarray           # TCSC susceptances used in the network [pu]
+    c_net: np.ndarray | None = None   # Y21 psi of the network solution (its anchor for the next one)
 
 
 class PowerSystem:
@@ -162,12 +163,15 @@ class PowerSystem:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, x: np.ndarray, u: np.ndarray, net: ReducedNetwork, Vn_guess: np.ndarray,
-                 pss_field: np.ndarray | None = None, tol: float = 1e-9, frozen: np.ndarray | None = None):
+                 pss_field: np.ndarray | None = None, tol: float = 1e-9, frozen: np.ndarray | None = None,
+                 anchor: "Evaluation | None" = None):
         """State derivatives dx/dt and the algebraic quantities at state x, inputs u.
 
         Limited states (exciter regulators, TCSC) outside their limits are clamped in x in place.
         ``pss_field``: PSS outputs to use for the static exciters' field voltage (PST compat stage 1).
         ``frozen``: boolean mask of states held constant (tripped machines).
+        ``anchor``: an earlier evaluation on the same network, whose solution seeds the network's
+        linear prediction (see :meth:`ReducedNetwork.solve`); else the solve starts from Vn_guess.
         """
         m = self.mac
         dx = np.empty_like(x)
@@ -175,7 +179,8 @@ class PowerSystem:
         psid, psiq, cd, sd, psi = mac.internal_voltage(m, xm)
         xt = self.view(x, "tcsc")
         B = np.clip(xt[0], self.tcsc.Bmin, self.tcsc.Bmax) if self.tcsc.n else xt[0]
-        Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng)
+        Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng,
+                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn))
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, cd, sd, Ig)
         # PSS
@@ -215,7 +220,7 @@ class PowerSystem:
             tcscm.tcsc_step(self.tcsc, xt, u[self._u_tcsc], self.view(dx, "tcsc"))
         if frozen is not None:
             dx[frozen] = 0.0
-        return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B)
+        return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B, c_net=net.last_c)
 
     def frozen_mask(self, gens_out) -> np.ndarray | None:
         """States held constant when the machines ``gens_out`` (indices) are tripped."""
