@@ -75,6 +75,9 @@ class PowerSystem:
         self.tcsc = tcscm.tcsc_params(case)
         self._layout()
         self._inv_ng = 1.0 / m.n
+        self._zero1 = np.zeros(1)
+        self._zero_pss = np.zeros(0)
+        self._pss_ext = np.zeros(1)
         self._initialise()
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat)
         self.topology0 = Topology()
@@ -121,9 +124,16 @@ class PowerSystem:
         self._u_exc = slice(0, ne)
         self._u_tcsc = slice(ne, ne + nt)
         self._u_gov = slice(ne + nt, ne + nt + self.gov.n)
-        # where each exciter's input sits in the per-generator input array
-        self._sexc_u = self.sexc.gen
-        self._dexc_u = self.dexc.gen
+        # gathers for the hot path: each exciter's input in u, the PSS on its machine (or a 0 slot)
+        pos_in_u = {int(g): k for k, g in enumerate(exc_gens)}
+        self._sexc_u = np.array([pos_in_u[int(g)] for g in self.sexc.gen], int)
+        self._dexc_u = np.array([pos_in_u[int(g)] for g in self.dexc.gen], int)
+        pss_of = {int(g): k for k, g in enumerate(self.pss.gen)}
+        self._sexc_pss = np.array([pss_of.get(int(g), self.pss.n) for g in self.sexc.gen], int)
+        self._dexc_pss = np.array([pss_of.get(int(g), self.pss.n) for g in self.dexc.gen], int)
+        self._pss_speed_only = not bool(np.any(self.pss.power_input))
+        self._gov_all = bool(np.array_equal(self.gov.gen, np.arange(self.mac.n)))
+        self._exc_all = bool(np.array_equal(exc_gens, np.arange(self.mac.n)))
 
     def view(self, x: np.ndarray, key: str) -> np.ndarray:
         """(states, units) view of block ``key`` of state vector x."""
@@ -178,43 +188,45 @@ class PowerSystem:
         xm = self.view(x, "mac")
         psid, psiq, cd, sd, psi = mac.internal_voltage(m, xm)
         xt = self.view(x, "tcsc")
-        B = np.clip(xt[0], self.tcsc.Bmin, self.tcsc.Bmax) if self.tcsc.n else xt[0]
+        B = np.minimum(np.maximum(xt[0], self.tcsc.Bmin), self.tcsc.Bmax) if self.tcsc.n else xt[0]
         Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng,
                        anchor=None if anchor is None else (anchor.c_net, anchor.Vn))
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, cd, sd, Ig)
-        # PSS
+        # PSS (output per PSS, with a trailing 0 for exciters on machines without one)
+        pss_ext = self._pss_ext
         if self.pss.n:
-            pin = np.where(self.pss.power_input, alg.pelect[self.pss.gen] * m.s[self.pss.gen],
-                           xm[1, self.pss.gen])
+            g = self.pss.gen
+            pin = xm[1, g] if self._pss_speed_only else np.where(self.pss.power_input, alg.pelect[g] * m.s[g], xm[1, g])
             pss_out = pssm.pss_step(self.pss, self.view(x, "pss"), pin, self.view(dx, "pss"))
+            pss_ext = np.concatenate((pss_out, self._zero1))
         else:
-            pss_out = np.zeros(0)
-        pss_g = np.zeros(m.n)
-        pss_g[self.pss.gen] = pss_out
-        uexc = np.zeros(m.n)
-        uexc[self.exc_gens] = u[self._u_exc]
-        vex = self.vex0.copy()
+            pss_out = self._zero_pss
+        vex = np.empty(m.n) if self._exc_all else self.vex0.copy()
         if self.sexc.n:
             g = self.sexc.gen
+            ps_g = pss_ext[self._sexc_pss]
             if pss_field is not None:
-                pf_g = np.zeros(m.n)
-                pf_g[self.pss.gen] = pss_field
-                pfield = pf_g[g]
+                pfield = np.concatenate((pss_field, self._zero1))[self._sexc_pss]
             else:
-                pfield = pss_g[g]
-            vex[g] = exc.static_step(self.sexc, self.view(x, "sexc"), self.vref_s, uexc[g], pss_g[g], pfield,
+                pfield = ps_g
+            vex[g] = exc.static_step(self.sexc, self.view(x, "sexc"), self.vref_s, u[self._sexc_u], ps_g, pfield,
                                      alg.eterm[g], self.pst_compat, self.view(dx, "sexc"))
         if self.dexc.n:
             g = self.dexc.gen
-            vex[g] = exc.dc_step(self.dexc, self.view(x, "dexc"), self.vref_d, uexc[g], pss_g[g], alg.eterm[g],
-                                 self.view(dx, "dexc"))
+            vex[g] = exc.dc_step(self.dexc, self.view(x, "dexc"), self.vref_d, u[self._dexc_u],
+                                 pss_ext[self._dexc_pss], alg.eterm[g], self.view(dx, "dexc"))
         pm = self.pm0
         if self.gov.n:
             xg = self.view(x, "gov")
-            pm = self.pm0.copy()
-            pm[self.gov.gen] = gov.governor_pm(self.gov, xg)
-            gov.governor_step(self.gov, xg, self.pref, xm[1, self.gov.gen], u[self._u_gov], self.view(dx, "gov"))
+            if self._gov_all:
+                pm = gov.governor_pm(self.gov, xg)
+                w = xm[1]
+            else:
+                pm = self.pm0.copy()
+                pm[self.gov.gen] = gov.governor_pm(self.gov, xg)
+                w = xm[1, self.gov.gen]
+            gov.governor_step(self.gov, xg, self.pref, w, u[self._u_gov], self.view(dx, "gov"))
         mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
         if self.tcsc.n:
             tcscm.tcsc_step(self.tcsc, xt, u[self._u_tcsc], self.view(dx, "tcsc"))

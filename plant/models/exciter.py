@@ -24,6 +24,7 @@ import numpy as np
 from ..case import Case, col_index
 
 T_MIN = 0.001  # s
+_any = np.logical_or.reduce
 
 STATIC_STATES = ("vtr", "vas", "efd")
 DC_STATES = ("vtr", "vas", "vr", "efd", "rf")
@@ -43,6 +44,7 @@ class StaticExciterParams:
     has_TA: np.ndarray
     has_TB: np.ndarray
     pot: np.ndarray     # TC/TB (1 without lead-lag)
+    pot1: np.ndarray    # 1 - pot
     active: np.ndarray  # (3, n)
     inv: dict           # 1/T (0 where the block is absent) and all/none flags, see _inverses
 
@@ -73,6 +75,7 @@ class DCExciterParams:
     has_TB: np.ndarray
     has_TE: np.ndarray
     pot: np.ndarray
+    pot1: np.ndarray
     active: np.ndarray  # (5, n)
     inv: dict
 
@@ -110,7 +113,7 @@ def static_params(case: Case, gen_idx: dict[int, int]) -> StaticExciterParams:
     return StaticExciterParams(
         gen=np.array([gen_idx[int(g)] for g in a[:, 0]], dtype=int), TR=TR, KA=c("KA"), TA=TA, TB=TB,
         TC=TC, Efd_max=c("Efd_max"), Efd_min=c("Efd_min"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB,
-        pot=pot, active=active, inv=_inverses(TR=(TR, has_TR), TA=(TA, has_TA), TB=(TB, has_TB)))
+        pot=pot, pot1=1.0 - pot, active=active, inv=_inverses(TR=(TR, has_TR), TA=(TA, has_TA), TB=(TB, has_TB)))
 
 
 def dc_params(case: Case, gen_idx: dict[int, int]) -> DCExciterParams:
@@ -132,7 +135,7 @@ def dc_params(case: Case, gen_idx: dict[int, int]) -> DCExciterParams:
     return DCExciterParams(
         gen=np.array([gen_idx[int(g)] for g in a[:, 1]], dtype=int), dc2=a[:, 0] == 2, TR=TR, KA=c("KA"),
         TA=TA, TB=TB, TC=TC, VRmax=c("VRmax"), VRmin=c("VRmin"), KE=c("KE"), TE=TE, Asat=Asat, Bsat=Bsat,
-        KF=c("KF"), TF=c("TF"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB, has_TE=has_TE, pot=pot,
+        KF=c("KF"), TF=c("TF"), has_TR=has_TR, has_TA=has_TA, has_TB=has_TB, has_TE=has_TE, pot=pot, pot1=1.0 - pot,
         active=active, inv={**_inverses(TR=(TR, has_TR), TA=(TA, has_TA), TB=(TB, has_TB), TE=(TE, has_TE)),
                             "kf_tf": c("KF") / c("TF"), "iTF": 1.0 / c("TF"), "sat": bool(np.any(Asat != 0)),
                             "dc2": bool(np.any(a[:, 0] == 2))})
@@ -157,20 +160,22 @@ def static_step(p: StaticExciterParams, x: np.ndarray, vref, u, pss_out, pss_fie
     mode, else the same as ``pss_out``). The E_fd state of units with TA is clamped in place.
     """
     iv = p.inv
-    vtr = _pick(p, "TR", p.has_TR, x[0], eterm)
+    vtr = x[0] if iv["TR_all"] else _pick(p, "TR", p.has_TR, x[0], eterm)
     err = vref + u + pss_out - vtr
-    vas = _pick(p, "TB", p.has_TB, x[1], err)
-    va = p.pot * err + (1.0 - p.pot) * vas
-    out[0] = (eterm - x[0]) * iv["iTR"]
-    out[1] = (err - x[1]) * iv["iTB"]
+    va = err if iv["TB_none"] else p.pot * err + p.pot1 * _pick(p, "TB", p.has_TB, x[1], err)
+    np.multiply(eterm - x[0], iv["iTR"], out=out[0])
+    np.multiply(err - x[1], iv["iTB"], out=out[1])
     # TA > 0: E_fd is a state with limits; the derivative uses the unclamped state (PST order)
-    efd0 = x[2].copy()
-    defd = (p.KA * va - efd0) * iv["iTA"]
-    over, under = efd0 > p.Efd_max, efd0 < p.Efd_min
-    if not iv["TA_none"] and (over.any() or under.any()):
-        x[2] = np.where(p.has_TA, np.clip(efd0, p.Efd_min, p.Efd_max), efd0)
-        if not pst_compat:
-            defd = np.where((over & (defd > 0)) | (under & (defd < 0)), 0.0, defd)
+    efd = x[2]
+    defd = (p.KA * va - efd) * iv["iTA"]
+    efd0 = efd
+    if not iv["TA_none"]:
+        over, under = efd > p.Efd_max, efd < p.Efd_min
+        if _any(over) or _any(under):
+            efd0 = efd.copy()
+            x[2] = np.where(p.has_TA, np.minimum(np.maximum(efd0, p.Efd_min), p.Efd_max), efd0)
+            if not pst_compat:
+                defd = np.where((over & (defd > 0)) | (under & (defd < 0)), 0.0, defd)
     out[2] = defd
     if iv["TA_all"]:
         return efd0 if pst_compat else x[2]
@@ -179,7 +184,7 @@ def static_step(p: StaticExciterParams, x: np.ndarray, vref, u, pss_out, pss_fie
         va_f = va + p.pot * (pss_field - pss_out)
         alg = p.KA * va_f
     else:
-        alg = np.clip(p.KA * va, p.Efd_min, p.Efd_max)
+        alg = np.minimum(np.maximum(p.KA * va, p.Efd_min), p.Efd_max)
     return _pick(p, "TA", p.has_TA, efd0 if pst_compat else x[2], alg)
 
 
@@ -204,30 +209,32 @@ def dc_init(p: DCExciterParams, vex0: np.ndarray, eterm0: np.ndarray):
 def dc_step(p: DCExciterParams, x: np.ndarray, vref, u, pss_out, eterm, out: np.ndarray) -> np.ndarray:
     """Derivatives (to ``out``) and field voltage; V_R at a limit is clamped in place (PST)."""
     iv = p.inv
-    vtr = _pick(p, "TR", p.has_TR, x[0], eterm)
-    err = vref + u + pss_out - vtr - iv["kf_tf"] * (x[3] - x[4])
-    vas = _pick(p, "TB", p.has_TB, x[1], err)
-    va = p.pot * err + (1.0 - p.pot) * vas
-    out[0] = (eterm - x[0]) * iv["iTR"]
-    out[1] = (err - x[1]) * iv["iTB"]
+    vtr = x[0] if iv["TR_all"] else _pick(p, "TR", p.has_TR, x[0], eterm)
+    rf = x[3] - x[4]
+    err = vref + u + pss_out - vtr - iv["kf_tf"] * rf
+    va = err if iv["TB_none"] else p.pot * err + p.pot1 * _pick(p, "TB", p.has_TB, x[1], err)
+    np.multiply(eterm - x[0], iv["iTR"], out=out[0])
+    np.multiply(err - x[1], iv["iTB"], out=out[1])
     if iv["dc2"]:
         mult = np.where(p.dc2, eterm, 1.0)
         hi, lo = p.VRmax * mult, p.VRmin * mult
     else:
         hi, lo = p.VRmax, p.VRmin
     kva = p.KA * va
-    dvr = (kva - x[2]) * iv["iTA"]
-    over, under = x[2] > hi, x[2] < lo
-    if over.any() or under.any():
-        x[2] = np.where(p.has_TA, np.clip(x[2], lo, hi), x[2])
+    vr = x[2]
+    dvr = (kva - vr) * iv["iTA"]
+    over, under = vr > hi, vr < lo
+    if _any(over) or _any(under):
+        x[2] = np.where(p.has_TA, np.minimum(np.maximum(vr, lo), hi), vr)
         dvr = np.where((over & (dvr > 0)) | (under & (dvr < 0)), 0.0, dvr)
-    vr = x[2] if iv["TA_all"] else np.where(p.has_TA, x[2], np.clip(kva, lo, hi))
+    if not iv["TA_all"]:
+        vr = np.where(p.has_TA, x[2], np.minimum(np.maximum(kva, lo), hi))
     out[2] = dvr
-    efd = _pick(p, "TE", p.has_TE, x[3], vr)
+    efd = x[3] if iv["TE_all"] else _pick(p, "TE", p.has_TE, x[3], vr)
     if iv["sat"]:
         se = p.Asat * np.exp(p.Bsat * np.abs(efd)) * np.sign(efd)
-        out[3] = (vr - (p.KE + se) * efd) * iv["iTE"]
+        np.multiply(vr - (p.KE + se) * efd, iv["iTE"], out=out[3])
     else:
-        out[3] = (vr - p.KE * efd) * iv["iTE"]
-    out[4] = (efd - x[4]) * iv["iTF"]
+        np.multiply(vr - p.KE * efd, iv["iTE"], out=out[3])
+    np.multiply(rf if iv["TE_all"] else efd - x[4], iv["iTF"], out=out[4])
     return efd
