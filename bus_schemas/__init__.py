@@ -12,12 +12,12 @@ from .keys import KEY_MESSAGES, Keys, ParsedKey, check_name
 from .messages import (CLOCK_PHASES, CONTROL_MODES, FLAG_INVALID, FLAG_MASK, FLAG_STALE,
                        FLAG_UNLOCKED, MESSAGE_TYPES, PROCESS_STATES, TIME_TOL, AreaState, ClockTick,
                        ControlCommand, Delivery, FaultAck, FaultCommand, MeasurementSet, Message,
-                       PMUFrame, Status, Trace, layout_hash)
+                       PMUBatch, PMUFrame, Status, Trace, layout_hash)
 from .registry import Registry
 from .wire import MAX_ARRAY_LEN, MAX_MESSAGE_BYTES
 
 __all__ = [
-    "Message", "PMUFrame", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
+    "Message", "PMUFrame", "PMUBatch", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
     "FaultCommand", "Status", "FaultAck", "Delivery", "Trace", "MESSAGE_TYPES", "layout_hash",
     "decode", "Registry", "SchemaError", "ERROR_CODES",
     "Keys", "ParsedKey", "KEY_MESSAGES", "check_name",

@@ -8,7 +8,8 @@ and :meth:`Keys.everything`.
 ========================================  =========================================
 key                                       message
 ========================================  =========================================
-gridmpc/<run>/pmu/<area>/<pmu>            PMUFrame        plant -> wams, recorder
+gridmpc/<run>/pmu/<area>/<pmu>            PMUFrame        one PMU -> wams
+gridmpc/<run>/pmub/<area>                 PMUBatch        plant -> wams (an area's frames of one instant)
 gridmpc/<run>/pdc/<area>                  MeasurementSet  wams -> area controller
 gridmpc/<run>/state/<area>                AreaState       plant -> wams (raw snapshot)
 gridmpc/<run>/dstate/<area>               AreaState       wams -> area controller (delayed)
@@ -29,7 +30,7 @@ import re
 from typing import NamedTuple
 
 from .messages import (AreaState, ClockTick, ControlCommand, Delivery, FaultAck, FaultCommand,
-                       MeasurementSet, Message, PMUFrame, Status, Trace)
+                       MeasurementSet, Message, PMUBatch, PMUFrame, Status, Trace)
 
 __all__ = ["Keys", "ParsedKey", "KEY_MESSAGES", "ROOT", "check_name"]
 
@@ -38,14 +39,14 @@ _NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 #: key kind -> message type published on it (None: liveliness token without payload)
 KEY_MESSAGES: dict[str, type[Message] | None] = {
-    "pmu": PMUFrame, "pdc": MeasurementSet, "state": AreaState, "dstate": AreaState, "ctrl": ControlCommand,
+    "pmu": PMUFrame, "pmub": PMUBatch, "pdc": MeasurementSet, "state": AreaState, "dstate": AreaState, "ctrl": ControlCommand,
     "act": Delivery, "tie": MeasurementSet, "clock": ClockTick, "fault": FaultCommand,
     "fault_ack": FaultAck, "status": Status, "alive": None, "trace": Trace,
 }
 # kind -> number of name segments after it (pmu: area and pmu; clock: none)
-_ARITY = {"pmu": 2, "pdc": 1, "state": 1, "dstate": 1, "ctrl": 1, "act": 1, "tie": 1, "clock": 0, "fault": 0,
+_ARITY = {"pmu": 2, "pmub": 1, "pdc": 1, "state": 1, "dstate": 1, "ctrl": 1, "act": 1, "tie": 1, "clock": 0, "fault": 0,
           "fault_ack": 0, "status": 1, "alive": 1, "trace": 0}
-_AREA_KINDS = {"pmu", "pdc", "state", "dstate", "ctrl", "act", "tie"}
+_AREA_KINDS = {"pmu", "pmub", "pdc", "state", "dstate", "ctrl", "act", "tie"}
 
 
 def check_name(label: str, v: object) -> str:
@@ -93,6 +94,13 @@ class Keys:
     def pmu_tree(self) -> str:
         """Every PMU key of the run: gridmpc/<run>/pmu/**."""
         return f"{self.prefix}/pmu/**"
+
+    def pmub(self, area: str) -> str:
+        """PMUBatch of one area (its frames of one reporting instant): gridmpc/<run>/pmub/<area>."""
+        return self._key("pmub", ("area", area))
+
+    def pmub_all(self) -> str:
+        return f"{self.prefix}/pmub/*"
 
     def pdc(self, area: str) -> str:
         """MeasurementSet of one area (WAMS PDC output): gridmpc/<run>/pdc/<area>."""
@@ -197,6 +205,10 @@ class Keys:
         """(area, pmu id) of a concrete PMU key, else None."""
         p = self.parse(key)
         return (p.area, p.name) if p is not None and p.kind == "pmu" else None
+
+    def parse_pmub(self, key: object) -> str | None:
+        """Area of a pmub key, else None."""
+        return self._area_of("pmub", key)
 
     def parse_pdc(self, key: object) -> str | None:
         """Area of a pdc key, else None."""

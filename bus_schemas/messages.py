@@ -17,6 +17,7 @@ equal field by field (arrays by value) and are not hashable.
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 from collections import Counter
 from collections.abc import Sequence
@@ -32,7 +33,7 @@ from .errors import SchemaError
 from .wire import MAX_MESSAGE_BYTES, decode_array, encode_array, packb
 
 __all__ = [
-    "Message", "PMUFrame", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
+    "Message", "PMUFrame", "PMUBatch", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
     "FaultCommand", "Status", "FaultAck", "Delivery", "Trace", "MESSAGE_TYPES", "layout_hash",
     "FLAG_INVALID", "FLAG_STALE", "FLAG_UNLOCKED", "FLAG_MASK",
     "CONTROL_MODES", "CLOCK_PHASES", "PROCESS_STATES", "TIME_TOL",
@@ -53,7 +54,8 @@ LAYOUT_RE = re.compile(r"[0-9a-f]{16}")
 
 
 def _w(key: str, kind: str = "plain", **kw) -> Any:
-    """A dataclass field with its wire key and wire kind ('plain', 'array' or 'frames')."""
+    """A dataclass field with its wire key and wire kind ('plain', 'names' (a tuple of str, a list
+    on the wire), 'array' or 'frames')."""
     return field(metadata={"key": key, "kind": kind}, **kw)
 
 
@@ -64,6 +66,118 @@ def _empty() -> np.ndarray:
 @cache
 def _spec(cls: type) -> tuple[tuple[str, str, str], ...]:
     return tuple((f.name, f.metadata["key"], f.metadata["kind"]) for f in fields(cls))
+
+
+@cache
+def _wire_plan(cls: type) -> tuple[tuple[tuple[str, str], ...], tuple[tuple[str, str, str], ...]]:
+    """(plain fields, other fields) of a class, as (name, key[, kind])."""
+    spec = _spec(cls)
+    return (tuple((n, k) for n, k, kind in spec if kind == "plain"),
+            tuple((n, k, kind) for n, k, kind in spec if kind != "plain"))
+
+
+@cache
+def _wire_keys(cls: type) -> frozenset[str]:
+    return frozenset({"T", "V"} | {key for _, key, _ in _spec(cls)})
+
+
+# ---------------------------------------------------------------- fast-path checks
+# Construction and decoding first try these checks, which accept only values that are valid *and*
+# already in normal form (exact float / int / str / tuple types, 1-D contiguous '<f8' arrays), so
+# that they need no conversion. Anything else, valid or not, goes through the field validators of
+# ``_check`` (the reference), which normalise it or raise the precise SchemaError. A fast check
+# never accepts what the reference rejects.
+FAST_PATH = True     # False: every message goes through the field validators (tests compare both)
+_INF = math.inf
+_F8 = C.DTYPE
+_CACHE_MAX = 4096
+_IDS: set[str] = set()                       # strs known to be valid ids
+_LINES: set[tuple[int, tuple[str, ...]]] = set()   # (bus, line_ids) known to be valid together
+
+
+def _is_id(v) -> bool:
+    if type(v) is not str:
+        return False
+    if v in _IDS:
+        return True
+    if not C.NAME_RE.fullmatch(v):
+        return False
+    if len(_IDS) < _CACHE_MAX:
+        _IDS.add(v)
+    return True
+
+
+def _ids_ok(v) -> bool:
+    """A tuple of unique valid ids."""
+    if type(v) is not tuple or len(v) > C.MAX_ITEMS:
+        return False
+    for s in v:
+        if not _is_id(s):
+            return False
+    return len(v) < 2 or len(set(v)) == len(v)
+
+
+def _lines_ok(bus: int, v) -> bool:
+    """PMUFrame.line_ids valid for bus: unique '<bus>-<far>' ids, far != bus."""
+    if type(v) is not tuple:
+        return False
+    if not v:
+        return True
+    for s in v:
+        if type(s) is not str:
+            return False
+    key = (bus, v)
+    if key in _LINES:
+        return True
+    if len(v) > C.MAX_ITEMS or len(set(v)) != len(v):
+        return False
+    for s in v:
+        m = LINE_RE.fullmatch(s)
+        if m is None or len(s) > C.MAX_NAME_LEN or int(m.group(1)) != bus or m.group(1) == m.group(2):
+            return False
+    if len(_LINES) < _CACHE_MAX:
+        _LINES.add(key)
+    return True
+
+
+def _arr_ok(a, n: int | None = None, min_len: int = 0) -> bool:
+    """A 1-D contiguous '<f8' ndarray, all finite, of n elements (or >= min_len)."""
+    if type(a) is not np.ndarray or a.dtype is not _F8 or a.ndim != 1 or not a.flags.c_contiguous:
+        return False
+    m = a.shape[0]
+    if (m != n) if n is not None else (m < min_len or m > C.MAX_ARRAY_LEN):
+        return False
+    if m <= 32:
+        # a non-finite element makes the sum non-finite (an overflow only sends us to the slow path)
+        return math.isfinite(sum(a.tolist()))
+    return bool(np.isfinite(a).all())
+
+
+def _real(v) -> bool:
+    return type(v) is float and -_INF < v < _INF
+
+
+def _nonneg(v) -> bool:
+    return type(v) is float and 0.0 <= v < _INF
+
+
+def _header_ok(m) -> bool:
+    q = m.seq
+    return (_is_id(m.sender) and type(q) is int and 0 <= q <= C.INT_MAX
+            and _nonneg(m.t_meas) and _nonneg(m.t_send))
+
+
+def _dec_array(v):
+    """Fast inverse of encode_array for a well-formed map; None sends the caller to the slow path."""
+    if type(v) is not dict or len(v) != 3:
+        return None
+    sh, b = v.get("sh"), v.get("b")
+    if (v.get("dt") != "<f8" or type(sh) is not list or len(sh) != 1 or type(b) is not bytes):
+        return None
+    n = sh[0]
+    if type(n) is not int or not 0 <= n <= C.MAX_ARRAY_LEN or len(b) != 8 * n:
+        return None
+    return np.frombuffer(b, dtype=_F8).copy()
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -81,6 +195,8 @@ class Message:
     def __post_init__(self) -> None:
         if not type(self).TYPE:
             raise TypeError("Message is abstract; build one of its subclasses")
+        if FAST_PATH and self._fast_ok():
+            return
         self._norm("sender", C.name)
         self._norm("seq", C.integer, 0)
         self._norm("t_meas", C.real, 0.0)
@@ -90,6 +206,11 @@ class Message:
     # ------------------------------------------------------------ helpers for subclasses
     def _validate(self) -> None:  # pragma: no cover - overridden
         pass
+
+    def _fast_ok(self) -> bool:
+        """True if every field is valid and in normal form (see the fast-path checks above);
+        False sends construction through the field validators."""
+        return False
 
     def _where(self, name: str) -> str:
         return f"{type(self).__name__}.{name}"
@@ -120,10 +241,11 @@ class Message:
     def to_wire(self) -> dict[str, Any]:
         """The msgpack map of this message (short keys, type tag "T", version "V")."""
         out: dict[str, Any] = {"T": self.TYPE, "V": self.SCHEMA}
+        d = self.__dict__
         for name, key, kind in _spec(type(self)):
-            v = getattr(self, name)
-            if kind == "array":
-                v = encode_array(v)
+            v = d[name]
+            if kind == "array":     # always a 1-D contiguous '<f8' array once built
+                v = {"dt": "<f8", "sh": [v.shape[0]], "b": v.tobytes()}
             elif kind == "frames":
                 v = [f.to_wire() for f in v]
             out[key] = v
@@ -140,6 +262,35 @@ class Message:
     @classmethod
     def from_wire(cls, obj: Any) -> Self:
         """Build and validate a message of this class from its decoded msgpack map."""
+        if FAST_PATH and type(obj) is dict and obj.get("T") == cls.TYPE and obj.keys() == _wire_keys(cls):
+            ver = obj["V"]
+            if type(ver) is int and ver == cls.SCHEMA:
+                plain, special = _wire_plan(cls)
+                kw = {name: obj[key] for name, key in plain}
+                for name, key, kind in special:
+                    v = obj[key]
+                    if kind == "array":
+                        v = _dec_array(v)
+                        if v is None:
+                            break
+                    elif kind == "frames":
+                        if type(v) is not list:
+                            break
+                        v = tuple(PMUFrame.from_wire(f) for f in v)
+                    elif type(v) is list:      # names
+                        v = tuple(v)
+                    kw[name] = v
+                else:
+                    # every field is present: fill the instance directly, then validate it
+                    msg = object.__new__(cls)
+                    msg.__dict__.update(kw)
+                    msg.__post_init__()
+                    return msg
+        return cls._from_wire_checked(obj)
+
+    @classmethod
+    def _from_wire_checked(cls, obj: Any) -> Self:
+        """from_wire with a precise SchemaError for every defect (the reference path)."""
         cname = cls.__name__
         if not isinstance(obj, dict):
             raise SchemaError(f"{cname}: a message must be a msgpack map, got {type(obj).__name__}",
@@ -199,12 +350,23 @@ class PMUFrame(Message):
     va: float = _w("va")                      #: voltage angle [rad]
     freq: float = _w("f")                     #: bus frequency [Hz], > 0
     rocof: float = _w("rf")                   #: rate of change of frequency [Hz/s]
-    line_ids: tuple[str, ...] = _w("li", default=())    #: lines measured, "b-k"
+    line_ids: tuple[str, ...] = _w("li", "names", default=())    #: lines measured, "b-k"
     p: np.ndarray = _w("p", "array", default_factory=_empty)   #: active power into the lines [pu]
     q: np.ndarray = _w("q", "array", default_factory=_empty)   #: reactive power into the lines [pu]
     gen_speed: float | None = _w("ws", default=None)   #: generator speed [pu] or None
     gen_angle: float | None = _w("wa", default=None)   #: generator rotor angle [rad] or None
     flags: int = _w("fl", default=0)          #: bit field FLAG_INVALID | FLAG_STALE | FLAG_UNLOCKED
+
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        bus, lines, fl, gs, ga = d["bus"], d["line_ids"], d["flags"], d["gen_speed"], d["gen_angle"]
+        return (_header_ok(self) and _is_id(d["pmu_id"]) and _is_id(d["area"])
+                and type(bus) is int and 1 <= bus <= BUS_MAX
+                and _nonneg(d["vm"]) and _real(d["va"]) and type(d["freq"]) is float and 0.0 < d["freq"] < _INF
+                and _real(d["rocof"]) and _lines_ok(bus, lines)
+                and _arr_ok(d["p"], len(lines)) and _arr_ok(d["q"], len(lines))
+                and ((gs is None and ga is None) or (_nonneg(gs) and _real(ga)))
+                and type(fl) is int and 0 <= fl <= FLAG_MASK)
 
     def _validate(self) -> None:
         n = self._norm
@@ -240,6 +402,63 @@ class PMUFrame(Message):
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class PMUBatch(Message):
+    """The PMU frames of one area taken at one reporting instant, in one message (plant -> WAMS).
+
+    Only a transport of the plant's frames to the WAMS, which forwards every frame as if it had
+    travelled alone (its own link, latency, loss and measurement faults). At least one frame, at
+    most one per PMU, all of ``area``; a frame not flagged FLAG_UNLOCKED has the batch's ``t_meas``
+    (within TIME_TOL).
+    """
+
+    TYPE: ClassVar[str] = "pmub"
+    SCHEMA: ClassVar[int] = 1
+
+    area: str = _w("ar")                               #: area id
+    frames: tuple[PMUFrame, ...] = _w("fr", "frames")  #: the frames, at most one per PMU
+
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        area, fr = d["area"], d["frames"]
+        if not (_header_ok(self) and _is_id(area) and type(fr) is tuple and 0 < len(fr) <= C.MAX_ITEMS):
+            return False
+        t, ids = d["t_meas"], set()
+        for f in fr:
+            if type(f) is not PMUFrame or f.area != area:
+                return False
+            if not f.flags & FLAG_UNLOCKED and abs(f.t_meas - t) > TIME_TOL:
+                return False
+            ids.add(f.pmu_id)
+        return len(ids) == len(fr)
+
+    def _validate(self) -> None:
+        self._norm("area", C.name)
+        fr = self.frames
+        where = self._where("frames")
+        if not isinstance(fr, (list, tuple)):
+            raise SchemaError(f"{where}: expected a tuple of PMUFrame, got {type(fr).__name__}",
+                              code="type", field=where)
+        if not fr:
+            raise SchemaError(f"{where}: a batch needs at least one frame", code="shape", field=where)
+        if len(fr) > C.MAX_ITEMS:
+            raise SchemaError(f"{where}: {len(fr)} frames, more than {C.MAX_ITEMS}", code="size", field=where)
+        for i, f in enumerate(fr):
+            if not isinstance(f, PMUFrame):
+                raise SchemaError(f"{where}[{i}]: expected a PMUFrame, got {type(f).__name__}",
+                                  code="type", field=where)
+            if f.area != self.area:
+                self._fail("frames", f"frame {f.pmu_id!r} is of area {f.area!r}, not {self.area!r}")
+            if not f.flags & FLAG_UNLOCKED and abs(f.t_meas - self.t_meas) > TIME_TOL:
+                self._fail("frames", f"frame {f.pmu_id!r} at t={f.t_meas!r} does not match the batch's "
+                                     f"t_meas={self.t_meas!r}")
+        object.__setattr__(self, "frames", tuple(fr))
+        ids = [f.pmu_id for f in fr]
+        if len(set(ids)) != len(ids):
+            dup = sorted(i for i, c in Counter(ids).items() if c > 1)[:10]
+            self._fail("frames", f"duplicate PMU ids {dup}")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class MeasurementSet(Message):
     """PDC output: the frames of one area for one time stamp (published by the WAMS).
 
@@ -252,8 +471,26 @@ class MeasurementSet(Message):
 
     area: str = _w("ar")                              #: area id
     complete: bool = _w("ok")                         #: all expected PMUs are present
-    missing: tuple[str, ...] = _w("miss")             #: ids of the PMUs that did not arrive
+    missing: tuple[str, ...] = _w("miss", "names")             #: ids of the PMUs that did not arrive
     frames: tuple[PMUFrame, ...] = _w("fr", "frames")  #: frames received, at most one per PMU
+
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        area, fr, missing = d["area"], d["frames"], d["missing"]
+        if not (_header_ok(self) and _is_id(area) and type(d["complete"]) is bool and _ids_ok(missing)
+                and type(fr) is tuple and len(fr) <= C.MAX_ITEMS and d["complete"] == (not missing)):
+            return False
+        t, ids = d["t_meas"], set()
+        for f in fr:
+            if type(f) is not PMUFrame or f.area != area:
+                return False
+            if f.flags & FLAG_STALE:
+                if f.t_meas > t + TIME_TOL:
+                    return False
+            elif abs(f.t_meas - t) > TIME_TOL:
+                return False
+            ids.add(f.pmu_id)
+        return len(ids) == len(fr) and (not missing or ids.isdisjoint(missing))
 
     def _validate(self) -> None:
         n = self._norm
@@ -307,6 +544,12 @@ class AreaState(Message):
     layout: str = _w("lay")                                    #: layout_hash(state names)
     y: np.ndarray = _w("y", "array", default_factory=_empty)   #: measured outputs (may be empty)
 
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        lay = d["layout"]
+        return (_header_ok(self) and _is_id(d["area"]) and _arr_ok(d["x"], min_len=1) and _arr_ok(d["y"])
+                and type(lay) is str and LAYOUT_RE.fullmatch(lay) is not None)
+
     def _validate(self) -> None:
         self._norm("area", C.name)
         self._norm("x", C.array, min_len=1)
@@ -332,9 +575,17 @@ class ControlCommand(Message):
 
     area: str = _w("ar")                    #: area id
     u: np.ndarray = _w("u", "array")        #: input values, >= 1 element
-    input_names: tuple[str, ...] = _w("in")  #: e.g. "exc_G10", "tcsc_1"; same length as u
+    input_names: tuple[str, ...] = _w("in", "names")  #: e.g. "exc_G10", "tcsc_1"; same length as u
     mode: str = _w("mode")                  #: one of CONTROL_MODES
     answers: float = _w("ans")              #: t_meas of the measurements answered [s]
+
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        u, names, mode, ans = d["u"], d["input_names"], d["mode"], d["answers"]
+        return (_header_ok(self) and _is_id(d["area"]) and _ids_ok(names) and _arr_ok(u, len(names))
+                and len(names) >= 1 and type(mode) is str and mode in CONTROL_MODES
+                and _nonneg(ans) and ans <= d["t_meas"] + TIME_TOL
+                and (mode != "zero" or not np.any(u != 0.0)))
 
     def _validate(self) -> None:
         n = self._norm
@@ -362,6 +613,12 @@ class ClockTick(Message):
     k: int = _w("k")                   #: step index, >= 0
     period: float = _w("per")          #: step length [s], > 0
     phase: str = _w("ph", default="tick")  #: "tick" or "stop"
+
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        k, per, ph = d["k"], d["period"], d["phase"]
+        return (_header_ok(self) and type(k) is int and 0 <= k <= C.INT_MAX
+                and type(per) is float and 0.0 < per < _INF and type(ph) is str and ph in CLOCK_PHASES)
 
     def _validate(self) -> None:
         self._norm("k", C.integer, 0)
@@ -445,8 +702,16 @@ class Delivery(Message):
     origin: str = _w("org")                 #: sender of the ControlCommand
     origin_seq: int = _w("oseq")            #: its sequence number
     u: np.ndarray = _w("u", "array")        #: input values (may be empty when lost)
-    input_names: tuple[str, ...] = _w("in")  #: same length as u
+    input_names: tuple[str, ...] = _w("in", "names")  #: same length as u
     mode: str = _w("mode")                  #: the command's mode
+
+    def _fast_ok(self) -> bool:
+        d = self.__dict__
+        u, names, mode, lost, oseq = d["u"], d["input_names"], d["mode"], d["lost"], d["origin_seq"]
+        return (_header_ok(self) and _is_id(d["area"]) and _nonneg(d["answers"]) and _nonneg(d["t_apply"])
+                and type(lost) is bool and _is_id(d["origin"]) and type(oseq) is int and 0 <= oseq <= C.INT_MAX
+                and _ids_ok(names) and _arr_ok(u, len(names)) and type(mode) is str and mode in CONTROL_MODES
+                and (lost or (len(names) >= 1 and d["t_apply"] + TIME_TOL >= d["answers"])))
 
     def _validate(self) -> None:
         n = self._norm
@@ -475,7 +740,7 @@ class Trace(Message):
     TYPE: ClassVar[str] = "trace"
     SCHEMA: ClassVar[int] = 1
 
-    columns: tuple[str, ...] = _w("col")    #: column names, the first is "t"
+    columns: tuple[str, ...] = _w("col", "names")    #: column names, the first is "t"
     data: np.ndarray = _w("dat", "array")   #: rows x columns, flattened row-major
 
     def _validate(self) -> None:
@@ -494,7 +759,7 @@ class Trace(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (PMUFrame, MeasurementSet, AreaState, ControlCommand, ClockTick,
-                              FaultCommand, Status, FaultAck, Delivery, Trace)
+                              FaultCommand, Status, FaultAck, Delivery, Trace, PMUBatch)
 }
 
 

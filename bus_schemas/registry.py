@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from .errors import SchemaError
-from .messages import ControlCommand, MeasurementSet, Message, PMUFrame, Status
+from .messages import ControlCommand, MeasurementSet, Message, PMUBatch, PMUFrame, Status
 
 __all__ = ["Registry"]
 
@@ -68,7 +68,7 @@ class Registry:
                 bad = [p for p in msg.missing if p not in self.pmus]
                 if bad:
                     raise self._unknown(msg, "missing", "PMU", bad[0])
-        if isinstance(msg, MeasurementSet):
+        if isinstance(msg, (MeasurementSet, PMUBatch)):
             for f in msg.frames:
                 self.check(f)
         if isinstance(msg, ControlCommand) and self.inputs is not None:

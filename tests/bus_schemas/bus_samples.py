@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 
 from bus_schemas import (Delivery, Trace, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
-                         MeasurementSet, PMUFrame, Status, layout_hash)
+                         MeasurementSet, PMUBatch, PMUFrame, Status, layout_hash)
 
 
 def pmu_frame(**kw) -> PMUFrame:
@@ -30,6 +30,8 @@ def make_samples() -> dict[str, object]:
         "pmu_gen": gen_frame(t_meas=1.2, flags=2),   # stale (older) generator frame
         "mset": MeasurementSet(sender="wams", seq=3, t_meas=1.25, t_send=1.27, area="A1",
                                complete=False, missing=("B9",), frames=(pmu_frame(), gen_frame(t_meas=1.2))),
+        "pmub": PMUBatch(sender="plant", seq=8, t_meas=1.25, t_send=1.25, area="A1",
+                         frames=(pmu_frame(seq=5), gen_frame(seq=6, flags=0))),
         "state": AreaState(sender="plant", seq=0, t_meas=2.0, t_send=2.0, area="A2",
                            x=np.linspace(-1.0, 1.0, 12), layout=layout_hash([f"s{i}" for i in range(12)]),
                            y=np.array([0.5, 1.5])),

@@ -160,6 +160,19 @@ MALFORMED = [
     ("frame not a map", mset_with([1, 2]), "PMUFrame: a message must be a msgpack map", "format"),
     ("frame NaN", mset_with({**wire(S["pmu"]), "va": NAN}), "PMUFrame.va: NaN", "nan"),
     ("frame time", mset_with(wire(pmu_frame(t_meas=1.0))), "does not match the set", "consistency"),
+    # batches of frames (plant -> WAMS)
+    ("batch empty", mut("pmub", fr=[]), "at least one frame", "shape"),
+    ("batch not list", mut("pmub", fr={"x": 1}), "expected a list of frames", "type"),
+    ("batch frame other area", mut("pmub", fr=[wire(pmu_frame(area="A2"))]), "is of area 'A2'", "consistency"),
+    ("batch frame time", mut("pmub", fr=[wire(pmu_frame(t_meas=1.0))]), "does not match the batch", "consistency"),
+    ("batch duplicate pmu", mut("pmub", fr=[wire(S["pmu"]), wire(pmu_frame(seq=9))]), "duplicate PMU ids",
+     "consistency"),
+    ("batch frame NaN", mut("pmub", fr=[{**wire(S["pmu"]), "vm": NAN}]), "PMUFrame.vm: NaN", "nan"),
+    ("batch frame shape", mut("pmub", fr=[{**wire(S["pmu"]), "p": arr([1.0, 2.0])}]), "2 values for 3", "shape"),
+    ("batch frame version", mut("pmub", fr=[{**wire(S["pmu"]), "V": 2}]), "schema version 2", "version"),
+    ("batch frame garbage", mut("pmub", fr=[b"\x00\xff"]), "must be a msgpack map", "format"),
+    ("batch wrong version", mut("pmub", V=2), "schema version 2", "version"),
+    ("batch extra field", mut("pmub", zz=1), "extra fields", "fields"),
 ]
 
 
@@ -286,6 +299,11 @@ REG_CASES = [
     ("unknown missing pmu", lambda: MeasurementSet(sender="wams", seq=0, t_meas=1.0, t_send=1.0, area="A1",
                                                    complete=False, missing=("B42",), frames=()), REG,
      "MeasurementSet.missing: unknown PMU 'B42'"),
+    ("unknown batch area", lambda: S["pmub"], Registry(areas={"A2"}), "PMUBatch.area: unknown area 'A1'"),
+    ("unknown batch pmu", lambda: S["pmub"], Registry(pmus={"B1"}), "PMUFrame.pmu_id: unknown PMU 'G3'"),
+    ("unknown batch frame sender", lambda: S["pmub"].__class__(
+        sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A1", frames=(pmu_frame(sender="rogue"),)),
+     REG, "PMUFrame.sender: unknown sender 'rogue'"),
     ("unknown nested sender", lambda: MeasurementSet(sender="wams", seq=0, t_meas=1.25, t_send=1.3, area="A1",
                                                      complete=True, missing=(), frames=(pmu_frame(sender="rogue"),)),
      REG, "PMUFrame.sender: unknown sender 'rogue'"),

@@ -1,6 +1,6 @@
 """Fuzzing decode(): random bytes and random mutations of valid messages (fixed seed) never raise
-anything but SchemaError, never hit the 'internal' safety net, and whatever decodes re-encodes to
-an equal message."""
+anything but SchemaError, never hit the 'internal' safety net, whatever decodes re-encodes to an
+equal message, and the fast path accepts and rejects exactly what the field validators do."""
 import collections
 import random
 
@@ -9,21 +9,36 @@ import numpy as np
 
 from bus_samples import make_samples, packb, pmu_frame
 from bus_schemas import ERROR_CODES, Message, SchemaError, decode
+from bus_schemas import messages as M
 
 SEED = 20240613
 SAMPLES = list(make_samples().values())
 RAW = [m.pack() for m in SAMPLES]
 
 
+def _reference(raw: bytes):
+    """decode() through the field validators only (no fast path): the message or the SchemaError."""
+    M.FAST_PATH = False
+    try:
+        return decode(raw)
+    except SchemaError as e:
+        return e
+    finally:
+        M.FAST_PATH = True
+
+
 def _check(raw: bytes, stats: collections.Counter) -> None:
+    ref = _reference(raw)
     try:
         msg = decode(raw)
     except SchemaError as e:
         assert e.code in ERROR_CODES and e.code != "internal", (e.code, str(e), raw[:80])
+        assert isinstance(ref, SchemaError) and (ref.code, str(ref)) == (e.code, str(e)), (ref, e)
         stats[e.code] += 1
         return
     # any other exception propagates and fails the test
     assert isinstance(msg, Message)
+    assert isinstance(ref, Message) and ref == msg, (ref, msg)
     assert decode(msg.pack()) == msg
     stats["ok"] += 1
 
@@ -139,3 +154,18 @@ def test_fuzz_random_valid_frames_round_trip():
                       gen_speed=float(rng.uniform(0.9, 1.1)) if gen else None,
                       gen_angle=float(rng.normal()) if gen else None, flags=int(rng.integers(0, 8)))
         assert decode(f.pack()) == f
+        M.FAST_PATH = False
+        try:
+            assert decode(f.pack()) == f
+        finally:
+            M.FAST_PATH = True
+
+
+def test_fast_path_normalises_like_the_validators():
+    """Values in a form the fast check does not take (ints for floats, lists for tuples, other
+    dtypes, non-contiguous arrays) are normalised as by the validators, never rejected."""
+    f = pmu_frame(vm=1, t_meas=np.float64(1.25), line_ids=["1-2", "1-30", "1-61"],
+                  p=np.array([2, -1, 1]), q=np.arange(6.0)[::2], seq=np.int64(7))
+    assert type(f.vm) is float and f.line_ids == ("1-2", "1-30", "1-61") and f.p.dtype == np.float64
+    assert f.q.flags.c_contiguous and f.seq == 7 and type(f.seq) is int
+    assert decode(f.pack()) == f

@@ -2,6 +2,7 @@
 import pytest
 
 from bus_schemas import (Delivery, Trace, KEY_MESSAGES, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand, Keys,
+                         PMUBatch,
                          MeasurementSet, ParsedKey, PMUFrame, Status, check_name)
 
 K = Keys("run42")
@@ -68,6 +69,7 @@ def test_good_names_accepted():
 def test_parse_round_trip():
     cases = {
         K.pmu("A1", "G3"): ParsedKey("pmu", "A1", "G3"),
+        K.pmub("A2"): ParsedKey("pmub", "A2"),
         K.pdc("A2"): ParsedKey("pdc", "A2"),
         K.state("A2"): ParsedKey("state", "A2"),
         K.dstate("A2"): ParsedKey("dstate", "A2"),
@@ -87,14 +89,15 @@ def test_parse_round_trip():
     assert K.parse_pmu(K.pmu("A1", "B7")) == ("A1", "B7")
     assert K.parse_pdc(K.pdc("A2")) == "A2" and K.parse_state(K.state("A3")) == "A3"
     assert K.parse_ctrl(K.ctrl("A1")) == "A1" and K.parse_act(K.act("A5")) == "A5"
-    assert K.parse_tie(K.tie("A4")) == "A4"
+    assert K.parse_tie(K.tie("A4")) == "A4" and K.parse_pmub(K.pmub("A1")) == "A1"
+    assert K.pmub_all() == "gridmpc/run42/pmub/*"
     assert K.parse_status(K.status("A1")) == "A1" and K.parse_alive(K.alive("plant")) == "plant"
 
 
 @pytest.mark.parametrize("key", [
     "gridmpc/run42/pmu/A1", "gridmpc/run42/pmu/A1/B1/x", "gridmpc/run42/pmu/A1/*", "gridmpc/run42/pmu/**",
     "gridmpc/other/pmu/A1/B1", "gridmpc/run42/pmx/A1/B1", "gridmpc/run42", "gridmpc/run42/clock/x",
-    "gridmpc/run42/pdc", "gridmpc/run42/pdc/", "gridmpc/run42/pdc/A 1", "xgridmpc/run42/clock",
+    "gridmpc/run42/pdc", "gridmpc/run42/pdc/", "gridmpc/run42/pmub", "gridmpc/run42/pmub/A1/B1", "gridmpc/run42/pdc/A 1", "xgridmpc/run42/clock",
     "/gridmpc/run42/clock", "gridmpc/run42/clock/", "", None, 42,
 ])
 def test_parse_rejects_non_matching(key):
@@ -104,6 +107,7 @@ def test_parse_rejects_non_matching(key):
 
 def test_typed_parsers_reject_other_kinds():
     assert K.parse_pmu(K.pdc("A1")) is None
+    assert K.parse_pmu(K.pmub("A1")) is None and K.parse_pmub(K.pdc("A1")) is None
     assert K.parse_pdc(K.ctrl("A1")) is None
     assert K.parse_ctrl(K.act("A1")) is None
     assert K.parse_act(K.ctrl("A1")) is None
@@ -112,7 +116,7 @@ def test_typed_parsers_reject_other_kinds():
 
 
 def test_key_message_types():
-    assert Keys.message_type("pmu") is PMUFrame
+    assert Keys.message_type("pmu") is PMUFrame and Keys.message_type("pmub") is PMUBatch
     assert KEY_MESSAGES["pdc"] is MeasurementSet and KEY_MESSAGES["tie"] is MeasurementSet
     assert KEY_MESSAGES["state"] is AreaState
     assert KEY_MESSAGES["ctrl"] is ControlCommand and KEY_MESSAGES["act"] is Delivery

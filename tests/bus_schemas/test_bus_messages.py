@@ -7,9 +7,10 @@ import pytest
 
 from bus_samples import gen_frame, make_samples, pmu_frame
 from bus_schemas import (MESSAGE_TYPES, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
-                         MeasurementSet, Message, PMUFrame, SchemaError, Status, decode, layout_hash)
+                         MeasurementSet, Message, PMUBatch, PMUFrame, SchemaError, Status, decode, layout_hash)
 
 SAMPLES = make_samples()
+S_CMD = SAMPLES["cmd"]
 
 
 @pytest.mark.parametrize("name", sorted(SAMPLES))
@@ -33,7 +34,7 @@ def test_round_trip_every_field(name):
 
 def test_every_type_is_sampled_and_tagged():
     assert {type(m) for m in SAMPLES.values()} == set(MESSAGE_TYPES.values())
-    assert len(MESSAGE_TYPES) == 10
+    assert len(MESSAGE_TYPES) == 11
     for tag, cls in MESSAGE_TYPES.items():
         assert cls.TYPE == tag and cls.SCHEMA == 1
 
@@ -134,6 +135,16 @@ CTOR_CASES = [
                             missing=(), frames=(gen_frame(t_meas=1.3),)), "newer than the set", "consistency"),
     (lambda: MeasurementSet(sender="wams", seq=0, t_meas=1.25, t_send=1.3, area="A1", complete=True,
                             missing=(), frames=({"pmu_id": "B1"},)), "expected a PMUFrame", "type"),
+    (lambda: PMUBatch(sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A1", frames=()),
+     "at least one frame", "shape"),
+    (lambda: PMUBatch(sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A2", frames=(pmu_frame(),)),
+     "is of area 'A1', not 'A2'", "consistency"),
+    (lambda: PMUBatch(sender="plant", seq=0, t_meas=1.3, t_send=1.3, area="A1", frames=(pmu_frame(),)),
+     "does not match the batch", "consistency"),
+    (lambda: PMUBatch(sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A1",
+                      frames=(pmu_frame(), pmu_frame(seq=8))), "duplicate PMU ids", "consistency"),
+    (lambda: PMUBatch(sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A1", frames=(S_CMD,)),
+     "expected a PMUFrame", "type"),
     (lambda: AreaState(sender="plant", seq=0, t_meas=0.0, t_send=0.0, area="A1", x=np.zeros(0),
                        layout="0123456789abcdef"), "at least 1", "shape"),
     (lambda: Status(sender="A1", seq=0, t_meas=0.0, t_send=0.0, process="A1", state="running",
@@ -150,6 +161,12 @@ def test_invalid_message_cannot_be_built(build, match, code):
     with pytest.raises(SchemaError, match=match) as ei:
         build()
     assert ei.value.code == code
+
+
+def test_unlocked_frame_may_be_off_the_batch_time():
+    f = pmu_frame(t_meas=1.3, flags=4)
+    b = PMUBatch(sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A1", frames=(f, gen_frame(flags=0)))
+    assert decode(b.pack()) == b
 
 
 def test_stale_frame_and_zero_mode_accepted():
