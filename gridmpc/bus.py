@@ -57,7 +57,8 @@ class Bus:
         self.session = zenoh.open(zenoh_config(cfg, me))
         self._subs = []
         self._pubs = {}
-        self._q: queue.Queue = queue.Queue()
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._parsed: dict[str, object] = {}   # key -> ParsedKey, for the keys of this run seen
         self._token = None
         self._alive_sub = None
         self.alive: set[str] = set()
@@ -170,11 +171,15 @@ class Bus:
                 key, raw, t_wall = self._q.get(timeout=left) if left is None or left > 0 else self._q.get_nowait()
             except queue.Empty:
                 return None
-            parsed = self.keys.parse(key)
-            kind = parsed.kind if parsed else "unknown"
+            parsed = self._parsed.get(key)
             if parsed is None:
-                self.dropped[(kind, "key")] += 1
-                continue
+                parsed = self.keys.parse(key)
+                if parsed is None:
+                    self.dropped[("unknown", "key")] += 1
+                    continue
+                if len(self._parsed) < 4096:
+                    self._parsed[key] = parsed
+            kind = parsed.kind
             expected = Keys.message_type(kind)
             if expected is None:
                 continue

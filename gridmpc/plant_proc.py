@@ -1,6 +1,7 @@
 """The plant process: simulator, PMUs and the clock of the run.
 
-Every control instant t_k it publishes the PMU frames of (t_k-1, t_k], one AreaState per controller,
+Every control instant t_k it publishes the PMU frames of (t_k-1, t_k] (one PMUBatch per area and
+reporting instant, which the WAMS unpacks into the individual frames), one AreaState per controller,
 the time-series rows for the recorder and a ClockTick. Commands come back as Deliveries (from the
 WAMS) and are applied from their ``t_apply`` on (zero-order hold), clipped to the input bound
 (counted). A command is rejected (counted) if it does not come from its area's controller, names
@@ -32,7 +33,7 @@ from collections import Counter
 
 import numpy as np
 
-from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUFrame, Status, Trace, layout_hash
+from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, PMUFrame, Status, Trace, layout_hash
 
 from .bus import Bus
 from .context import RunContext
@@ -47,6 +48,20 @@ def frame_of(r, sender: str, seq: int, t_send: float) -> PMUFrame:
     return PMUFrame(sender=sender, seq=seq, t_meas=r.t, t_send=t_send, pmu_id=r.pmu_id, area=r.area, bus=r.bus,
                     vm=r.vm, va=r.va, freq=r.freq, rocof=r.rocof, line_ids=tuple(r.line_ids), p=r.p, q=r.q,
                     gen_speed=r.gen_speed, gen_angle=r.gen_angle, flags=r.flags)
+
+
+def publish_frames(bus: Bus, readings, t_send: float) -> None:
+    """The readings as one PMUBatch per area and time stamp, in reading order (each frame keeps its
+    own sequence number; the WAMS forwards every frame on its own link)."""
+    groups: dict[tuple[str, float], list] = {}
+    stamp: dict[tuple[str, float], float] = {}
+    for r in readings:
+        key = (r.area, round(r.t, 9))
+        groups.setdefault(key, []).append(frame_of(r, "plant", bus.next_seq(), t_send))
+        stamp.setdefault(key, r.t)
+    for (area, _t), frames in groups.items():
+        bus.publish(bus.keys.pmub(area), PMUBatch(sender="plant", seq=bus.next_seq(), t_meas=stamp[(area, _t)],
+                                                  t_send=t_send, area=area, frames=tuple(frames)))
 
 
 class PlantProcess:
@@ -225,8 +240,7 @@ class PlantProcess:
     def publish_instant(self, bus: Bus, t: float, k: int, readings, stop: bool) -> None:
         keys = bus.keys
         t_send = t if self.cfg.run.clock == "lockstep" else time.time()
-        for r in readings:
-            bus.publish(keys.pmu(r.area, r.pmu_id), frame_of(r, "plant", bus.next_seq(), t_send))
+        publish_frames(bus, readings, t_send)
         if not stop:
             for s in self.ctx.specs:
                 x, y = self.driver.area_state(s.name)
@@ -314,9 +328,7 @@ class PlantProcess:
             t_next = min(t_end, d.sim.t + d.pmu_dt)
             readings.extend(d.advance(t_next))
             # frames go out as they are measured
-            keys = bus.keys
-            for r in readings:
-                bus.publish(keys.pmu(r.area, r.pmu_id), frame_of(r, "plant", bus.next_seq(), time.time()))
+            publish_frames(bus, readings, time.time())
             readings = []
             lag = wall0 + t_next / speed - time.monotonic()
             if lag > 0:

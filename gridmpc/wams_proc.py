@@ -1,6 +1,7 @@
 """The WAMS process: the measurement path plant -> controllers and the command path back.
 
-Every PMU has its own link to its area's PDC, every area's state snapshot its own link to the
+The plant's frames come in batches (one PMUBatch per area and reporting instant, a single
+PMUFrame is accepted too); from there every PMU has its own link to its area's PDC, every area's state snapshot its own link to the
 controller, and every controller's commands a link back to the plant (latency + seeded jitter,
 loss, optional reordering: ``wams.channel.Link``). Each area's PDC (``wams.pdc.PDC``) time-aligns the
 frames and releases a complete set, or a partial one flagged as such after its wait window.
@@ -339,7 +340,10 @@ class WamsProcess:
 
     def dispatch(self, bus: Bus, got) -> str | None:
         kind, _key, msg, _tw = got
-        if kind == "pmu":
+        if kind == "pmub":
+            for f in msg.frames:
+                self.on_frame(bus, f)
+        elif kind == "pmu":
             self.on_frame(bus, msg)
         elif kind == "state":
             self.on_state(bus, msg)
@@ -376,7 +380,7 @@ def main(ctx: RunContext, log) -> int:
     proc = WamsProcess(ctx, log)
     with Bus(ctx.cfg, "wams", ctx.registry()) as bus:
         k = bus.keys
-        for key in (k.pmu_tree(), k.state_all(), k.ctrl_all(), k.clock(), k.fault()):
+        for key in (k.pmub_all(), k.pmu_tree(), k.state_all(), k.ctrl_all(), k.clock(), k.fault()):
             bus.subscribe(key)
         bus.declare_alive()
         bus.watch_alive()

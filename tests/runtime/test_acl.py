@@ -149,6 +149,7 @@ CASES = [
     ("A1", K.dstate("A1"), False),
     ("A1", K.pdc("A1"), False),
     ("A1", K.pmu("A1", "G10"), False),
+    ("A1", K.pmub("A1"), False),
     ("A1", K.clock(), False),
     ("A1", K.trace(), False),
     ("A1", K.fault(), False),
@@ -164,9 +165,11 @@ CASES = [
     ("wams", K.status("wams"), True),
     ("wams", K.state("A1"), False),
     ("wams", K.pmu("A1", "G10"), False),
+    ("wams", K.pmub("A1"), False),
     ("wams", K.clock(), False),
     ("plant", K.state("A1"), True),
     ("plant", K.pmu("A1", "G10"), True),
+    ("plant", K.pmub("A2"), True),
     ("plant", K.clock(), True),
     ("plant", K.trace(), True),
     ("plant", K.fault_ack(), True),
@@ -395,7 +398,7 @@ def test_a_compose_run_passes_the_access_control(tmp_path):
     assert set(s["messages"]) >= {"act", "clock", "trace", "status"}      # what the recorder listens to
     pr = s["processes"]
     assert pr["A1"]["rx_pdc"] > 0 and pr["A1"]["rx_dstate"] > 0 and pr["A2"]["rx_pdc"] > 0
-    assert pr["wams"]["rx_pmu"] == pr["plant"]["tx_pmu"] and pr["wams"]["rx_state"] == pr["plant"]["tx_state"]
+    assert pr["wams"]["rx_pmub"] == pr["plant"]["tx_pmub"] and pr["wams"]["rx_state"] == pr["plant"]["tx_state"]
     assert pr["wams"]["rx_ctrl"] == pr["A1"]["tx_cmd"] + pr["A2"]["tx_cmd"] > 0
     assert pr["plant"]["rx_act"] == pr["wams"]["tx_dlv"] and pr["plant"]["applied"] > 0
     assert all(c["dropped"] == 0 for c in pr.values())

@@ -62,7 +62,7 @@ def test_latency_keeps_loop_stable_and_costs_damping(tmp_path):
         J[lat] = s["J_omega"]
         pr = s["processes"]
         # every message the plant sent reached the WAMS; what the loss model dropped is accounted for
-        assert pr["wams"]["rx_pmu"] == pr["plant"]["tx_pmu"]
+        assert pr["wams"]["rx_pmub"] == pr["plant"]["tx_pmub"]
         assert pr["wams"]["rx_state"] == pr["plant"]["tx_state"]
         for area in ("A1", "A2"):
             sent = pr[area]["tx_cmd"]
