@@ -186,13 +186,13 @@ class PowerSystem:
         m = self.mac
         dx = np.empty_like(x)
         xm = self.view(x, "mac")
-        psid, psiq, cd, sd, psi = mac.internal_voltage(m, xm)
+        psid, psiq, e, psi = mac.rotor_phasors(m, xm)
         xt = self.view(x, "tcsc")
         B = np.minimum(np.maximum(xt[0], self.tcsc.Bmin), self.tcsc.Bmax) if self.tcsc.n else xt[0]
         Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng,
                        anchor=None if anchor is None else (anchor.c_net, anchor.Vn))
         Ig = net.gen_currents(psi, Vn)
-        alg = mac.machine_algebraic(m, psid, psiq, cd, sd, Ig)
+        alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
         # PSS (output per PSS, with a trailing 0 for exciters on machines without one)
         pss_ext = self._pss_ext
         if self.pss.n:

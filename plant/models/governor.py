@@ -29,6 +29,11 @@ class GovernorParams:
     a3: np.ndarray   # T3/Tc
     a4: np.ndarray   # T4/T5
 
+    def __post_init__(self):
+        for name, v in (("iTs", 1.0 / self.Ts), ("iTc", 1.0 / self.Tc), ("iT5", 1.0 / self.T5),
+                        ("one_a3", 1.0 - self.a3), ("one_a4", 1.0 - self.a4)):
+            object.__setattr__(self, name, v)
+
     @property
     def n(self) -> int:
         return self.gen.size
@@ -59,7 +64,7 @@ def governor_pm(p: GovernorParams, x: np.ndarray) -> np.ndarray:
 
 
 def governor_step(p: GovernorParams, x: np.ndarray, pref, omega, u, out: np.ndarray) -> None:
-    pord = np.clip(pref + p.K * (p.wref - omega) + u, 0.0, p.Tmax)
-    out[0] = (pord - x[0]) / p.Ts
-    out[1] = ((1 - p.a3) * x[0] - x[1]) / p.Tc
-    out[2] = ((1 - p.a4) * (x[1] + p.a3 * x[0]) - x[2]) / p.T5
+    pord = np.minimum(np.maximum(pref + p.K * (p.wref - omega) + u, 0.0), p.Tmax)
+    np.multiply(pord - x[0], p.iTs, out=out[0])
+    np.multiply(p.one_a3 * x[0] - x[1], p.iTc, out=out[1])
+    np.multiply(p.one_a4 * (x[1] + p.a3 * x[0]) - x[2], p.iT5, out=out[2])

@@ -69,6 +69,9 @@ class MachineParams:
         object.__setattr__(self, "iTdopp", 1.0 / self.Tdopp)
         object.__setattr__(self, "iTqop", 1.0 / self.Tqop)
         object.__setattr__(self, "iTqopp", 1.0 / self.Tqopp)
+        object.__setattr__(self, "miTqop", -1.0 / self.Tqop)
+        object.__setattr__(self, "mra", -self.ra)
+        object.__setattr__(self, "k_dq", np.vstack([self.k9, self.k10, self.k14, self.k15]))
         object.__setattr__(self, "all_active", bool(self.active.all()))
         a, b, c = self.sat
         lin = np.allclose(a, 0, atol=1e-12) and np.allclose(b, 1, atol=1e-12) and np.allclose(c, 0, atol=1e-12)
@@ -173,12 +176,19 @@ def _esat(p: MachineParams, e: np.ndarray, sat_on: np.ndarray) -> np.ndarray:
 
 
 def internal_voltage(p: MachineParams, x: np.ndarray):
-    """psi''d, psi''q and the network-frame internal voltage psi (system base) from states x (6, n)."""
-    psid = p.k9 * x[2] + p.k10 * x[3]
-    psiq = p.k14 * x[4] + p.k15 * x[5]
-    cd, sd = np.cos(x[0]), np.sin(x[0])
-    psi = (cd * psid - sd * psiq) + 1j * (sd * psid + cd * psiq)
-    return psid, psiq, cd, sd, psi
+    """psi''d, psi''q, cos(delta), sin(delta) and the network-frame internal voltage psi (system base)
+    from states x (6, n)."""
+    psid, psiq, e, psi = rotor_phasors(p, x)
+    return psid, psiq, e.real, e.imag, psi
+
+
+def rotor_phasors(p: MachineParams, x: np.ndarray):
+    """psi''d, psi''q, e^{j delta} and psi = (psi''d + j psi''q) e^{j delta} (the hot-path form)."""
+    kx = p.k_dq * x[2:6]
+    psid = kx[0] + kx[1]
+    psiq = kx[2] + kx[3]
+    e = np.exp(1j * x[0])
+    return psid, psiq, e, e * (psid + 1j * psiq)
 
 
 @dataclass
@@ -195,18 +205,21 @@ class MachineAlgebraic:
     Te: np.ndarray      # electrical torque/power, machine base
 
 
-def machine_algebraic(p: MachineParams, psid, psiq, cd, sd, Ig: np.ndarray) -> MachineAlgebraic:
-    Ir, Ii = Ig.real, Ig.imag
-    id_s = sd * Ir - cd * Ii
-    iq_s = cd * Ir + sd * Ii
+def machine_algebraic(p: MachineParams, psid, psiq, e, Ig: np.ndarray) -> MachineAlgebraic:
+    """Currents, terminal voltage and powers from psi''d, psi''q, e^{j delta} and the network
+    currents Ig. In the rotor frame I e^{-j delta} = i_q - j i_d and V = e_q - j e_d (system base),
+    so P + jQ = V conj(I)."""
+    Im = Ig * np.conj(e)
+    iq_s = Im.real
+    id_s = -Im.imag
     idg = id_s * p.s
     iqg = iq_s * p.s
-    ed = -p.ra * idg - (psiq - p.xqpp * iqg)
-    eq = -p.ra * iqg + (psid - p.xdpp * idg)
-    pel = eq * iq_s + ed * id_s
-    qel = eq * id_s - ed * iq_s
+    ed = p.mra * idg - (psiq - p.xqpp * iqg)
+    eq = p.mra * iqg + (psid - p.xdpp * idg)
+    V = eq - 1j * ed
+    S = V * np.conj(Im)
     Te = psid * iqg - psiq * idg
-    return MachineAlgebraic(idg, iqg, ed, eq, np.hypot(ed, eq), pel, qel, Te)
+    return MachineAlgebraic(idg, iqg, ed, eq, np.abs(V), S.real, S.imag, Te)
 
 
 def machine_rhs(p: MachineParams, x: np.ndarray, alg: MachineAlgebraic, vex: np.ndarray,
@@ -215,12 +228,14 @@ def machine_rhs(p: MachineParams, x: np.ndarray, alg: MachineAlgebraic, vex: np.
     eqp, psikd, edp, psikq = x[2], x[3], x[4], x[5]
     esat = _esat(p, eqp, sat_on) if p.sat_any else eqp
     dw = x[1] - 1.0
-    out[0] = p.omega_b * dw
-    out[1] = (pm - alg.Te - p.D * dw) * p.i2H
-    out[2] = (vex - esat - p.k6 * (eqp - psikd) - p.k7 * alg.idg) * p.iTdop
-    out[3] = (eqp - psikd - p.k8 * alg.idg) * p.iTdopp
-    out[4] = (-edp - p.k11 * (edp - psikq) - p.k12 * alg.iqg) * p.iTqop
-    out[5] = (edp - psikq - p.k13 * alg.iqg) * p.iTqopp
+    d_kd = eqp - psikd
+    d_kq = edp - psikq
+    np.multiply(dw, p.omega_b, out=out[0])
+    np.multiply(pm - alg.Te - p.D * dw, p.i2H, out=out[1])
+    np.multiply(vex - esat - p.k6 * d_kd - p.k7 * alg.idg, p.iTdop, out=out[2])
+    np.multiply(d_kd - p.k8 * alg.idg, p.iTdopp, out=out[3])
+    np.multiply(p.k11 * d_kq + edp + p.k12 * alg.iqg, p.miTqop, out=out[4])
+    np.multiply(d_kq - p.k13 * alg.iqg, p.iTqopp, out=out[5])
     if not p.all_active:
         out *= p.active
 

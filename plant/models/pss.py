@@ -32,6 +32,15 @@ class PSSParams:
     Vmin: np.ndarray
     active: np.ndarray   # (3, n)
 
+    def __post_init__(self):
+        # derived constants for the hot path
+        object.__setattr__(self, "iTw", 1.0 / self.Tw)
+        object.__setattr__(self, "iT2", 1.0 / self.T2)
+        object.__setattr__(self, "iT4", 1.0 / self.T4)
+        object.__setattr__(self, "K1pot1", self.K * (1.0 - self.pot1))
+        object.__setattr__(self, "one_pot2", 1.0 - self.pot2)
+        object.__setattr__(self, "all_T4", bool(np.all(self.has_T4)))
+
     @property
     def n(self) -> int:
         return self.gen.size
@@ -58,13 +67,13 @@ def pss_init(p: PSSParams, u0: np.ndarray) -> np.ndarray:
 def pss_step(p: PSSParams, x: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Derivatives into ``out``; returns the clipped output pss_out [pu]."""
     v1 = u - x[0]
-    out[0] = v1 / p.Tw
+    np.multiply(v1, p.iTw, out=out[0])
     kv = p.K * v1
     v2 = p.pot1 * kv + x[1]
-    out[1] = ((1.0 - p.pot1) * kv - x[1]) / p.T2
-    if p.has_T4.all():
+    np.multiply(p.K1pot1 * v1 - x[1], p.iT2, out=out[1])
+    if p.all_T4:
         v3 = p.pot2 * v2 + x[2]
-        out[2] = ((1.0 - p.pot2) * v2 - x[2]) / p.T4
+        np.multiply(p.one_pot2 * v2 - x[2], p.iT4, out=out[2])
     else:
         v3 = np.where(p.has_T4, p.pot2 * v2 + x[2], v2)
         out[2] = np.where(p.has_T4, ((1.0 - p.pot2) * v2 - x[2]) / p.T4, 0.0)

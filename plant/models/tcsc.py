@@ -14,6 +14,8 @@ import numpy as np
 
 from ..case import Case, col_index
 
+_any = np.logical_or.reduce
+
 STATE_NAMES = ("B",)
 
 
@@ -41,8 +43,8 @@ def tcsc_step(p: TCSCParams, x: np.ndarray, u: np.ndarray, out: np.ndarray) -> n
     B = x[0]
     dB = (p.K * u - B) / p.T
     over, under = B > p.Bmax, B < p.Bmin
-    if over.any() or under.any():
-        x[0] = np.clip(B, p.Bmin, p.Bmax)
+    if _any(over) or _any(under):
+        x[0] = np.minimum(np.maximum(B, p.Bmin), p.Bmax)
         dB = np.where((over & (dB > 0)) | (under & (dB < 0)), 0.0, dB)
     out[0] = dB
     return x[0]
