@@ -421,17 +421,29 @@ class NetworkModel:
                               SP=SP, SI=SI, Ylv=Ylv, tcsc_f=tf, tcsc_t=tt, dead_bus=dead[:nb], nb=nb,
                               line_f=f, line_t=t, line_on=on)
 
+    def flow_plan(self, net: ReducedNetwork, rows: np.ndarray, at_from: np.ndarray):
+        """What :meth:`flows_by_plan` needs for ``rows`` measured at their from (or to) ends in ``net``:
+        the measuring and far nodes, the two-port admittances seen from the measuring end, and 0/1
+        for rows out of service or open at the measuring end."""
+        f, t = net.line_f[rows], net.line_t[rows]
+        m_node = np.where(at_from, f, t)
+        o_node = np.where(at_from, t, f)
+        y_self = np.where(at_from, self.yff[rows], self.ytt[rows])
+        y_mut = np.where(at_from, self.yft[rows], self.ytf[rows])
+        end_bus = np.where(at_from, self.lf[rows], self.lt[rows])
+        ok = (net.line_on[rows] & (m_node == end_bus)).astype(float)
+        return m_node, o_node, y_self, y_mut, ok
+
+    @staticmethod
+    def flows_by_plan(plan, Vnode: np.ndarray) -> np.ndarray:
+        """S = V conj(I) [pu] entering each planned line at its measuring end (0 where out)."""
+        m_node, o_node, y_self, y_mut, ok = plan
+        Vm = Vnode[m_node]
+        return Vm * np.conj(y_self * Vm + y_mut * Vnode[o_node]) * ok
+
     def line_flows(self, net: ReducedNetwork, Vnode: np.ndarray, rows: np.ndarray, at_from: np.ndarray):
         """Complex power S = V conj(I) [pu] entering line ``rows`` at their from (or to) end.
 
         ``Vnode`` = net.bus_voltages(...). Rows out of service, or open at the measuring end, give 0.
         """
-        f, t = net.line_f[rows], net.line_t[rows]
-        Vf, Vt = Vnode[f], Vnode[t]
-        If = self.yff[rows] * Vf + self.yft[rows] * Vt
-        It = self.ytf[rows] * Vf + self.ytt[rows] * Vt
-        S = np.where(at_from, Vf * np.conj(If), Vt * np.conj(It))
-        end_node = np.where(at_from, f, t)
-        end_bus = np.where(at_from, self.lf[rows], self.lt[rows])
-        ok = net.line_on[rows] & (end_node == end_bus)
-        return np.where(ok, S, 0.0)
+        return self.flows_by_plan(self.flow_plan(net, rows, at_from), Vnode)

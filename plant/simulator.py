@@ -206,14 +206,23 @@ class Simulator:
         self._mon_rows = np.array(rows, int)
         self._mon_from = np.array(at_from, bool)
         self._mon_owner = np.array(owner, int)
+        self._flow_plans: dict[int, tuple] = {}
+        # parallel circuits add up into one monitored name
+        if len(set(owner)) == len(owner) and owner == sorted(owner):
+            self._mon_sum = None
+        else:
+            self._mon_sum = np.zeros((len(self.monitor_names), len(owner)))
+            self._mon_sum[self._mon_owner, np.arange(len(owner))] = 1.0
         self.monitor = self.monitor_names
 
     def _line_flows(self, ev: Evaluation, net) -> tuple[np.ndarray, np.ndarray]:
         Vnode = net.bus_voltages(ev.psi, ev.Vn)
-        S = self.ps.network.line_flows(net, Vnode, self._mon_rows, self._mon_from)
-        out = np.zeros(len(self.monitor_names), complex)
-        np.add.at(out, self._mon_owner, S)
-        return Vnode, out
+        entry = self._flow_plans.get(id(net))
+        if entry is None or entry[0] is not net:
+            entry = self._flow_plans[id(net)] = (net, self.ps.network.flow_plan(net, self._mon_rows,
+                                                                                self._mon_from))
+        S = self.ps.network.flows_by_plan(entry[1], Vnode)
+        return Vnode, (S if self._mon_sum is None else self._mon_sum @ S)
 
     # ---------------------------------------------------------------- events and inputs
     def _apply_events_upto(self, t: float) -> bool:
