@@ -184,7 +184,7 @@ class ReducedNetwork:
         if n == 0:
             self.last_c = np.zeros(0, complex)
             return np.zeros(0, complex)
-        rot = complex(np.cos(ref), -np.sin(ref))
+        rot = complex(math.cos(ref), -math.sin(ref))
         c_net = self.Y21 @ psi
         self.last_c = c_net
         c_psi = c_net * rot

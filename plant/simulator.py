@@ -296,7 +296,7 @@ class Simulator:
         f1, ev1 = ps.evaluate(x1, self.u, net1, Vg, pss_field=self._zero_pss if compat else None,
                               tol=self.tol, frozen=frozen1, anchor=anchor1)
         xn = x0 + (0.5 * h) * (f0 + f1)
-        if not np.all(np.isfinite(xn)):
+        if not math.isfinite(float(np.add.reduce(xn))):   # a NaN or inf anywhere poisons the sum
             raise SimulationError(f"state became non-finite at t = {t_next:.6g} s")
         self.x = xn
         self.pss_prev = ev1.pss_out
