@@ -4,7 +4,8 @@
 none       PSSs only, no MPC
 central    one MPC, full-grid model, every input
 implicit   one MPC per area: own model, own measurements, no exchange
-coord1     implicit + an output-error term d held constant over the horizon (paper's eq. 9).
+coord1     implicit + an output-error term d held constant over the horizon (paper's eq. 9; with
+           ``offset_decay`` < 1 it decays geometrically over the horizon instead).
            ``feedback="innovation"`` (default): d = y(t) - y_hat(t | t - dt), the model's one-step
            prediction error, the usual offset-free form; ``feedback="paper"``: d = y_r - y(t) as the
            paper prints it (compared in the docs).
@@ -46,6 +47,8 @@ class MPCSettings:
     r_tie: float = 3e-6          # coord2: weight on predicted tie-line power deviations, relative to Q
     r_input: float = 1e-3        # weight on u^2 relative to Q (0: the paper's cost, regularized only)
     feedback: str = "innovation"  # coord1/coord2 output-error term: "innovation" or "paper"
+    offset_decay: float = 1.0    # the output-error term at step i of the horizon is d * decay^(i-1):
+                                 # 1 = held constant (the paper's eq. 9), < 1 = a decaying disturbance
     demean: bool = True          # remove the area-mean (common frequency) from the speed error term
     discretization: str = "zoh"  # or "euler"
     euler_delta: float = 0.001   # sub-step of the Euler discretization [s]
@@ -64,6 +67,8 @@ class MPCSettings:
             raise SettingsError(f"r_tie must be >= 0, got {self.r_tie}")
         if self.feedback not in ("innovation", "paper"):
             raise SettingsError(f"feedback must be 'innovation' or 'paper', got {self.feedback!r}")
+        if not (0.0 <= self.offset_decay <= 1.0):
+            raise SettingsError(f"offset_decay must be in [0, 1], got {self.offset_decay}")
         if self.discretization not in ("zoh", "euler"):
             raise SettingsError(f"discretization must be 'zoh' or 'euler', got {self.discretization!r}")
         return self
@@ -103,6 +108,9 @@ class MPCController:
         self.qp = MPCQP(pred, q, R=R, u_min=-s.u_max, u_max=s.u_max)
         self._zero = np.zeros(m.nu)
         self._r = np.zeros(self.nz)
+        # weights of the output-error term over the horizon (None: held constant)
+        self._decay = (None if s.offset_decay == 1.0
+                       else (s.offset_decay ** np.arange(s.Hp))[:, None])
         self._hist: list[tuple[float, np.ndarray]] = []   # (application time, u) of recent commands
         self._maps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._k = 0
@@ -157,7 +165,15 @@ class MPCController:
         return self.model.Ad @ self._prev[0] + self.model.Bd @ self._prev[1]
 
     def offset(self, y: np.ndarray, p: np.ndarray | None) -> np.ndarray | None:
-        """The output-error term d (held over the horizon), or None."""
+        """The output-error term over the horizon, or None: d (nz,) held constant, or with
+        ``offset_decay`` < 1 the stacked (Hp*nz,) sequence d, decay d, decay^2 d, ..."""
+        d = self._offset(y, p)
+        if d is None or self._decay is None:
+            return d
+        return (self._decay * d[None, :]).ravel()
+
+    def _offset(self, y: np.ndarray, p: np.ndarray | None) -> np.ndarray | None:
+        """The output-error term d at the first step of the horizon, or None."""
         if self.feedback is None:
             return None
         m = self.model

@@ -13,7 +13,7 @@ def _settings(args):
     from area_controller.schemes import MPCSettings
 
     kw = {}
-    for name in ("r_tie", "r_input", "feedback", "discretization"):
+    for name in ("r_tie", "r_input", "feedback", "discretization", "offset_decay"):
         v = getattr(args, name, None)
         if v is not None:
             kw[name] = v
@@ -106,6 +106,9 @@ def register(sub) -> None:
         sp.add_argument("--feedback", choices=("innovation", "paper"), default=None,
                         help="coord1/coord2 output-error term")
         sp.add_argument("--discretization", choices=("zoh", "euler"), default=None)
+        sp.add_argument("--offset-decay", dest="offset_decay", type=float, default=None,
+                        help="coord1/coord2: output-error term decays by this factor per control step "
+                             "over the horizon (default 1: held constant, as in the paper)")
         sp.add_argument("--estimator", choices=("boundary", "coi"), default="boundary",
                         help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia")
         sp.add_argument("--out", required=True)
@@ -166,7 +169,7 @@ def cmd_launch(args) -> int:
     for name in ("timeout_s", "hold_s", "ramp_s"):
         if getattr(args, name) is not None:
             setattr(r, name, getattr(args, name))
-    for name in ("r_tie", "r_input", "feedback"):
+    for name in ("r_tie", "r_input", "feedback", "offset_decay"):
         v = getattr(args, name, None)
         if v is not None:
             cfg.mpc[name] = v
@@ -282,6 +285,7 @@ def register_processes(sub) -> None:
     la.add_argument("--r-tie", dest="r_tie", type=float, default=None)
     la.add_argument("--r-input", dest="r_input", type=float, default=None)
     la.add_argument("--feedback", choices=("innovation", "paper"), default=None)
+    la.add_argument("--offset-decay", dest="offset_decay", type=float, default=None)
     la.add_argument("--out", required=True)
     la.add_argument("-q", "--quiet", action="store_true")
     la.set_defaults(func=cmd_launch)

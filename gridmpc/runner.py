@@ -135,6 +135,7 @@ def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings) -> dict
                         for b in res.bundles},
         "settings": {"dt": settings.dt, "Hp": settings.Hp, "Hu": settings.Hu, "u_max": settings.u_max,
                      "r_tie": settings.r_tie, "feedback": settings.feedback,
+                     "offset_decay": settings.offset_decay,
                      "discretization": settings.discretization, "plant_step_s": res.sim.h},
         "wall_time_s": res.wall_s,
         "events": [{"t": t, "event": d} for t, d in res.sim.applied],

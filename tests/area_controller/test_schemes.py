@@ -78,3 +78,37 @@ def test_ordering(ps70, scenario):
     assert T["coord1"] < T["implicit"]          # the output-error feedback lowers the tie swing too
     if scenario == "fault-bus1":                # the paper's fault: coordination II wins on both
         assert J["coord2"] < J["implicit"] and T["coord2"] < min(T[s] for s in ("implicit", "coord1"))
+
+
+def test_offset_decay_shapes_the_output_error_over_the_horizon(ps70):
+    """offset_decay = a: the term at horizon step i is a^(i-1) d, d being the constant form's term."""
+    with pytest.raises(SettingsError):
+        MPCSettings(offset_decay=1.5).validate()
+    const = build_controllers(ps70, "coord2", "paper70-2areas", MPCSettings())[0].mpc
+    dec = build_controllers(ps70, "coord2", "paper70-2areas", MPCSettings(offset_decay=0.5))[0].mpc
+    rng = np.random.default_rng(3)
+    nx, ny, nt = const.model.n, const.model.Cy.shape[0], const.model.Ct.shape[0]
+    x0, x1 = rng.normal(0, 1e-3, nx), rng.normal(0, 1e-3, nx)
+    y, p = rng.normal(0, 1e-3, ny), rng.normal(0, 1e-2, nt)
+    for m in (const, dec):
+        m.step(x0, np.zeros(ny), np.zeros(nt), t=0.0)
+    d = const.offset(y, p)
+    D = dec.offset(y, p).reshape(dec.settings.Hp, -1)
+    assert d.shape == (ny + nt,) and np.abs(d).max() > 0
+    np.testing.assert_allclose(D[0], d, rtol=1e-12)
+    np.testing.assert_allclose(D[1:] / D[:-1], 0.5, rtol=1e-9)
+    # and the QP sees exactly that sequence: a constant d and its explicit stacked copy agree
+    r = np.zeros(const.nz)
+    u_c = const.qp.solve(x1, r, d).u0
+    u_s = const.qp.solve(x1, r, np.tile(d, const.settings.Hp)).u0
+    np.testing.assert_allclose(u_c, u_s, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_a_decaying_output_error_helps_coord2_on_the_papers_fault(ps70):
+    """The constant offset misrepresents the neighbour's oscillating action; letting it decay
+    (0.6 per 0.1 s step) lowers coord2's J_omega and J_tie on fault-bus1 (README: results)."""
+    sc = load_scenario("fault-bus1")
+    c = run_closed_loop(ps70, sc, "coord2", 20.0).summary
+    d = run_closed_loop(ps70, sc, "coord2", 20.0, settings=MPCSettings(offset_decay=0.6)).summary
+    assert d["J_omega"] < 0.95 * c["J_omega"] and d["J_tie"] < c["J_tie"]
