@@ -24,6 +24,7 @@ from .models import governor as gov
 from .models import machine as mac
 from .models import pss as pssm
 from .models import tcsc as tcscm
+from .models.controls import FusedControls
 from .network import NetworkModel, ReducedNetwork, Topology, bus_index_map
 from .powerflow import PowerFlowResult, solve_power_flow
 
@@ -79,6 +80,8 @@ class PowerSystem:
         self._zero_pss = np.zeros(0)
         self._pss_ext = np.zeros(1)
         self._initialise()
+        fused = FusedControls(self)
+        self._fused = fused if fused.ok else None   # None: the device modules one at a time
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat)
         self.topology0 = Topology()
         net0 = self.network.reduced(self.topology0)
@@ -193,6 +196,20 @@ class PowerSystem:
                        anchor=None if anchor is None else (anchor.c_net, anchor.Vn))
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
+        fc = self._fused
+        if fc is not None and fc.within_limits(x):
+            vex, pm, pss_out = fc.evaluate(x, xm[1], alg.eterm, u, pss_field, dx)
+        else:
+            vex, pm, pss_out = self._controls(x, u, xm, alg, pss_field, dx)
+        mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
+        if frozen is not None:
+            dx[frozen] = 0.0
+        return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B, c_net=net.last_c)
+
+    def _controls(self, x, u, xm, alg, pss_field, dx):
+        """The control devices one module at a time (their defining equations, limits included):
+        derivatives into dx; returns the field voltage and P_m per machine and the PSS outputs."""
+        m = self.mac
         # PSS (output per PSS, with a trailing 0 for exciters on machines without one)
         pss_ext = self._pss_ext
         if self.pss.n:
@@ -227,12 +244,9 @@ class PowerSystem:
                 pm[self.gov.gen] = gov.governor_pm(self.gov, xg)
                 w = xm[1, self.gov.gen]
             gov.governor_step(self.gov, xg, self.pref, w, u[self._u_gov], self.view(dx, "gov"))
-        mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
         if self.tcsc.n:
-            tcscm.tcsc_step(self.tcsc, xt, u[self._u_tcsc], self.view(dx, "tcsc"))
-        if frozen is not None:
-            dx[frozen] = 0.0
-        return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B, c_net=net.last_c)
+            tcscm.tcsc_step(self.tcsc, self.view(x, "tcsc"), u[self._u_tcsc], self.view(dx, "tcsc"))
+        return vex, pm, pss_out
 
     def frozen_mask(self, gens_out) -> np.ndarray | None:
         """States held constant when the machines ``gens_out`` (indices) are tripped."""

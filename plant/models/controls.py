@@ -1,0 +1,242 @@
+"""The control devices of a case (exciters, PSSs, governors, TCSCs) evaluated together, fast.
+
+The per-device modules (:mod:`.exciter`, :mod:`.pss`, :mod:`.governor`, :mod:`.tcsc`) define the
+equations. Between their limits all of them are linear in the states and a few signals, so this
+module writes each derivative and each algebraic output of every unit as a short linear
+combination ("terms": coefficient, signal index), built once from those modules' parameters by
+following their equations, and evaluates them all in two gathers:
+
+    stage 1  PSS outputs and governor power orders, then their output limits;
+    stage 2  every control-state derivative, the algebraic field voltages (TA = 0 static
+             exciters, then their limits) and the mechanical powers;
+    then     the DC exciters' saturation term, the one nonlinearity inside the limits.
+
+Signals: the state vector x, the machine speeds and terminal voltages, the input vector u, the
+PSS outputs fed to the field in PST's compat stage ordering, 1 and 0; stage 2 adds the limited
+stage-1 outputs. When a limited state (E_fd of a static exciter with TA, V_R of a DC exciter, a TCSC
+susceptance) is outside its limits the device modules are used instead, so the anti-windup and
+PST's ordering quirks have one definition; so they are for configurations this form does not
+cover (power-input PSSs, DC2 exciters, DC exciters without TA or TE), see :attr:`FusedControls.ok`.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+_any = np.logical_or.reduce
+
+
+class _Lin:
+    """A linear combination of signals: {signal index: coefficient}."""
+
+    __slots__ = ("t",)
+
+    def __init__(self, t=None):
+        self.t = defaultdict(float, t or {})
+
+    def __add__(self, o):
+        r = _Lin(self.t)
+        for k, v in o.t.items():
+            r.t[k] += v
+        return r
+
+    def __sub__(self, o):
+        return self + o * -1.0
+
+    def __mul__(self, c):
+        return _Lin({k: v * float(c) for k, v in self.t.items()})
+
+    __rmul__ = __mul__
+
+
+class FusedControls:
+    """All control devices of a :class:`plant.system.PowerSystem` as two gathered linear stages."""
+
+    def __init__(self, ps):
+        self.ps = ps
+        m, se, dc, pss, gv, tc = ps.mac, ps.sexc, ps.dexc, ps.pss, ps.gov, ps.tcsc
+        ng, nx, nu, npss = m.n, ps.n_states, ps.n_inputs, pss.n
+        self.ok = not (np.any(pss.power_input) or np.any(dc.dc2) or not np.all(dc.has_TA)
+                       or not np.all(dc.has_TE))
+        if not self.ok:
+            return
+        # signal layout of stage 1
+        o_w, o_e, o_u, o_pf = nx, nx + ng, nx + 2 * ng, nx + 2 * ng + nu
+        o_one = o_pf + npss
+        self.n_sig = o_one + 2                 # ... 1, 0
+        o_y1 = self.n_sig                      # stage 2 appends the limited stage-1 outputs
+        one = _Lin({o_one: 1.0})
+
+        def X(key, s, i):
+            sl, (ns, nn) = ps.slices[key], ps.shapes[key]
+            return _Lin({sl.start + s * nn + i: 1.0})
+
+        W = lambda g: _Lin({o_w + int(g): 1.0})       # noqa: E731  speed of machine g
+        E = lambda g: _Lin({o_e + int(g): 1.0})       # noqa: E731  terminal voltage of machine g
+        U = lambda k: _Lin({o_u + int(k): 1.0})       # noqa: E731  input k
+        # stage 1: PSS outputs (before the limits), governor power orders (before the limits)
+        y1, lo1, hi1 = [], [], []
+        for i in range(npss):
+            v1 = W(pss.gen[i]) - X("pss", 0, i)
+            v2 = pss.pot1[i] * pss.K[i] * v1 + X("pss", 1, i)
+            v3 = pss.pot2[i] * v2 + X("pss", 2, i) if pss.has_T4[i] else v2
+            y1.append(v3)
+            lo1.append(pss.Vmin[i])
+            hi1.append(pss.Vmax[i])
+        u_gov0 = ps._u_gov.start
+        for i in range(gv.n):
+            y1.append(one * (ps.pref[i] + gv.K[i] * gv.wref[i]) - gv.K[i] * W(gv.gen[i]) + U(u_gov0 + i))
+            lo1.append(0.0)
+            hi1.append(gv.Tmax[i])
+        P = lambda i: _Lin({o_y1 + int(i): 1.0}) if i < npss else _Lin()       # noqa: E731  PSS output i
+        PF = lambda i: _Lin({o_pf + int(i): 1.0}) if i < npss else _Lin()      # noqa: E731
+        PORD = lambda i: _Lin({o_y1 + npss + i: 1.0})                         # noqa: E731
+        # stage 2: derivatives of every control state, in state-vector order
+        rows: dict[int, _Lin] = {}
+
+        def put(key, s, i, lin):
+            sl, (ns, nn) = ps.slices[key], ps.shapes[key]
+            rows[sl.start + s * nn + i] = lin
+
+        field_alg, lo_f, hi_f, field_src = [], [], [], {}
+        for i in range(se.n):
+            g = se.gen[i]
+            vtr = X("sexc", 0, i) if se.has_TR[i] else E(g)
+            err = one * ps.vref_s[i] + U(ps._sexc_u[i]) + P(ps._sexc_pss[i]) - vtr
+            va = se.pot[i] * err + se.pot1[i] * (X("sexc", 1, i) if se.has_TB[i] else err)
+            iv = se.inv
+            put("sexc", 0, i, iv["iTR"][i] * (E(g) - X("sexc", 0, i)))
+            put("sexc", 1, i, iv["iTB"][i] * (err - X("sexc", 1, i)))
+            put("sexc", 2, i, iv["iTA"][i] * (se.KA[i] * va - X("sexc", 2, i)))
+            if se.has_TA[i]:
+                field_src[int(g)] = ("x", next(iter(X("sexc", 2, i).t)))
+            else:
+                if ps.pst_compat:   # PST feeds the field its unclipped value, with the other PSS output
+                    pf_term = se.pot[i] * (PF(ps._sexc_pss[i]) - P(ps._sexc_pss[i]))
+                    field_alg.append(se.KA[i] * (va + pf_term))
+                    lo_f.append(-np.inf)
+                    hi_f.append(np.inf)
+                else:
+                    field_alg.append(se.KA[i] * va)
+                    lo_f.append(se.Efd_min[i])
+                    hi_f.append(se.Efd_max[i])
+                field_src[int(g)] = ("f", len(field_alg) - 1)
+        for i in range(dc.n):
+            g = dc.gen[i]
+            iv = dc.inv
+            vtr = X("dexc", 0, i) if dc.has_TR[i] else E(g)
+            err = (one * ps.vref_d[i] + U(ps._dexc_u[i]) + P(ps._dexc_pss[i]) - vtr
+                   - iv["kf_tf"][i] * (X("dexc", 3, i) - X("dexc", 4, i)))
+            va = dc.pot[i] * err + dc.pot1[i] * (X("dexc", 1, i) if dc.has_TB[i] else err)
+            put("dexc", 0, i, iv["iTR"][i] * (E(g) - X("dexc", 0, i)))
+            put("dexc", 1, i, iv["iTB"][i] * (err - X("dexc", 1, i)))
+            put("dexc", 2, i, iv["iTA"][i] * (dc.KA[i] * va - X("dexc", 2, i)))
+            put("dexc", 3, i, iv["iTE"][i] * (X("dexc", 2, i) - dc.KE[i] * X("dexc", 3, i)))
+            put("dexc", 4, i, iv["iTF"][i] * (X("dexc", 3, i) - X("dexc", 4, i)))
+            field_src[int(g)] = ("x", next(iter(X("dexc", 3, i).t)))
+        for i in range(npss):
+            v1 = W(pss.gen[i]) - X("pss", 0, i)
+            put("pss", 0, i, (1.0 / pss.Tw[i]) * v1)
+            put("pss", 1, i, (1.0 / pss.T2[i]) * (pss.K[i] * (1.0 - pss.pot1[i]) * v1 - X("pss", 1, i)))
+            if pss.has_T4[i]:
+                v2 = pss.pot1[i] * pss.K[i] * v1 + X("pss", 1, i)
+                put("pss", 2, i, (1.0 / pss.T4[i]) * ((1.0 - pss.pot2[i]) * v2 - X("pss", 2, i)))
+            else:
+                put("pss", 2, i, _Lin())
+        pm_rows, pm_src = [], {}
+        for i in range(gv.n):
+            x1, x2, x3 = X("gov", 0, i), X("gov", 1, i), X("gov", 2, i)
+            put("gov", 0, i, (1.0 / gv.Ts[i]) * (PORD(i) - x1))
+            put("gov", 1, i, (1.0 / gv.Tc[i]) * ((1.0 - gv.a3[i]) * x1 - x2))
+            put("gov", 2, i, (1.0 / gv.T5[i]) * ((1.0 - gv.a4[i]) * (x2 + gv.a3[i] * x1) - x3))
+            pm_rows.append(x3 + gv.a4[i] * (x2 + gv.a3[i] * x1))
+            pm_src[int(gv.gen[i])] = len(pm_rows) - 1
+        for i in range(tc.n):
+            put("tcsc", 0, i, (1.0 / tc.T[i]) * (tc.K[i] * U(ps._u_tcsc.start + i) - X("tcsc", 0, i)))
+        first = ps.slices["mac"].stop
+        self.z = slice(first, nx)
+        if sorted(rows) != list(range(first, nx)):
+            raise AssertionError("fused controls: every control state needs a derivative row")
+        z_rows = [rows[k] for k in range(first, nx)]
+        self.n_z, self.n_f, self.n_pm = len(z_rows), len(field_alg), len(pm_rows)
+        self.C1, self.I1 = self._pack(y1, o_one + 1)
+        self.lo1, self.hi1 = np.array(lo1, float), np.array(hi1, float)
+        self.n_y1 = len(y1)
+        self.C2, self.I2 = self._pack(z_rows + field_alg + pm_rows, o_one + 1)
+        self.lo_f, self.hi_f = np.array(lo_f, float), np.array(hi_f, float)
+        self.npss = npss
+        # field voltage and mechanical power per machine: from x, the algebraic fields or the
+        # initial values (machines without the device)
+        src_v = []
+        for g in range(ng):
+            kind, k = field_src.get(g, ("c", g))
+            src_v.append(k if kind == "x" else (nx + k if kind == "f" else nx + self.n_f + k))
+        self.Ivex = np.array(src_v, int)
+        self.Ipm = np.array([pm_src[g] if g in pm_src else self.n_pm + g for g in range(ng)], int)
+        self.vex0, self.pm0 = ps.vex0, ps.pm0
+        # DC saturation (efd state and its derivative row inside the z block) and the limited states
+        self.sat = bool(dc.n and dc.inv["sat"])
+        efd_pos = np.array([ps.slices["dexc"].start + 3 * dc.n + i for i in range(dc.n)], int)
+        self.sat_x, self.sat_row = efd_pos, efd_pos - first
+        self.sat_A, self.sat_B, self.sat_iTE = dc.Asat, dc.Bsat, dc.inv["iTE"]
+        lim_i, lim_lo, lim_hi = [], [], []
+        for i in np.flatnonzero(se.has_TA):
+            lim_i.append(ps.slices["sexc"].start + 2 * se.n + i)
+            lim_lo.append(se.Efd_min[i])
+            lim_hi.append(se.Efd_max[i])
+        for i in range(dc.n):
+            lim_i.append(ps.slices["dexc"].start + 2 * dc.n + i)
+            lim_lo.append(dc.VRmin[i])
+            lim_hi.append(dc.VRmax[i])
+        for i in range(tc.n):
+            lim_i.append(ps.slices["tcsc"].start + i)
+            lim_lo.append(tc.Bmin[i])
+            lim_hi.append(tc.Bmax[i])
+        self.lim_i = np.array(lim_i, int)
+        self.lim_lo, self.lim_hi = np.array(lim_lo, float), np.array(lim_hi, float)
+        self.zero_pf = np.zeros(npss)
+        # without a separate field PSS signal the field sees this stage's PSS outputs
+        self.pf_slice = slice(o_pf, o_pf + npss) if (ps.pst_compat and self.n_f) else None
+        self._tail = np.array([1.0, 0.0])
+
+    @staticmethod
+    def _pack(lins, zero_index):
+        """Rows of terms as (coefficients, signal indices), padded with 0 * (the zero signal)."""
+        width = max([len(r.t) for r in lins] + [1])
+        C = np.zeros((len(lins), width))
+        idx = np.full((len(lins), width), zero_index, int)
+        for r, lin in enumerate(lins):
+            for j, (k, v) in enumerate(sorted(lin.t.items())):
+                C[r, j] = v
+                idx[r, j] = k
+        return C, idx
+
+    def within_limits(self, x: np.ndarray) -> bool:
+        """True when no limited state is outside its limits (the linear form then holds exactly)."""
+        if not self.lim_i.size:
+            return True
+        v = x[self.lim_i]
+        return not (_any(v > self.lim_hi) or _any(v < self.lim_lo))
+
+    def evaluate(self, x, omega, eterm, u, pss_field, dx):
+        """Control-state derivatives into dx; returns (field voltage, P_m, PSS outputs) per machine /
+        PSS. Call only when :meth:`within_limits` holds."""
+        sig = np.concatenate((x, omega, eterm, u, self.zero_pf if pss_field is None else pss_field, self._tail))
+        y1 = np.add.reduce(self.C1 * sig[self.I1], axis=1)
+        y1 = np.minimum(np.maximum(y1, self.lo1), self.hi1)
+        if pss_field is None and self.pf_slice is not None:
+            sig[self.pf_slice] = y1[: self.npss]
+        w = np.concatenate((sig, y1))
+        out = np.add.reduce(self.C2 * w[self.I2], axis=1)
+        nz, nf = self.n_z, self.n_f
+        dz = out[:nz]
+        if self.sat:
+            efd = x[self.sat_x]
+            se = self.sat_A * np.exp(self.sat_B * np.abs(efd)) * np.sign(efd)
+            dz[self.sat_row] -= self.sat_iTE * se * efd
+        dx[self.z] = dz
+        fields = np.minimum(np.maximum(out[nz:nz + nf], self.lo_f), self.hi_f)
+        vex = np.concatenate((x, fields, self.vex0))[self.Ivex]
+        pm = np.concatenate((out[nz + nf:], self.pm0))[self.Ipm]
+        return vex, pm, y1[: self.npss]

@@ -1,0 +1,67 @@
+"""The fused control-device evaluation against the device modules it is built from."""
+import numpy as np
+import pytest
+
+from plant.scenario import load_scenario
+from plant.simulator import Simulator
+
+
+def _both(ps, x, u, net, Vn, pss_field=None):
+    fc = ps._fused
+    a = ps.evaluate(x.copy(), u, net, Vn, pss_field=pss_field)
+    ps._fused = None
+    try:
+        b = ps.evaluate(x.copy(), u, net, Vn, pss_field=pss_field)
+    finally:
+        ps._fused = fc
+    return a, b
+
+
+@pytest.mark.parametrize("case", ["ps16", "ps70"])
+def test_fused_controls_equal_the_device_modules(case, request):
+    """Random states around a swing and random inputs, with and without PST's separate field PSS
+    signal: derivatives, field voltages, mechanical powers and PSS outputs agree to rounding."""
+    ps = request.getfixturevalue(case)
+    assert ps._fused is not None
+    sim = Simulator(ps, load_scenario("fault-bus1"), step=0.005)
+    sim.run(1.0)
+    rng = np.random.default_rng(7)
+    checked = 0
+    for k in range(12):
+        x = sim.x + rng.normal(0, 1e-3, ps.n_states)
+        u = rng.normal(0, 0.05, ps.n_inputs)
+        pf = rng.normal(0, 0.01, ps.pss.n) if k % 2 else None
+        if not ps._fused.within_limits(x):
+            continue
+        (d1, e1), (d2, e2) = _both(ps, x, u, sim.net, sim.Vn, pf)
+        scale = 1.0 + np.abs(d2).max()
+        np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-12 * scale)
+        # field voltages are gains up to KA = 200 on differences of ~1 pu signals: rounding ~1e-12
+        np.testing.assert_allclose(e1.vex, e2.vex, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(e1.pm, e2.pm, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(e1.pss_out, e2.pss_out, rtol=0, atol=1e-11)   # gains up to 25
+        checked += 1
+    assert checked >= 10
+    # the PSS outputs really are limited inside the fused stage 1
+    x = sim.x.copy()
+    x[ps.slices["pss"]] = 0.0
+    w = ps.view(x, "mac")[1]
+    w[ps.pss.gen] += 0.05                       # a speed step far beyond what the PSS can follow
+    (d1, e1), (d2, e2) = _both(ps, x, ps.u0, sim.net, sim.Vn)
+    assert np.all(np.abs(e1.pss_out) == pytest.approx(ps.pss.Vmax, rel=1e-12))
+    np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-12 * (1.0 + np.abs(d2).max()))
+
+
+def test_a_state_beyond_its_limits_takes_the_device_modules(ps70):
+    """E_fd above its ceiling: the fused form does not apply; evaluate clamps it in place and
+    zeroes the outward derivative exactly as the exciter module does."""
+    x = ps70.x0.copy()
+    i = ps70.index("EXC_G10.efd")
+    x[i] = ps70.sexc.Efd_max[list(ps70.sexc.gen).index(9)] + 1.0
+    assert not ps70._fused.within_limits(x)
+    net = ps70.network.reduced(ps70.topology0)
+    u = ps70.u0.copy()
+    u[ps70.input_index["exc_G10"]] = 0.1        # pushes E_fd further up
+    x1 = x.copy()
+    dx, ev = ps70.evaluate(x1, u, net, ps70.Vn0)
+    assert x1[i] == ps70.sexc.Efd_max[list(ps70.sexc.gen).index(9)] and dx[i] == 0.0
