@@ -135,6 +135,11 @@ class PlantDriver:
             self._apply_due()
         return out
 
+    @property
+    def next_reading_time(self) -> float:
+        """Time of the next PMU reading [s]."""
+        return self._next_pmu * self.pmu_dt
+
     def read(self) -> list[PMUReading]:
         """PMU readings at the current instant (the network solution of the current state)."""
         ev = self.sim.evaluate_now()

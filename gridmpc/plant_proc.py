@@ -1,8 +1,9 @@
 """The plant process: simulator, PMUs and the clock of the run.
 
 Every control instant t_k it publishes the PMU frames of (t_k-1, t_k] (one PMUBatch per area and
-reporting instant, which the WAMS unpacks into the individual frames), one AreaState per controller,
-the time-series rows for the recorder and a ClockTick. Commands come back as Deliveries (from the
+reporting instant, which the WAMS unpacks into the individual frames; in lockstep each instant's
+batches go out as soon as they are read, while the plant integrates on), one AreaState per
+controller, a ClockTick and then the time-series rows for the recorder. Commands come back as Deliveries (from the
 WAMS) and are applied from their ``t_apply`` on (zero-order hold), clipped to the input bound
 (counted). A command is rejected (counted) if it does not come from its area's controller, names
 other inputs, or repeats or goes back in sequence.
@@ -246,9 +247,10 @@ class PlantProcess:
                 x, y = self.driver.area_state(s.name)
                 bus.publish(keys.state(s.name), AreaState(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send,
                                                           area=s.name, x=x, layout=self.layouts[s.name], y=y))
-        self.publish_trace(bus, t, t_send)
         bus.publish(keys.clock(), ClockTick(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send, k=k,
                                             period=self.cfg.run.control_period, phase="stop" if stop else "tick"))
+        # the rows for the recorder last: off the path tick -> WAMS -> controllers -> plant
+        self.publish_trace(bus, t, t_send)
 
     def publish_trace(self, bus: Bus, t: float, t_send: float) -> None:
         rec = self.driver.sim.rec
@@ -286,7 +288,7 @@ class PlantProcess:
         for k in range(n + 1):
             t = min(k * dt, T)
             if lockstep:
-                readings = self.driver.advance(t)
+                readings = self._advance_lockstep(bus, t)
             else:
                 readings = self._advance_realtime(bus, t, wall0)
             stop = k == n
@@ -318,6 +320,19 @@ class PlantProcess:
             self.hold_and_ramp(t)
             self.flush_notes(bus)
         return 0
+
+    def _advance_lockstep(self, bus: Bus, t_end: float):
+        """Advance to t_end one PMU interval at a time, publishing each instant's frames as soon as
+        they are read, so that the WAMS handles them while the plant integrates on (the same
+        integration steps and input switches as one ``advance(t_end)``). Returns the readings of
+        t_end, to go out with the rest of the control instant."""
+        d = self.driver
+        t_send = t_end
+        while True:
+            t_next = d.next_reading_time
+            if t_next >= t_end - TOL:
+                return d.advance(t_end)
+            publish_frames(bus, d.advance(t_next), t_send)
 
     def _advance_realtime(self, bus: Bus, t_end: float, wall0: float):
         """Advance to t_end in PMU intervals paced by the wall clock, applying commands as they come."""

@@ -1,8 +1,9 @@
 """The recorder process: listens to the run (time series, deliveries, statuses, clock, faults) and
 writes what ``gridmpc run`` writes.
 
-``timeseries.csv`` is appended and flushed as the plant's Trace rows arrive, so after any crash the
-file is readable and complete up to the last flush; ``summary.json`` (the same figures as
+``timeseries.csv`` is appended and flushed as the plant's Trace rows arrive (and fsync'ed at most
+every ``FSYNC_S`` seconds), so after a crash of any process the file is readable and complete up
+to the last Trace received; ``summary.json`` (the same figures as
 ``gridmpc run``, plus message counts, drops, command latencies and every process's last status) is
 written when the plant stops the run, and refreshed every few seconds before that.
 
@@ -26,6 +27,7 @@ from .metrics import dominant_damping, integral, j_omega, j_tie
 from .results import write_json
 
 FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this window
+FSYNC_S = 1.0        # s of wall time between two fsyncs of timeseries.csv (flushed at every Trace)
 
 
 class RecorderProcess:
@@ -36,6 +38,8 @@ class RecorderProcess:
         self.out.mkdir(parents=True, exist_ok=True)
         self.csv = self.out / "timeseries.csv"
         self.fh = None
+        self.fmt = None
+        self.t_fsync = 0.0
         self.cols = None
         self.rows: list[np.ndarray] = []
         self.t_last = -1.0
@@ -54,6 +58,7 @@ class RecorderProcess:
             self.cols = list(tr.columns)
             self.fh = open(self.csv, "w")
             self.fh.write(",".join(self.cols) + "\n")
+            self.fmt = ",".join(["%.15g"] * len(self.cols))     # as np.savetxt(fmt="%.15g")
         elif list(tr.columns) != self.cols:
             self.counts["trace_columns_changed"] += 1
             return
@@ -61,9 +66,13 @@ class RecorderProcess:
         rows = rows[keep]
         if not rows.size:
             return
-        np.savetxt(self.fh, rows, delimiter=",", fmt="%.15g")
+        fmt = self.fmt
+        self.fh.write("".join([fmt % tuple(r) + "\n" for r in rows.tolist()]))
         self.fh.flush()
-        os.fsync(self.fh.fileno())
+        now = time.monotonic()
+        if now - self.t_fsync >= FSYNC_S:
+            os.fsync(self.fh.fileno())
+            self.t_fsync = now
         self.t_last = float(rows[-1, 0])
         self.rows.append(rows)
 
@@ -169,6 +178,8 @@ class RecorderProcess:
                     last = time.monotonic()
         finally:
             if self.fh is not None:
+                self.fh.flush()
+                os.fsync(self.fh.fileno())
                 self.fh.close()
             if not self.finished:     # stopped early (SIGTERM, crash of the run): keep what we have
                 try:

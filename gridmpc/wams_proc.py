@@ -10,7 +10,10 @@ frames and releases a complete set, or a partial one flagged as such after its w
 what it forwards with that arrival time (``t_send``) instead of waiting for it, because the plant
 cannot move past t_k before the commands answering t_k are back: when the plant's ClockTick k
 arrives, every frame of (t_k-1, t_k] has been sent, so each set's release time is known (its last
-frame's arrival, or its first frame's arrival + the wait window when frames are missing). Commands
+frame's arrival, or its first frame's arrival + the wait window when frames are missing). A set of
+a PMU instant between two control instants is final as soon as the plant's batch of that instant
+has been handled (unless a measurement fault window is set on the area: a shifted time stamp can
+move a later frame into it), so it goes out then, with the same release time, not with the tick. Commands
 are forwarded as Deliveries with ``t_apply`` = arrival time, or marked lost.
 ``realtime``: delays are real (wall-clock) waits; sets are released by the PDC against the wall clock.
 
@@ -77,6 +80,7 @@ class WamsProcess:
         self.arrivals: dict[tuple[str, float], float] = {}   # (area, stamp) -> latest frame arrival
         self.got: dict[tuple[str, float], set] = {}          # (area, stamp) -> ids received from the plant
         self.state_ok: dict[tuple[str, float], bool] = {}    # (area, t_k) -> state delivered (not lost)
+        self.early: list[tuple[str, float]] = []             # (area, stamp) released before the tick
         self.expect = {s.name: {c.pmu_id for c in s.pmus} for s in ctx.specs}
         self.dt = self.cfg.run.control_period
         self.last_tick_t = -1.0
@@ -257,14 +261,13 @@ class WamsProcess:
         self.last_tick_t = tick.t_meas
         t_poll = max([tick.t_meas] + list(self.arrivals.values())) + self.wait + 1e-9
         stamp_k = round(tick.t_meas, 9)
+        for key in self.early:
+            self.got.pop(key, None)
+        self.early.clear()
         for area, pdc in self.pdc.items():
             served = False
-            for s in pdc.poll(t_poll):
-                stamp = round(s.t_meas, 9)
-                t_first = s.t_first if s.t_first is not None else s.t_meas
-                rel = self.arrivals.pop((area, stamp), t_first) if s.complete else t_first + self.wait
-                self.got.pop((area, stamp), None)
-                self._publish_set(bus, area, s, rel)
+            for s in self._release(bus, area, t_poll):
+                self.got.pop((area, round(s.t_meas, 9)), None)
                 served |= abs(s.t_meas - tick.t_meas) < 1e-6
             self.got.pop((area, stamp_k), None)
             if not served and tick.phase != "stop":
@@ -275,6 +278,42 @@ class WamsProcess:
                     sender="wams", seq=bus.next_seq(), t_meas=tick.t_meas, t_send=tick.t_meas, area=area,
                     answers=tick.t_meas, t_apply=tick.t_meas, lost=True, origin="wams", origin_seq=bus.seq,
                     u=np.zeros(0), input_names=(), mode="zero"))
+
+    def _release(self, bus: Bus, area: str, t_poll: float) -> list:
+        """Lockstep: publish the sets of every stamp of the area's PDC due at t_poll (sim time)."""
+        out = self.pdc[area].poll(t_poll)
+        for s in out:
+            stamp = round(s.t_meas, 9)
+            t_first = s.t_first if s.t_first is not None else s.t_meas
+            rel = self.arrivals.pop((area, stamp), t_first) if s.complete else t_first + self.wait
+            self._publish_set(bus, area, s, rel)
+        return out
+
+    def on_batch(self, bus: Bus, b) -> None:
+        """The plant's frames of one area and instant. Lockstep: once every frame of a stamp between
+        control instants has come from the plant (each delivered or lost), and no measurement fault
+        can move a frame into it, the stamp's set is final: it goes out now rather than with the
+        tick (the same set and release time, off the tick's critical path)."""
+        for f in b.frames:
+            self.on_frame(bus, f)
+        if not self.lockstep:
+            return
+        area, pdc = b.area, self.pdc.get(b.area)
+        if pdc is None or self.tamper.has_windows(area):
+            return
+        pend = pdc.pending_times()
+        ids = self.expect[area]
+        for t in pend:
+            if self._is_instant(t) or not ids <= self.got.get((area, round(t, 9)), set()):
+                return
+        if pend:
+            t_poll = max([pend[-1]] + list(self.arrivals.values())) + self.wait + 1e-9
+            for s in self._release(bus, area, t_poll):
+                self.early.append((area, round(s.t_meas, 9)))
+
+    def _is_instant(self, t: float) -> bool:
+        k = round(t / self.dt)
+        return abs(t - k * self.dt) < 1e-6
 
     def _publish_set(self, bus: Bus, area: str, s, t_release: float) -> None:
         frames = tuple(v[0] if isinstance(v, tuple) else v for v in s.frames.values())
@@ -341,8 +380,7 @@ class WamsProcess:
     def dispatch(self, bus: Bus, got) -> str | None:
         kind, _key, msg, _tw = got
         if kind == "pmub":
-            for f in msg.frames:
-                self.on_frame(bus, f)
+            self.on_batch(bus, msg)
         elif kind == "pmu":
             self.on_frame(bus, msg)
         elif kind == "state":

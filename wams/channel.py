@@ -268,7 +268,15 @@ class Link:
             t_arr, _, t_send, item = heapq.heappop(heap)
             out.append((t_arr, item))
             delays.append(t_arr - t_send)
-        if delays:
+        if len(delays) == 1:           # the usual case: no numpy for one value
+            d = delays[0]
+            self.delivered += 1
+            self._delay_sum += d
+            if d > self._delay_max:
+                self._delay_max = d
+            self._ring[self._ring_n % self._ring.size] = d
+            self._ring_n += 1
+        elif delays:
             self.delivered += len(delays)
             self._record(np.asarray(delays))
         return out

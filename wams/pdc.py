@@ -160,6 +160,10 @@ class PDC:
                 return s
         return None
 
+    def pending_times(self) -> list[float]:
+        """Grid times of the stamps waiting for release, oldest first."""
+        return [self._t(k) for k in sorted(self._pending)]
+
     @property
     def pending(self) -> int:
         """Number of time stamps waiting for release."""

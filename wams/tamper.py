@@ -58,6 +58,10 @@ class MeasurementFaults:
             raise ValueError(f"fault window [{start}, {until}) is empty or not finite")
         self._win.setdefault((area, target), {})[kind] = (float(start), float(until), value)
 
+    def has_windows(self, area: str) -> bool:
+        """True if a fault window (active, future or not yet found expired) is set on the area."""
+        return any(w for (a, _t), w in self._win.items() if a == area)
+
     def active(self, area: str, target: str, t: float) -> dict[str, float | None]:
         """Kinds in force for a target at measurement time t (kind -> value)."""
         out: dict[str, float | None] = {}

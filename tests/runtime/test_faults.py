@@ -81,7 +81,8 @@ def group_run(tmp_path_factory, ps70, name: str, inject: str, duration: float = 
 
 
 def start_background(tmp_path: Path, duration: float):
-    """A quiet coord2 launch in a thread; returns (thread, result dict, the run's configuration)."""
+    """A quiet coord2 launch in a thread; returns (thread, result dict, the run's configuration).
+    A lockstep run goes at some 4x real time: ``duration`` must cover what the test does meanwhile."""
     sc = scenario(tmp_path / "bg.toml", "bg", duration, "")
     cfg = RunConfig()
     cfg.run.out = str(tmp_path / "run")
@@ -452,7 +453,7 @@ def _cli(*args, timeout=60):
 
 
 def test_invalid_fault_commands_are_refused_on_the_console_and_on_the_bus(tmp_path):
-    th, res, run_toml = start_background(tmp_path, 30.0)
+    th, res, run_toml = start_background(tmp_path, 90.0)     # outlasts the seven `gridmpc inject` calls
     conf = str(run_toml)
     try:
         p = _cli("inject", "--config", conf, "frobnicate")                 # refused locally
@@ -547,7 +548,7 @@ def test_forged_and_replayed_commands_are_rejected_and_counted(tmp_path):
 
     from bus_schemas import ControlCommand, Keys
 
-    th, res, run_toml = start_background(tmp_path, 20.0)
+    th, res, run_toml = start_background(tmp_path, 40.0)
     rcfg = load_run_config(run_toml)
     k = Keys(rcfg.run.id)
     conf = observer_config(rcfg)

@@ -159,3 +159,13 @@ def test_wait_zero_releases_on_next_poll():
 def test_validation(args):
     with pytest.raises(ValueError):
         PDC(*args)
+
+
+def test_pending_times_oldest_first():
+    pdc = make()
+    assert pdc.pending_times() == []
+    pdc.push("B1", 0.08, "x", t_now=0.08)
+    pdc.push("B1", 0.06, "y", t_now=0.08)
+    assert pdc.pending_times() == [0.06, 0.08]
+    pdc.poll(1.0)
+    assert pdc.pending_times() == []

@@ -90,3 +90,12 @@ def test_state_faults():
         mf.set("A1", "STATE", "bias", 0.0, 1.0, 0.1)
     with pytest.raises(ValueError, match="empty"):
         mf.set("A1", "B1", "dropout", 2.0, 1.0)
+
+
+def test_has_windows_per_area():
+    mf = MeasurementFaults()
+    assert not mf.has_windows("A1")
+    mf.set("A1", "STATE", "dropout", 1.0, 2.0)
+    assert mf.has_windows("A1") and not mf.has_windows("A2")
+    mf.active("A1", "STATE", 2.5)          # expired: forgotten
+    assert not mf.has_windows("A1")
