@@ -351,6 +351,9 @@ def test_partition_holds_then_ramps_the_cut_off_area_to_zero(net):
 
 
 # ---------------------------------------------------------------------------------------- process
+PROC_T = 20.0
+
+
 @pytest.fixture(scope="module")
 def proc(tmp_path_factory, ps70):
     return group_run(tmp_path_factory, ps70, "proc", """
@@ -363,7 +366,7 @@ duration = 1.0
 at = 4.0
 kind = "proc_restart"
 process = "A1"
-""", duration=16.0)     # lockstep runs on while the new A1 starts (3-4 s of wall time): leave it room
+""", duration=PROC_T)   # lockstep runs on while the new A1 starts (3-4 s of wall time): leave it room
 
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
@@ -392,7 +395,10 @@ def test_restarted_controller_rejoins_and_resumes_within_a_few_periods(proc):
     # the ramp zeroed A1's inputs while it was down; the new process moves them within 5 periods
     assert np.all(u1[window(ts, t_join - 0.05, t_join)] == 0.0)
     assert moving.any() and ts["t"][moving][0] <= t_join + 0.5
-    assert s["processes"]["A1"]["mode_mpc"] > 10
+    # the new process controls from its rejoin to the end (how much sim time passed while it started
+    # depends on how fast the plant runs on without it)
+    assert t_join < PROC_T - 2.0
+    assert s["processes"]["A1"]["mode_mpc"] >= int((PROC_T - t_join) / 0.1) - 5
     assert s["J_omega"] < proc["none"]
 
 
