@@ -24,7 +24,7 @@ from .models import governor as gov
 from .models import machine as mac
 from .models import pss as pssm
 from .models import tcsc as tcscm
-from .models.controls import FusedControls
+from .models.fused import FusedDynamics
 from .network import NetworkModel, ReducedNetwork, Topology, bus_index_map
 from .powerflow import PowerFlowResult, solve_power_flow
 
@@ -80,7 +80,7 @@ class PowerSystem:
         self._zero_pss = np.zeros(0)
         self._pss_ext = np.zeros(1)
         self._initialise()
-        fused = FusedControls(self)
+        fused = FusedDynamics(self)
         self._fused = fused if fused.ok else None   # None: the device modules one at a time
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat)
         self.topology0 = Topology()
@@ -198,10 +198,10 @@ class PowerSystem:
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
         fc = self._fused
         if fc is not None and fc.within_limits(x):
-            vex, pm, pss_out = fc.evaluate(x, xm[1], alg.eterm, u, pss_field, dx)
+            vex, pm, pss_out = fc.evaluate(x, alg, u, pss_field, self.sat_on, dx)
         else:
             vex, pm, pss_out = self._controls(x, u, xm, alg, pss_field, dx)
-        mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
+            mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
         if frozen is not None:
             dx[frozen] = 0.0
         return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B, c_net=net.last_c)

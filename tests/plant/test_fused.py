@@ -1,4 +1,4 @@
-"""The fused control-device evaluation against the device modules it is built from."""
+"""The fused evaluation of the differential equations against the device modules it is built from."""
 import numpy as np
 import pytest
 

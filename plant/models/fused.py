@@ -1,28 +1,32 @@
-"""The control devices of a case (exciters, PSSs, governors, TCSCs) evaluated together, fast.
+"""The differential equations of a case (machines, exciters, PSSs, governors, TCSCs) evaluated
+together, fast.
 
-The per-device modules (:mod:`.exciter`, :mod:`.pss`, :mod:`.governor`, :mod:`.tcsc`) define the
-equations. Between their limits all of them are linear in the states and a few signals, so this
-module writes each derivative and each algebraic output of every unit as a short linear
-combination ("terms": coefficient, signal index), built once from those modules' parameters by
-following their equations, and evaluates them all in two gathers:
+The device modules (:mod:`.machine`, :mod:`.exciter`, :mod:`.pss`, :mod:`.governor`, :mod:`.tcsc`)
+define the equations. Given the machines' algebraic quantities (currents, electrical torque, the
+saturation function) and inside the controls' limits, every state derivative is linear in the
+states and a few signals, so this module writes each derivative and each algebraic output of every
+unit as a short linear combination ("terms": coefficient, signal index), built once from those
+modules' parameters by following their equations, and evaluates them all in three gathers:
 
     stage 1  PSS outputs and governor power orders, then their output limits;
     stage 2  every control-state derivative, the algebraic field voltages (TA = 0 static
-             exciters, then their limits) and the mechanical powers;
-    then     the DC exciters' saturation term, the one nonlinearity inside the limits.
+             exciters, then their limits); the DC exciters' saturation term;
+    stage 3  the machines' derivatives (field voltage, mechanical power, T_e, i_d, i_q, Sat(E'q)).
 
 Signals: the state vector x, the machine speeds and terminal voltages, the input vector u, the
 PSS outputs fed to the field in PST's compat stage ordering, 1 and 0; stage 2 adds the limited
 stage-1 outputs. When a limited state (E_fd of a static exciter with TA, V_R of a DC exciter, a TCSC
 susceptance) is outside its limits the device modules are used instead, so the anti-windup and
 PST's ordering quirks have one definition; so they are for configurations this form does not
-cover (power-input PSSs, DC2 exciters, DC exciters without TA or TE), see :attr:`FusedControls.ok`.
+cover (power-input PSSs, DC2 exciters, DC exciters without TA or TE), see :attr:`FusedDynamics.ok`.
 """
 from __future__ import annotations
 
 from collections import defaultdict
 
 import numpy as np
+
+from .machine import _esat
 
 _any = np.logical_or.reduce
 
@@ -50,8 +54,8 @@ class _Lin:
     __rmul__ = __mul__
 
 
-class FusedControls:
-    """All control devices of a :class:`plant.system.PowerSystem` as two gathered linear stages."""
+class FusedDynamics:
+    """All differential equations of a :class:`plant.system.PowerSystem` as three gathered linear stages."""
 
     def __init__(self, ps):
         self.ps = ps
@@ -144,14 +148,13 @@ class FusedControls:
                 put("pss", 2, i, (1.0 / pss.T4[i]) * ((1.0 - pss.pot2[i]) * v2 - X("pss", 2, i)))
             else:
                 put("pss", 2, i, _Lin())
-        pm_rows, pm_src = [], {}
+        pm_of = {}                              # mechanical power of machine g (governor output)
         for i in range(gv.n):
             x1, x2, x3 = X("gov", 0, i), X("gov", 1, i), X("gov", 2, i)
             put("gov", 0, i, (1.0 / gv.Ts[i]) * (PORD(i) - x1))
             put("gov", 1, i, (1.0 / gv.Tc[i]) * ((1.0 - gv.a3[i]) * x1 - x2))
             put("gov", 2, i, (1.0 / gv.T5[i]) * ((1.0 - gv.a4[i]) * (x2 + gv.a3[i] * x1) - x3))
-            pm_rows.append(x3 + gv.a4[i] * (x2 + gv.a3[i] * x1))
-            pm_src[int(gv.gen[i])] = len(pm_rows) - 1
+            pm_of[int(gv.gen[i])] = x3 + gv.a4[i] * (x2 + gv.a3[i] * x1)
         for i in range(tc.n):
             put("tcsc", 0, i, (1.0 / tc.T[i]) * (tc.K[i] * U(ps._u_tcsc.start + i) - X("tcsc", 0, i)))
         first = ps.slices["mac"].stop
@@ -159,22 +162,45 @@ class FusedControls:
         if sorted(rows) != list(range(first, nx)):
             raise AssertionError("fused controls: every control state needs a derivative row")
         z_rows = [rows[k] for k in range(first, nx)]
-        self.n_z, self.n_f, self.n_pm = len(z_rows), len(field_alg), len(pm_rows)
+        self.n_z, self.n_f = len(z_rows), len(field_alg)
         self.C1, self.I1 = self._pack(y1, o_one + 1)
         self.lo1, self.hi1 = np.array(lo1, float), np.array(hi1, float)
         self.n_y1 = len(y1)
-        self.C2, self.I2 = self._pack(z_rows + field_alg + pm_rows, o_one + 1)
+        self.C2, self.I2 = self._pack(z_rows + field_alg, o_one + 1)
         self.lo_f, self.hi_f = np.array(lo_f, float), np.array(hi_f, float)
         self.npss = npss
-        # field voltage and mechanical power per machine: from x, the algebraic fields or the
-        # initial values (machines without the device)
+        # stage 3 signals: stage 2's, the limited algebraic fields, then T_e, i_d, i_q, Sat(E'q)
+        o_f = o_y1 + self.n_y1
+        o_te, o_id, o_iq, o_sat = o_f + self.n_f, o_f + self.n_f + ng, o_f + self.n_f + 2 * ng, o_f + self.n_f + 3 * ng
+        mac_rows = [None] * (6 * ng)
+        for g in range(ng):
+            Xm = lambda s_: X("mac", s_, g)                              # noqa: E731
+            kind, k = field_src.get(g, ("c", 0))
+            vex = (_Lin({k: 1.0}) if kind == "x" else _Lin({o_f + k: 1.0}) if kind == "f"
+                   else one * ps.vex0[g])
+            pm = pm_of.get(g, one * ps.pm0[g])
+            Te, idg, iqg, esat = (_Lin({o + g: 1.0}) for o in (o_te, o_id, o_iq, o_sat))
+            dw = Xm(1) - one
+            eqp, psikd, edp, psikq = Xm(2), Xm(3), Xm(4), Xm(5)
+            eq_rows = [m.omega_b * dw,
+                       m.i2H[g] * (pm - Te - m.D[g] * dw),
+                       m.iTdop[g] * (vex - esat - m.k6[g] * (eqp - psikd) - m.k7[g] * idg),
+                       m.iTdopp[g] * (eqp - psikd - m.k8[g] * idg),
+                       m.miTqop[g] * (m.k11[g] * (edp - psikq) + edp + m.k12[g] * iqg),
+                       m.iTqopp[g] * (edp - psikq - m.k13[g] * iqg)]
+            for s_, lin in enumerate(eq_rows):
+                mac_rows[s_ * ng + g] = lin if m.active[s_, g] else _Lin()
+        self.C3, self.I3 = self._pack(mac_rows, o_one + 1)
+        self.mac_z = ps.slices["mac"]
+        self.sat_any = m.sat_any
+        # field voltage and mechanical power per machine, for the evaluation record
         src_v = []
         for g in range(ng):
             kind, k = field_src.get(g, ("c", g))
             src_v.append(k if kind == "x" else (nx + k if kind == "f" else nx + self.n_f + k))
         self.Ivex = np.array(src_v, int)
-        self.Ipm = np.array([pm_src[g] if g in pm_src else self.n_pm + g for g in range(ng)], int)
         self.vex0, self.pm0 = ps.vex0, ps.pm0
+        self.gov_gen, self.gov_all = gv.gen, ps._gov_all
         # DC saturation (efd state and its derivative row inside the z block) and the limited states
         self.sat = bool(dc.n and dc.inv["sat"])
         efd_pos = np.array([ps.slices["dexc"].start + 3 * dc.n + i for i in range(dc.n)], int)
@@ -219,9 +245,13 @@ class FusedControls:
         v = x[self.lim_i]
         return not (_any(v > self.lim_hi) or _any(v < self.lim_lo))
 
-    def evaluate(self, x, omega, eterm, u, pss_field, dx):
-        """Control-state derivatives into dx; returns (field voltage, P_m, PSS outputs) per machine /
-        PSS. Call only when :meth:`within_limits` holds."""
+    def evaluate(self, x, alg, u, pss_field, sat_on, dx):
+        """Every state derivative into dx, given the machines' algebraic quantities ``alg``; returns
+        (field voltage, P_m, PSS outputs) per machine / PSS. Call only when :meth:`within_limits`
+        holds."""
+        ps = self.ps
+        omega = x[self.mac_z][ps.mac.n: 2 * ps.mac.n]
+        eterm = alg.eterm
         sig = np.concatenate((x, omega, eterm, u, self.zero_pf if pss_field is None else pss_field, self._tail))
         y1 = np.add.reduce(self.C1 * sig[self.I1], axis=1)
         y1 = np.minimum(np.maximum(y1, self.lo1), self.hi1)
@@ -237,6 +267,19 @@ class FusedControls:
             dz[self.sat_row] -= self.sat_iTE * se * efd
         dx[self.z] = dz
         fields = np.minimum(np.maximum(out[nz:nz + nf], self.lo_f), self.hi_f)
+        eqp = x[self.mac_z][2 * ps.mac.n: 3 * ps.mac.n]
+        esat = _esat(ps.mac, eqp, sat_on) if self.sat_any else eqp
+        w3 = np.concatenate((w, fields, alg.Te, alg.idg, alg.iqg, esat))
+        dx[self.mac_z] = np.add.reduce(self.C3 * w3[self.I3], axis=1)
         vex = np.concatenate((x, fields, self.vex0))[self.Ivex]
-        pm = np.concatenate((out[nz + nf:], self.pm0))[self.Ipm]
+        if not self.gov_gen.size:
+            pm = self.pm0
+        else:
+            xg = ps.view(x, "gov")
+            pm_g = xg[2] + ps.gov.a4 * (xg[1] + ps.gov.a3 * xg[0])
+            if self.gov_all:
+                pm = pm_g
+            else:
+                pm = self.pm0.copy()
+                pm[self.gov_gen] = pm_g
         return vex, pm, y1[: self.npss]
