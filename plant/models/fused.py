@@ -73,7 +73,7 @@ class FusedDynamics:
         one = _Lin({o_one: 1.0})
 
         def X(key, s, i):
-            sl, (ns, nn) = ps.slices[key], ps.shapes[key]
+            sl, (_, nn) = ps.slices[key], ps.shapes[key]
             return _Lin({sl.start + s * nn + i: 1.0})
 
         W = lambda g: _Lin({o_w + int(g): 1.0})       # noqa: E731  speed of machine g
@@ -100,7 +100,7 @@ class FusedDynamics:
         rows: dict[int, _Lin] = {}
 
         def put(key, s, i, lin):
-            sl, (ns, nn) = ps.slices[key], ps.shapes[key]
+            sl, (_, nn) = ps.slices[key], ps.shapes[key]
             rows[sl.start + s * nn + i] = lin
 
         field_alg, lo_f, hi_f, field_src = [], [], [], {}
