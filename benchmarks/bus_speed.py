@@ -14,13 +14,35 @@
    ``gridmpc run`` calls) and distributed in lockstep with zero latency (``launcher.launch``: plant,
    WAMS, two area controllers and the recorder as separate processes). The distributed run's startup,
    control loop and shutdown are split by the plant's status heartbeats (status/plant, one every
-   10 control steps), which this script watches as the launcher's bus participant. Target:
+   10 control steps), which this script watches with a bus participant of its own; the CPU time
+   (user + system) of every process is read from /proc while it runs (Linux). Target:
    distributed / in-process < 2 (control loop against control loop).
 
 Prints figures only (no pass/fail):
 
     .venv/bin/python benchmarks/bus_speed.py            # 20 000 codec calls, 2000 round trips, 20 s run
     .venv/bin/python benchmarks/bus_speed.py --quick    # 3000 codec calls, 300 round trips, 5 s run
+    .venv/bin/python benchmarks/bus_speed.py --e2e [--duration 20] [--repeat 5]   # part 3 only
+
+On a shared machine the end-to-end figures vary by some 20 % from run to run (both runs are
+CPU-bound): ``--repeat`` runs the comparison several times and prints the median ratio.
+
+Measured (2 cores, python 3.11; codec medians pack / decode):
+
+=====================================  ==============================  ==============================
+                                       before (one frame a message,    after (PMUBatch, fast-path
+                                       validators on every field)      checks, early PDC sets)
+=====================================  ==============================  ==============================
+PMUFrame (bus, 1 line)                 7.8 / 75 us                     3.8 / 10 us
+MeasurementSet (10 frames)             71 / 518 us                     31 / 92 us
+AreaState (x 60) / ControlCommand      5.1 / 26 us, 3.1 / 22 us        2.8 / 10 us, 2.7 / 8 us
+Zenoh round trip, back to back         median 0.67-0.74, p99 1.0-2.2   median 0.58, p99 0.82 ms
+distributed control loop, 20 s         12.4-13.7 s (in-process 3.9 s:  4.0-4.3 s (in-process 1.6-1.8
+                                       ratio 3.2-3.5)                  s after the plant's own
+                                                                       speed-ups: ratio 2.4-2.6)
+CPU per process (whole run)            plant 7.1, wams 6.2, recorder   plant 3.5, wams 2.6, recorder
+                                       3.2, A1 2.8, A2 2.8 s           1.7-2.6, A1 1.7, A2 2.1 s
+=====================================  ==============================  ==============================
 """
 from __future__ import annotations
 
@@ -324,12 +346,15 @@ def run_in_process(duration: float) -> dict:
 
 
 class _HeartbeatWatcher:
-    """Wall times of the plant's first "running" and its "stopped" status (on the launcher's endpoint)."""
+    """Wall times of the plant's first "running" and its "stopped" status: a peer of its own,
+    listening on an endpoint of the run's that every process connects to when it starts (so no
+    early heartbeat is missed), with no liveliness token (no process waits for it)."""
 
     def __init__(self, cfg: RunConfig):
-        self.bus = Bus(cfg, "launcher")
+        self.bus = Bus(cfg, "bench")
         self.bus.subscribe(self.bus.keys.status("plant"))
         self.first_running = None
+        self.first_t = None           # sim time of the first heartbeat seen (0 unless one was missed)
         self.stopped = None
         self.beats = 0
         self._stop = threading.Event()
@@ -344,7 +369,7 @@ class _HeartbeatWatcher:
             _kind, _key, msg, t_arrival = got
             self.beats += 1
             if msg.state == "running" and self.first_running is None:
-                self.first_running = t_arrival
+                self.first_running, self.first_t = t_arrival, msg.t_meas
             elif msg.state == "stopped" and self.stopped is None:
                 self.stopped = t_arrival
 
@@ -354,6 +379,56 @@ class _HeartbeatWatcher:
         self.bus.close()
 
 
+class _CpuSampler:
+    """CPU time (user + system) [s] of each child process of the launch, by process name, from
+    /proc/<pid>/stat every 0.1 s (Linux only; empty elsewhere). A restarted process is summed."""
+
+    def __init__(self):
+        self.cpu: dict[str, dict[int, float]] = {}
+        self._tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _name(cmd: list[str]) -> str | None:
+        if "gridmpc.cli" not in cmd:
+            return None
+        i = cmd.index("gridmpc.cli") + 1
+        if i < len(cmd) and cmd[i] == "area" and "--area" in cmd:
+            return cmd[cmd.index("--area") + 1]
+        return cmd[i] if i < len(cmd) else None
+
+    def _sample(self) -> None:
+        me = str(os.getpid())
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                stat = (d / "stat").read_text()
+                fields = stat[stat.rindex(")") + 2:].split()
+                if fields[1] != me:            # ppid
+                    continue
+                name = self._name((d / "cmdline").read_bytes().decode(errors="replace").split("\0"))
+                if name is None:
+                    continue
+                self.cpu.setdefault(name, {})[int(d.name)] = (int(fields[11]) + int(fields[12])) / self._tick
+            except (OSError, ValueError, IndexError):
+                continue
+
+    def _loop(self) -> None:
+        if not Path("/proc/self/stat").exists():
+            return
+        while not self._stop.is_set():
+            self._sample()
+            self._stop.wait(0.1)
+
+    def close(self) -> dict[str, float]:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        return {n: sum(v.values()) for n, v in self.cpu.items()}
+
+
 def run_distributed(duration: float, out: Path) -> dict:
     cfg = RunConfig()
     r = cfg.run
@@ -361,22 +436,26 @@ def run_distributed(duration: float, out: Path) -> dict:
     r.duration, r.clock, r.out = duration, "lockstep", str(out)
     r.id = "bench" + secrets.token_hex(3)
     cfg.wams.latency_ms = cfg.wams.jitter_ms = cfg.wams.loss = 0.0
-    # endpoints assigned here as launcher.prepare would, so that this script can listen as "launcher"
-    names = cfg.processes() + ["launcher"]
+    # endpoints assigned here as launcher.prepare would, plus the watcher's
+    names = cfg.processes() + ["launcher", "bench"]
     cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
     cfg.validate()
     watcher = _HeartbeatWatcher(cfg)
+    sampler = _CpuSampler()
     try:
         t0 = time.monotonic()
         rc = launch(cfg, progress=False)
         t_end = time.monotonic()
     finally:
+        cpu = sampler.close()
         watcher.close()
     res = {"rc": rc, "total_s": t_end - t0, "processes": cfg.processes(), "beats": watcher.beats,
-           "startup_s": None, "loop_s": None, "shutdown_s": None, "J_omega": None}
-    if watcher.first_running is not None and watcher.stopped is not None:
+           "startup_s": None, "loop_s": None, "shutdown_s": None, "J_omega": None, "cpu_s": cpu}
+    if watcher.first_running is not None and watcher.stopped is not None and watcher.first_t < duration:
         res["startup_s"] = watcher.first_running - t0
-        res["loop_s"] = watcher.stopped - watcher.first_running
+        # a missed first heartbeat (first_t > 0): scaled to the whole run
+        res["loop_s"] = (watcher.stopped - watcher.first_running) * duration / (duration - watcher.first_t)
+        res["first_beat_t"] = watcher.first_t
         res["shutdown_s"] = t_end - watcher.stopped
     summary = out / "summary.json"
     if rc == 0 and summary.exists():
@@ -404,6 +483,11 @@ def print_end_to_end(inp: dict, dist: dict, duration: float) -> None:
     print(line + (f", J_omega {dist['J_omega']:.6e}" if dist["J_omega"] is not None else ""))
     if dist["loop_s"] is None:
         print(f"   (no plant heartbeats seen ({dist['beats']}): startup not determined)")
+    elif dist.get("first_beat_t"):
+        print(f"   (first heartbeat seen at sim t = {dist['first_beat_t']:g} s: control loop scaled to the run)")
+    if dist["cpu_s"]:
+        print("   CPU per process [s]: " + ", ".join(f"{n} {c:.2f}" for n, c in dist["cpu_s"].items())
+              + f" (sum {sum(dist['cpu_s'].values()):.2f})")
     print("   (startup: launch() called -> plant's first heartbeat, i.e. spawn, imports, case and controllers "
           "built in every process, all joined; shutdown: plant's last heartbeat -> launch() returned)")
 
@@ -428,6 +512,9 @@ def print_summary(codec: list[dict], rt: dict, inp: dict, dist: dict) -> None:
                          f"(target < {RATIO_TARGET:g})"))
         rows.append(("ratio distributed / in-process, total", f"{dist['total_s'] / inp['total_s']:.2f}",
                      "(startup included)"))
+        if dist["cpu_s"]:
+            rows.append(("CPU of the processes, sum", f"{sum(dist['cpu_s'].values()):.2f} s",
+                         ", ".join(f"{n} {c:.1f}" for n, c in dist["cpu_s"].items())))
     else:
         rows.append(("distributed run", f"failed (rc {dist['rc']})", ""))
     w = max(len(a) for a, _, _ in rows)
@@ -438,23 +525,39 @@ def print_summary(codec: list[dict], rt: dict, inp: dict, dist: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer calls and round trips, a 5 s run")
+    ap.add_argument("--e2e", action="store_true", help="only part 3 (end to end)")
+    ap.add_argument("--duration", type=float, default=None, help="length of the end-to-end run [s]")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="end-to-end comparisons to run (the summary is of the last; the ratios of all)")
     args = ap.parse_args()
     n_codec, n_trips, n_paced, duration = (3000, 300, 100, 5.0) if args.quick else (20000, 2000, 500, 20.0)
+    duration = args.duration or duration
     print(f"bus_speed{' --quick' if args.quick else ''}: python {sys.version.split()[0]}, {os.cpu_count()} cpus")
 
-    codec = bench_codec(n_codec)
-    print_codec(codec, n_codec)
+    codec, rt = [], {"runs": {}}
+    if not args.e2e:
+        codec = bench_codec(n_codec)
+        print_codec(codec, n_codec)
 
-    rt = bench_round_trip(n_trips, n_paced)
-    print_round_trip(rt)
+        rt = bench_round_trip(n_trips, n_paced)
+        print_round_trip(rt)
 
-    inp = run_in_process(duration)
-    sys.stdout.flush()      # launch() reports failures on stderr
-    with tempfile.TemporaryDirectory(prefix="bus_speed_") as tmp:
-        dist = run_distributed(duration, Path(tmp) / "launch")
-    print_end_to_end(inp, dist, duration)
+    ratios = []
+    for i in range(args.repeat):
+        if args.repeat > 1:
+            print(f"\n   (end-to-end comparison {i + 1} of {args.repeat})")
+        inp = run_in_process(duration)
+        sys.stdout.flush()      # launch() reports failures on stderr
+        with tempfile.TemporaryDirectory(prefix="bus_speed_") as tmp:
+            dist = run_distributed(duration, Path(tmp) / "launch")
+        print_end_to_end(inp, dist, duration)
+        if dist["rc"] == 0 and dist["loop_s"] is not None:
+            ratios.append(dist["loop_s"] / inp["loop_s"])
 
     print_summary(codec, rt, inp, dist)
+    if len(ratios) > 1:
+        print(f"   ratio distributed / in-process, loop, {len(ratios)} runs: median {np.median(ratios):.2f}, "
+              f"min {min(ratios):.2f}, max {max(ratios):.2f}  ({', '.join(f'{r:.2f}' for r in ratios)})")
 
 
 if __name__ == "__main__":
