@@ -100,6 +100,7 @@ class ReducedNetwork:
     _J_lv_any: bool = field(default=False, repr=False)
     _Tpat: np.ndarray | None = field(default=None, repr=False)
     last_c: np.ndarray | None = field(default=None, repr=False)   # Y21 psi of the latest solve
+    _pred_err: dict = field(default_factory=dict, repr=False)     # slot -> last prediction error
     chord_rate: float = 0.1   # rebuild the chord Jacobian when an iteration shrinks the mismatch less
     stats: dict = field(default_factory=lambda: {"solves": 0, "iterations": 0, "jacobians": 0})
 
@@ -168,14 +169,17 @@ class ReducedNetwork:
         return J
 
     def solve(self, psi: np.ndarray, B: np.ndarray, V0: np.ndarray, tol: float = 1e-9,
-              max_iter: int = 40, ref: float = 0.0, anchor=None) -> np.ndarray:
+              max_iter: int = 40, ref: float = 0.0, anchor=None, slot: int | None = None) -> np.ndarray:
         """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu].
 
         Chord Newton in a frame rotated by ``ref`` [rad] (pass the mean machine angle: the loads are
         rotation-equivariant, so a Jacobian kept from earlier calls stays accurate while the whole
         system drifts in angle). Start: V0; or, with ``anchor = (Y21 psi_a, V_a)`` an earlier solution
         of this network (network frame), the linear prediction V_a - J^-1 Y21 (psi - psi_a), which is
-        30-80 times closer at a 5 ms step. The Jacobian is rebuilt when the low-voltage pattern
+        30-80 times closer at a 5 ms step. ``slot`` names a sequence of such solves (the integrator's
+        stage): the prediction's error in the previous solve of the slot, mostly the chord
+        Jacobian's, is added to the next one's start (it changes slowly from step to step), which
+        saves a third to two fifths of the iterations. The Jacobian is rebuilt when the low-voltage pattern
         changes, the TCSC susceptance moved by more than 0.05 pu, or convergence slows.
         Converged when the largest current mismatch is <= tol [pu]. Raises ConvergenceError.
         """
@@ -189,8 +193,12 @@ class ReducedNetwork:
         self.last_c = c_net
         c_psi = c_net * rot
         Y = self._effective_Y22(B)
+        V_pred = None
         if anchor is not None and self._Jinv is not None and anchor[1].shape == (n,):
-            V = anchor[1] * rot - (self._Jinv @ ((c_net - anchor[0]) * rot).view(np.float64)).view(np.complex128)
+            V = V_pred = anchor[1] * rot - (self._Jinv @ ((c_net - anchor[0]) * rot).view(np.float64)).view(np.complex128)
+            corr = self._pred_err.get(slot)
+            if corr is not None:
+                V = V_pred + corr * rot
         else:
             V = V0 * rot
         F, lv = self._mismatch(V, c_psi, Y)
@@ -219,7 +227,20 @@ class ReducedNetwork:
                 raise ConvergenceError(f"network solution did not converge in {max_iter} iterations "
                                        f"(max current mismatch {err:.3e} pu)")
         self.stats["iterations"] += it
-        return V * rot.conjugate()
+        V = V * rot.conjugate()
+        if slot is not None:
+            if V_pred is None:
+                self._pred_err.pop(slot, None)
+            else:
+                self._pred_err[slot] = V - V_pred * rot.conjugate()
+        return V
+
+    def reset_solver(self) -> None:
+        """Forget the chord Jacobian and the prediction errors (a run starting on this network then
+        does not depend on what was solved on it before)."""
+        self._Jinv = None
+        self._J_lv, self._J_lv_any, self._J_B = None, False, None
+        self._pred_err.clear()
 
     def _refresh(self, V, Y, B, lv):
         J = self._jacobian(V, Y, lv)

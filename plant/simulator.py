@@ -171,6 +171,8 @@ class Simulator:
         self.topo = Topology()
         self._ev_i = 0
         self.net = ps.network.reduced(self.topo)
+        self._used_nets = {id(self.net)}      # networks whose solver state this run has reset
+        self.net.reset_solver()
         self.frozen = None
         self.Vn = ps.Vn0.copy()
         self.pss_prev = np.zeros(ps.pss.n)
@@ -234,12 +236,20 @@ class Simulator:
             self._ev_i += 1
             changed = True
         if changed:
-            self.net = self.ps.network.reduced(self.topo)
+            self.net = self._network(self.topo)
             self.frozen = self.ps.frozen_mask(self.topo.gens_out)
             self._anchor = None
             if self.Vn.size != self.net.n:
                 self.Vn = np.ones(self.net.n, complex)
         return changed
+
+    def _network(self, topo: Topology):
+        """The reduced network of ``topo``, its solver state reset on this run's first use."""
+        net = self.ps.network.reduced(topo)
+        if id(net) not in self._used_nets:
+            self._used_nets.add(id(net))
+            net.reset_solver()
+        return net
 
     def _topo_at(self, t: float) -> Topology:
         """Topology in force at time t given the current one (PST mode stage lookup)."""
@@ -278,7 +288,7 @@ class Simulator:
         x0 = self.x
         compat = self.pst_stages
         f0, ev0 = ps.evaluate(x0, self.u, self.net, self.Vn, pss_field=self.pss_prev if compat else None,
-                              tol=self.tol, frozen=self.frozen, anchor=self._anchor)
+                              tol=self.tol, frozen=self.frozen, anchor=self._anchor, slot=0)
         if self.rec is not None:
             Vnode, lines = self._line_flows(ev0, self.net)
             self.rec.add(self.t, x0, self.u, ev0, Vnode, lines)
@@ -286,7 +296,7 @@ class Simulator:
         net1, frozen1 = self.net, self.frozen
         if t_stage2 is not None and self._ev_i < len(self.events) and self.events[self._ev_i].t <= t_stage2:
             topo1 = self._topo_at(t_stage2)
-            net1 = ps.network.reduced(topo1)
+            net1 = self._network(topo1)
             frozen1 = ps.frozen_mask(topo1.gens_out)
         if net1 is not self.net:
             Vg, anchor1 = self._guess(net1), None
@@ -294,7 +304,7 @@ class Simulator:
             Vg, anchor1 = ev0.Vn, ev0
         # PST 4 reads the PSS output of the corrector stage before computing it: zeros
         f1, ev1 = ps.evaluate(x1, self.u, net1, Vg, pss_field=self._zero_pss if compat else None,
-                              tol=self.tol, frozen=frozen1, anchor=anchor1)
+                              tol=self.tol, frozen=frozen1, anchor=anchor1, slot=1)
         xn = x0 + (0.5 * h) * (f0 + f1)
         if not math.isfinite(float(np.add.reduce(xn))):   # a NaN or inf anywhere poisons the sum
             raise SimulationError(f"state became non-finite at t = {t_next:.6g} s")

@@ -177,14 +177,15 @@ class PowerSystem:
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, x: np.ndarray, u: np.ndarray, net: ReducedNetwork, Vn_guess: np.ndarray,
                  pss_field: np.ndarray | None = None, tol: float = 1e-9, frozen: np.ndarray | None = None,
-                 anchor: "Evaluation | None" = None):
+                 anchor: "Evaluation | None" = None, slot: int | None = None):
         """State derivatives dx/dt and the algebraic quantities at state x, inputs u.
 
         Limited states (exciter regulators, TCSC) outside their limits are clamped in x in place.
         ``pss_field``: PSS outputs to use for the static exciters' field voltage (PST compat stage 1).
         ``frozen``: boolean mask of states held constant (tripped machines).
         ``anchor``: an earlier evaluation on the same network, whose solution seeds the network's
-        linear prediction (see :meth:`ReducedNetwork.solve`); else the solve starts from Vn_guess.
+        linear prediction (see :meth:`ReducedNetwork.solve`, also for ``slot``); else the solve
+        starts from Vn_guess.
         """
         m = self.mac
         dx = np.empty_like(x)
@@ -193,7 +194,7 @@ class PowerSystem:
         xt = self.view(x, "tcsc")
         B = np.minimum(np.maximum(xt[0], self.tcsc.Bmin), self.tcsc.Bmax) if self.tcsc.n else xt[0]
         Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng,
-                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn))
+                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn), slot=slot)
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
         fc = self._fused

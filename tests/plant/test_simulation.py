@@ -110,3 +110,18 @@ def test_bad_scenarios_rejected(ps16, tmp_path):
         load_scenario(p)
     with pytest.raises(SettingsError):
         Simulator(ps16, None, step=0.5)
+
+
+def test_a_run_does_not_depend_on_what_ran_before_on_the_same_system(ps70):
+    """The network solver keeps a chord Jacobian and prediction errors per network; a new run
+    resets them, so a run is reproducible bit for bit whatever was simulated before."""
+    from plant.scenario import load_scenario
+    from plant.simulator import Simulator
+
+    sc = load_scenario("fault-bus1")
+    a = Simulator(ps70, sc, step=0.005).run(1.0)
+    other = Simulator(ps70, load_scenario("fault-bus29"), step=0.01)
+    other.set_inputs({"tcsc_1": 0.1})
+    other.run(2.0)
+    b = Simulator(ps70, sc, step=0.005).run(1.0)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.lines, b.lines)
