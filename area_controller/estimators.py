@@ -46,10 +46,17 @@ class BoundaryEstimator:
     two-port gives the far-end voltage V_b and the current the tie delivers into the external system;
     the equivalent (``AreaCase.Ybb``, ``J0``) says that  Ybb V_b - I_ext = sum_j J0_j exp(j d_j),  which a
     few Gauss-Newton steps solve for the neighbours' angle deviations d_j (least squares over the
-    boundary buses). Their speed deviations come from two such estimates ``tau`` apart (a PMU's
-    reporting interval); the equivalents' governor states, which no boundary quantity reveals, are
-    taken from the model's own one-step prediction (``x_pred``).
+    boundary buses). Their speed deviations come from an observer: the model's one-step prediction
+    corrected by the fitted angle's innovation (``speed_gain``); before the first prediction, from two
+    estimates ``tau`` apart (a PMU's reporting interval). The equivalents' governor states, which no
+    boundary quantity reveals, are taken from the model's own one-step prediction (``x_pred``).
     """
+
+    #: gain of the speed observer: speed = predicted speed + gain * (fitted - predicted angle) /
+    #: (omega_b * elapsed time); None = the two-frame difference (phi(t) - phi(t - tau)) / (omega_b tau).
+    #: coord2 on fault-bus1: J_omega 1.012e-5 / 1.035e-5 / 1.191e-5 at 0 / 0.2 / 0.5 % PMU TVE noise
+    #: against 1.061e-5 / 2.103e-5 / 9.907e-5 with the two-frame difference
+    speed_gain = 0.6
 
     #: [pu current] a boundary bus whose fit residual exceeds this is taken as bad data: model
     #: mismatch in a swing gives up to ~1, 0.5 % PMU noise up to ~4, a 0.05 pu bias ~10
@@ -185,6 +192,13 @@ class BoundaryEstimator:
         elif phi_prev is None:
             self.degraded += 1
             w = self._w
+        elif x_pred is not None and self._t_last is not None and self.speed_gain is not None:
+            # observer: the model's predicted speed, corrected by the angle innovation over the
+            # control period (a two-frame difference over tau would divide PMU noise by omega_b tau)
+            xf = self.E @ x_pred
+            c = np.mean(x[self.i_own_delta] - xf[self.i_own_delta])
+            dt = max(t - self._t_last, tau)
+            w = xf[self.i_omega] + self.speed_gain * (phi - xf[self.i_delta] - c) / (dt * self.omega_b)
         else:
             w = (phi - phi_prev) / (tau * self.omega_b)
         self._phi, self._w, self._t_last = phi, w, t

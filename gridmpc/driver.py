@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from plant.errors import SettingsError
 from plant.simulator import TIME_TOL, Simulator
 from plant.system import PowerSystem
 from wams.pmu import PMU, PMUConfig, PMUReading
@@ -64,7 +65,10 @@ class PlantDriver:
     """Simulator + PMUs + input schedule."""
 
     def __init__(self, ps: PowerSystem, scenario, specs: list[AreaSpec], step: float = 0.005,
-                 pmu_rate: float = 50.0, seed: int = 1):
+                 pmu_rate: float = 50.0, seed: int = 1, pmu_noise: float = 0.0):
+        """``pmu_noise``: RMS total vector error of every PMU's phasor and flows (seeded; 0.01 = 1 %)."""
+        if not (np.isfinite(pmu_noise) and 0.0 <= pmu_noise <= 0.5):
+            raise SettingsError(f"pmu_noise must be in [0, 0.5] (RMS TVE), got {pmu_noise!r}")
         self.ps = ps
         self.sim = Simulator(ps, scenario, step=step)
         self.specs = {s.name: s for s in specs}
@@ -72,7 +76,7 @@ class PlantDriver:
         self.pmus: list[tuple[AreaSpec, PMU]] = []
         for s in specs:
             for k, c in enumerate(s.pmus):
-                self.pmus.append((s, PMU(c, f0=ps.case.freq_hz, seed=seed * 1000 + k)))
+                self.pmus.append((s, PMU(c, f0=ps.case.freq_hz, noise_tve=pmu_noise, seed=seed * 1000 + k)))
         net = ps.network
         self._pmu_rows = []
         for s, p in self.pmus:

@@ -48,18 +48,20 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                     areas="paper70-2areas", settings: MPCSettings | None = None, step: float = 0.005,
                     equivalent: str = "aggregate", estimator: str = "boundary",
                     bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = 50.0,
-                    seed: int = 1, delay: float = 0.0) -> RunResult:
+                    seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0) -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
 
     ``delay``: a fixed dead time [s] between a measurement and the application of the command
-    computed from it (the MPC settings' ``delay`` should then be set to match)."""
+    computed from it (the MPC settings' ``delay`` should then be set to match). ``pmu_noise``: RMS
+    total vector error of every PMU (see :class:`wams.pmu.PMU`)."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
     if bundles is None:
         bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator)
     for b in bundles:
         b.mpc.reset()
-    driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed)
+    driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed,
+                         pmu_noise=pmu_noise)
     _inject_grid_faults(driver.sim, scenario)
     runtimes = [ControllerRuntime(b) for b in bundles]
     sim = driver.sim

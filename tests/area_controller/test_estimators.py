@@ -86,3 +86,18 @@ def test_missing_reading_without_history_gives_nothing_then_fills(area):
     e.angles(Va, Sa)
     phi = e.angles(miss, Sa)
     assert phi is not None and not e.complete and np.max(np.abs(phi)) < 1e-8
+
+
+@pytest.mark.slow
+def test_pmu_noise_does_not_destroy_the_distributed_control(ps70):
+    """0.5 % RMS TVE on every PMU: the equivalents' speeds come from the observer (model prediction
+    + angle innovation over the control period), not from 20 ms angle differences, which divided
+    the noise by omega_b * 20 ms and made coord2 four times worse than the PSSs alone."""
+    from gridmpc.runner import run_closed_loop
+    from plant.scenario import load_scenario
+
+    sc = load_scenario("fault-bus1")
+    none = run_closed_loop(ps70, sc, "none", 20.0).summary["J_omega"]
+    clean = run_closed_loop(ps70, sc, "coord2", 20.0).summary["J_omega"]
+    noisy = run_closed_loop(ps70, sc, "coord2", 20.0, pmu_noise=0.005).summary["J_omega"]
+    assert noisy < 1.3 * clean and noisy < 0.5 * none
