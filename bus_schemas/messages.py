@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import struct
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
@@ -180,6 +181,199 @@ def _dec_array(v):
     return np.frombuffer(b, dtype=_F8).copy()
 
 
+# ---------------------------------------------------------------- frames as columns
+# The frames of a PMUBatch or MeasurementSet (version 2) travel as one map of columns, not as one
+# PMUFrame map each: per-frame lists of ids and ints, float64 arrays of the per-frame reals, the
+# lines of all frames concatenated. The frames' area is the message's (a frame of another area
+# cannot be expressed). Decoding checks the columns at once and builds the frames directly when
+# every value is valid and in normal form (the same checks as PMUFrame's fast path); otherwise it
+# builds every frame through PMUFrame's validators, which raise the precise error.
+_COL_LISTS = ("snd", "seq", "id", "bus", "nl", "li", "gen", "fl")
+_COL_FRAME_ARRAYS = ("tm", "ts", "vm", "va", "f", "rf")
+_COL_KEYS = frozenset(_COL_LISTS + _COL_FRAME_ARRAYS + ("p", "q", "ws", "wa"))
+_STRUCTS: dict[int, struct.Struct] = {}
+
+
+def _f8_wire(values: list) -> dict:
+    n = len(values)
+    st = _STRUCTS.get(n)
+    if st is None:
+        st = struct.Struct(f"<{n}d")
+        if len(_STRUCTS) < 256:
+            _STRUCTS[n] = st
+    return {"dt": "<f8", "sh": [n], "b": st.pack(*values)}
+
+
+def _frames_to_columns(frames) -> dict:
+    ds = [f.__dict__ for f in frames]
+    nl, gen, lines, pb, qb, ws, wa = [], [], [], [], [], [], []
+    for d in ds:
+        li = d["line_ids"]
+        nl.append(len(li))
+        if li:
+            lines.extend(li)
+            pb.append(d["p"].tobytes())
+            qb.append(d["q"].tobytes())
+        gs = d["gen_speed"]
+        if gs is None:
+            gen.append(False)
+        else:
+            gen.append(True)
+            ws.append(gs)
+            wa.append(d["gen_angle"])
+    m = len(lines)
+    return {"snd": [d["sender"] for d in ds], "seq": [d["seq"] for d in ds],
+            "tm": _f8_wire([d["t_meas"] for d in ds]), "ts": _f8_wire([d["t_send"] for d in ds]),
+            "id": [d["pmu_id"] for d in ds], "bus": [d["bus"] for d in ds],
+            "vm": _f8_wire([d["vm"] for d in ds]), "va": _f8_wire([d["va"] for d in ds]),
+            "f": _f8_wire([d["freq"] for d in ds]), "rf": _f8_wire([d["rocof"] for d in ds]),
+            "nl": nl, "li": lines,
+            "p": {"dt": "<f8", "sh": [m], "b": b"".join(pb)}, "q": {"dt": "<f8", "sh": [m], "b": b"".join(qb)},
+            "gen": gen, "ws": _f8_wire(ws), "wa": _f8_wire(wa), "fl": [d["flags"] for d in ds]}
+
+
+def _f8_list(v, n: int):
+    """Python floats of a well-formed array map of n finite elements, else None."""
+    if type(v) is not dict or len(v) != 3 or v.get("dt") != "<f8" or v.get("sh") != [n]:
+        return None
+    b = v.get("b")
+    if type(b) is not bytes or len(b) != 8 * n:
+        return None
+    st = _STRUCTS.get(n)
+    vals = st.unpack(b) if st is not None else np.frombuffer(b, dtype=_F8).tolist()
+    return vals if math.isfinite(sum(vals)) else None
+
+
+def _ints_in(v: list, lo: int, hi: int) -> bool:
+    for x in v:
+        if type(x) is not int or not lo <= x <= hi:
+            return False
+    return True
+
+
+def _frames_from_columns(v, area):
+    """The frames of the columns map v (fast path): a tuple of PMUFrame, or None if anything is
+    not valid and in normal form (the caller then takes the checked path)."""
+    if type(v) is not dict or v.keys() != _COL_KEYS or not _is_id(area):
+        return None
+    snd, seq, ids, bus, nl, li, gen, fl = [v[k] for k in _COL_LISTS]
+    n = len(ids)
+    if n > C.MAX_ITEMS:
+        return None
+    for x in (snd, seq, ids, bus, nl, li, gen, fl):
+        if type(x) is not list or (len(x) != n and x is not li):
+            return None
+    cols = [_f8_list(v[k], n) for k in _COL_FRAME_ARRAYS]
+    for c in cols:
+        if c is None:
+            return None
+    tm, ts, vm, va, fq, rf = cols
+    if n and (min(tm) < 0.0 or min(ts) < 0.0 or min(vm) < 0.0 or min(fq) <= 0.0):
+        return None
+    if not (_ints_in(seq, 0, C.INT_MAX) and _ints_in(bus, 1, BUS_MAX) and _ints_in(fl, 0, FLAG_MASK)
+            and _ints_in(nl, 0, C.MAX_ITEMS)):
+        return None
+    m = sum(nl)
+    if len(li) != m or m > C.MAX_ARRAY_LEN:
+        return None
+    ng = 0
+    for g in gen:
+        if g is True:
+            ng += 1
+        elif g is not False:
+            return None
+    ws, wa = _f8_list(v["ws"], ng), _f8_list(v["wa"], ng)
+    if ws is None or wa is None or (ng and min(ws) < 0.0):
+        return None
+    P, Q = _dec_array(v["p"]), _dec_array(v["q"])
+    if P is None or Q is None or P.shape[0] != m or Q.shape[0] != m:
+        return None
+    if m and not (math.isfinite(sum(P.tolist())) and math.isfinite(sum(Q.tolist()))):
+        return None
+    for x in snd:
+        if not _is_id(x):
+            return None
+    for x in ids:
+        if not _is_id(x):
+            return None
+    out = []
+    new = object.__new__
+    o = g = 0
+    for i in range(n):
+        k = nl[i]
+        if k:
+            lt = tuple(li[o:o + k])
+            if not _lines_ok(bus[i], lt):
+                return None
+            pp, qq = P[o:o + k], Q[o:o + k]
+            o += k
+        else:
+            lt, pp, qq = (), np.zeros(0), np.zeros(0)
+        if gen[i]:
+            gs, ga = ws[g], wa[g]
+            g += 1
+        else:
+            gs = ga = None
+        f = new(PMUFrame)
+        f.__dict__.update(sender=snd[i], seq=seq[i], t_meas=tm[i], t_send=ts[i], pmu_id=ids[i], area=area,
+                          bus=bus[i], vm=vm[i], va=va[i], freq=fq[i], rocof=rf[i], line_ids=lt, p=pp, q=qq,
+                          gen_speed=gs, gen_angle=ga, flags=fl[i])
+        out.append(f)
+    return tuple(out)
+
+
+def _frames_from_columns_checked(where: str, v, area: str) -> tuple:
+    """The frames of the columns map v, with a precise SchemaError for every defect; each frame is
+    built through PMUFrame's validators (the reference path)."""
+    if not isinstance(v, dict):
+        raise SchemaError(f"{where}: expected a map of frame columns, got {type(v).__name__}",
+                          code="type", field=where)
+    keys = set(v)
+    if keys != _COL_KEYS:
+        missing = sorted(_COL_KEYS - keys)
+        extra = sorted(repr(k) for k in keys - _COL_KEYS)
+        parts = ([f"missing columns {missing}"] if missing else []) + ([f"extra columns {extra}"] if extra else [])
+        raise SchemaError(f"{where}: {'; '.join(parts)}", code="fields", field=where)
+    for k in _COL_LISTS:
+        if not isinstance(v[k], list):
+            raise SchemaError(f"{where}.{k}: expected a list, got {type(v[k]).__name__}", code="type", field=where)
+    n = len(v["id"])
+    if n > C.MAX_ITEMS:
+        raise SchemaError(f"{where}: {n} frames, more than {C.MAX_ITEMS}", code="size", field=where)
+    arrays = {k: decode_array(f"{where}.{k}", v[k]).tolist() for k in _COL_FRAME_ARRAYS + ("p", "q", "ws", "wa")}
+    for k in ("snd", "seq", "bus", "nl", "gen", "fl") + _COL_FRAME_ARRAYS:
+        col = v[k] if k in _COL_LISTS else arrays[k]
+        if len(col) != n:
+            raise SchemaError(f"{where}.{k}: {len(col)} values for {n} frames", code="shape", field=where)
+    nl = [C.integer(f"{where}.nl", k, 0, C.MAX_ITEMS) for k in v["nl"]]
+    m = sum(nl)
+    for k in ("li", "p", "q"):
+        col = v[k] if k == "li" else arrays[k]
+        if len(col) != m:
+            raise SchemaError(f"{where}.{k}: {len(col)} values for {m} lines", code="shape", field=where)
+    gen = [C.boolean(f"{where}.gen", g) for g in v["gen"]]
+    ng = sum(gen)
+    for k in ("ws", "wa"):
+        if len(arrays[k]) != ng:
+            raise SchemaError(f"{where}.{k}: {len(arrays[k])} values for {ng} generator frames",
+                              code="shape", field=where)
+    out = []
+    o = g = 0
+    for i in range(n):
+        k = nl[i]
+        gs = ga = None
+        if gen[i]:
+            gs, ga = arrays["ws"][g], arrays["wa"][g]
+            g += 1
+        out.append(PMUFrame(sender=v["snd"][i], seq=v["seq"][i], t_meas=arrays["tm"][i], t_send=arrays["ts"][i],
+                            pmu_id=v["id"][i], area=area, bus=v["bus"][i], vm=arrays["vm"][i], va=arrays["va"][i],
+                            freq=arrays["f"][i], rocof=arrays["rf"][i], line_ids=tuple(v["li"][o:o + k]),
+                            p=np.array(arrays["p"][o:o + k], dtype=_F8), q=np.array(arrays["q"][o:o + k], dtype=_F8),
+                            gen_speed=gs, gen_angle=ga, flags=v["fl"][i]))
+        o += k
+    return tuple(out)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Message:
     """Base class: the common header. Not instantiable itself."""
@@ -247,7 +441,7 @@ class Message:
             if kind == "array":     # always a 1-D contiguous '<f8' array once built
                 v = {"dt": "<f8", "sh": [v.shape[0]], "b": v.tobytes()}
             elif kind == "frames":
-                v = [f.to_wire() for f in v]
+                v = _frames_to_columns(v)
             out[key] = v
         return out
 
@@ -274,9 +468,9 @@ class Message:
                         if v is None:
                             break
                     elif kind == "frames":
-                        if type(v) is not list:
+                        v = _frames_from_columns(v, obj.get("ar"))
+                        if v is None:
                             break
-                        v = tuple(PMUFrame.from_wire(f) for f in v)
                     elif type(v) is list:      # names
                         v = tuple(v)
                     kw[name] = v
@@ -322,10 +516,7 @@ class Message:
             if kind == "array":
                 v = decode_array(where, v)
             elif kind == "frames":
-                if not isinstance(v, list):
-                    raise SchemaError(f"{where}: expected a list of frames, got {type(v).__name__}",
-                                      code="type", field=where)
-                v = tuple(PMUFrame.from_wire(f) for f in v)
+                v = _frames_from_columns_checked(where, v, C.name(f"{cname}.area", obj.get("ar")))
             kw[name] = v
         return cls(**kw)
 
@@ -412,7 +603,7 @@ class PMUBatch(Message):
     """
 
     TYPE: ClassVar[str] = "pmub"
-    SCHEMA: ClassVar[int] = 1
+    SCHEMA: ClassVar[int] = 2
 
     area: str = _w("ar")                               #: area id
     frames: tuple[PMUFrame, ...] = _w("fr", "frames")  #: the frames, at most one per PMU
@@ -467,7 +658,7 @@ class MeasurementSet(Message):
     """
 
     TYPE: ClassVar[str] = "mset"
-    SCHEMA: ClassVar[int] = 1
+    SCHEMA: ClassVar[int] = 2
 
     area: str = _w("ar")                              #: area id
     complete: bool = _w("ok")                         #: all expected PMUs are present

@@ -62,3 +62,12 @@ def wire(msg) -> dict:
 
 def packb(obj) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
+
+
+def frame_columns(*frames, **changes) -> dict:
+    """The wire columns of frames (as in a version-2 MeasurementSet or PMUBatch), decoded from
+    msgpack so that they can be mutated; ``changes`` replace columns."""
+    from bus_schemas.messages import _frames_to_columns
+    cols = msgpack.unpackb(packb(_frames_to_columns(frames)), raw=False)
+    cols.update(changes)
+    return cols

@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from bus_samples import make_samples, packb, pmu_frame, wire
+from bus_samples import frame_columns, gen_frame, make_samples, packb, pmu_frame, wire
 from bus_schemas import (ERROR_CODES, MAX_MESSAGE_BYTES, AreaState, ClockTick, ControlCommand,
                          MeasurementSet, PMUFrame, Registry, SchemaError, Status, decode)
 
@@ -31,11 +31,26 @@ def arr(values, dt="<f8", sh=None, b=None, **extra) -> dict:
     return {"dt": dt, "sh": [a.size] if sh is None else sh, "b": a.tobytes() if b is None else b, **extra}
 
 
-def mset_with(frame_wire: dict, **changes) -> bytes:
+def mset_with(frames=None, **columns) -> bytes:
+    """A complete MeasurementSet of area A1 at t = 1.25 with these frames (default: the sample
+    PMU frame), its frame columns changed by ``columns``."""
     d = wire(S["mset"])
-    d["fr"] = [frame_wire]
+    d["fr"] = _columns(frames or (pmu_frame(),), columns)
     d["ok"], d["miss"] = True, []
-    d.update(changes)
+    return packb(d)
+
+
+def _columns(frames, changes: dict) -> dict:
+    cols = frame_columns(*frames, **{k: v for k, v in changes.items() if v is not DEL})
+    for k in [k for k, v in changes.items() if v is DEL]:
+        del cols[k]
+    return cols
+
+
+def batch_with(frames=None, **columns) -> bytes:
+    """The sample PMUBatch with these frames (default: its own), its frame columns changed."""
+    d = wire(S["pmub"])
+    d["fr"] = _columns(frames or S["pmub"].frames, columns)
     return packb(d)
 
 
@@ -86,7 +101,7 @@ MALFORMED = [
     ("params bool in list", mut("fault", par={"line": [1, True]}), "list items must be numbers", "type"),
     ("counter float", mut("status", cnt={"drops": 1.5}), r"counters\['drops'\]: expected an int", "type"),
     ("counters list", mut("status", cnt=[1, 2]), "Status.counters: expected a map", "type"),
-    ("frames not list", mut("mset", fr={"x": 1}), "expected a list of frames", "type"),
+    ("frames not columns", mut("mset", fr=[1, 2]), "expected a map of frame columns, got list", "type"),
     # arrays
     ("array as list", mut("pmu", p=[2.5, -1.25, 0.75]), "PMUFrame.p: an array must be encoded as a map", "array"),
     ("array f4", mut("pmu", p=arr([1, 2, 3], dt="<f4")), "dtype must be '<f8', got '<f4'", "array"),
@@ -153,25 +168,37 @@ MALFORMED = [
     ("refusal without reason", mut("ack", why=""), "a refusal needs a reason", "consistency"),
     ("zero mode nonzero u", mut("cmd", mode="zero"), "mode 'zero' requires u == 0", "consistency"),
     ("duplicate inputs", mut("cmd", **{"in": ["exc_G10", "exc_G10", "tcsc_1"]}), "duplicate names", "consistency"),
-    # nested frames
-    ("frame of other area", mset_with(wire(pmu_frame(area="A2"))), "frame 'B1' is of area 'A2'", "consistency"),
-    ("frame wrong tag", mset_with(wire(S["cmd"])), "PMUFrame: type tag 'cmd' is not 'pmu'", "tag"),
-    ("frame wrong version", mset_with({**wire(S["pmu"]), "V": 9}), "PMUFrame: schema version 9", "version"),
-    ("frame not a map", mset_with([1, 2]), "PMUFrame: a message must be a msgpack map", "format"),
-    ("frame NaN", mset_with({**wire(S["pmu"]), "va": NAN}), "PMUFrame.va: NaN", "nan"),
-    ("frame time", mset_with(wire(pmu_frame(t_meas=1.0))), "does not match the set", "consistency"),
+    # frames as columns (version-2 sets and batches); a frame's area is the message's
+    ("frame columns missing", mset_with(vm=DEL), r"missing columns \['vm'\]", "fields"),
+    ("frame column extra", mset_with(zz=[1]), "extra columns", "fields"),
+    ("frame column not list", mset_with(id="B1"), r"frames.id: expected a list, got str", "type"),
+    ("frame column short", mset_with(seq=[]), r"frames.seq: 0 values for 1 frames", "shape"),
+    ("frame array short", mset_with(va=arr([])), r"frames.va: 0 values for 1 frames", "shape"),
+    ("frame column as list", mset_with(vm=[1.0]), "frames.vm: an array must be encoded as a map", "array"),
+    ("frame lines count", mset_with(nl=[2]), r"frames.li: 3 values for 2 lines", "shape"),
+    ("frame line count type", mset_with(nl=[3.0]), r"frames.nl: expected an int, got float", "type"),
+    ("frame gen flag type", mset_with(gen=[0]), r"frames.gen: expected a bool, got int", "type"),
+    ("frame gen count", mset_with(gen=[True]), r"frames.ws: 0 values for 1 generator frames", "shape"),
+    ("frame NaN", mset_with(va=arr([NAN])), "PMUFrame.va: NaN", "nan"),
+    ("frame inf", mset_with(p=arr([1.0, INF, 2.0])), "PMUFrame.p", "nonfinite"),
+    ("frame bool bus", mset_with(bus=[True]), "PMUFrame.bus: expected an int, got bool", "type"),
+    ("frame bad id", mset_with(id=["B 1"]), "PMUFrame.pmu_id", "name"),
+    ("frame bad line", mset_with(li=["1-2", "1-1", "1-61"]), "joins a bus to itself", "consistency"),
+    ("frame flag bits", mset_with(fl=[64]), "undefined flag bits", "range"),
+    ("frame time", mset_with((pmu_frame(t_meas=1.0),)), "does not match the set", "consistency"),
+    ("frame bad area", mut("mset", ar="A 1"), "MeasurementSet.area", "name"),
     # batches of frames (plant -> WAMS)
-    ("batch empty", mut("pmub", fr=[]), "at least one frame", "shape"),
-    ("batch not list", mut("pmub", fr={"x": 1}), "expected a list of frames", "type"),
-    ("batch frame other area", mut("pmub", fr=[wire(pmu_frame(area="A2"))]), "is of area 'A2'", "consistency"),
-    ("batch frame time", mut("pmub", fr=[wire(pmu_frame(t_meas=1.0))]), "does not match the batch", "consistency"),
-    ("batch duplicate pmu", mut("pmub", fr=[wire(S["pmu"]), wire(pmu_frame(seq=9))]), "duplicate PMU ids",
-     "consistency"),
-    ("batch frame NaN", mut("pmub", fr=[{**wire(S["pmu"]), "vm": NAN}]), "PMUFrame.vm: NaN", "nan"),
-    ("batch frame shape", mut("pmub", fr=[{**wire(S["pmu"]), "p": arr([1.0, 2.0])}]), "2 values for 3", "shape"),
-    ("batch frame version", mut("pmub", fr=[{**wire(S["pmu"]), "V": 2}]), "schema version 2", "version"),
-    ("batch frame garbage", mut("pmub", fr=[b"\x00\xff"]), "must be a msgpack map", "format"),
-    ("batch wrong version", mut("pmub", V=2), "schema version 2", "version"),
+    ("batch empty", batch_with(**{k: [] for k in ("snd", "seq", "id", "bus", "nl", "li", "gen", "fl")},
+                               **{k: arr([]) for k in ("tm", "ts", "vm", "va", "f", "rf", "p", "q", "ws", "wa")}),
+     "at least one frame", "shape"),
+    ("batch not columns", mut("pmub", fr=[{"x": 1}]), "expected a map of frame columns", "type"),
+    ("batch frame time", batch_with((pmu_frame(t_meas=1.0),)), "does not match the batch", "consistency"),
+    ("batch duplicate pmu", batch_with((pmu_frame(seq=5), pmu_frame(seq=9))), "duplicate PMU ids", "consistency"),
+    ("batch frame NaN", batch_with(vm=arr([NAN, 1.0])), "PMUFrame.vm: NaN", "nan"),
+    ("batch frame shape", batch_with(p=arr([1.0, 2.0])), "frames.p: 2 values for 4 lines", "shape"),
+    ("batch frame garbage", mut("pmub", fr=b"\x00\xff"), "expected a map of frame columns, got bytes", "type"),
+    ("batch wrong version", mut("pmub", V=1), "schema version 1 is not supported", "version"),
+    ("set wrong version", mut("mset", V=1), "schema version 1 is not supported", "version"),
     ("batch extra field", mut("pmub", zz=1), "extra fields", "fields"),
 ]
 
@@ -189,7 +216,9 @@ def test_mutation_helper_is_sound():
     """The table above is meaningful only if the unmutated bytes decode."""
     for name in S:
         assert decode(mut(name)) == S[name]
-    assert decode(mset_with(wire(S["pmu"]))).complete
+    assert decode(mset_with()).complete
+    assert decode(mset_with((pmu_frame(), gen_frame(t_meas=1.25, flags=0)))).frames[1].gen_speed is not None
+    assert decode(batch_with()) == S["pmub"]
 
 
 def test_error_names_the_field():

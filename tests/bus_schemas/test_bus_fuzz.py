@@ -161,6 +161,28 @@ def test_fuzz_random_valid_frames_round_trip():
             M.FAST_PATH = True
 
 
+def test_fuzz_random_valid_sets_round_trip():
+    """Random but valid frames travel as columns in a set (version 2) and come back equal, through
+    the fast path and through the validators."""
+    rng = np.random.default_rng(SEED + 1)
+    for i in range(100):
+        frames = []
+        for j in range(int(rng.integers(0, 12))):
+            n = int(rng.integers(0, 4))
+            bus = int(rng.integers(1, 100))
+            far = rng.choice(np.setdiff1d(np.arange(1, 200), [bus]), size=n, replace=False)
+            gen = bool(rng.integers(0, 2))
+            frames.append(pmu_frame(seq=j, pmu_id=f"P{j}", bus=bus, line_ids=tuple(f"{bus}-{k}" for k in far),
+                                    p=rng.normal(size=n), q=rng.normal(size=n), vm=float(rng.uniform(0, 1.2)),
+                                    gen_speed=float(rng.uniform(0.9, 1.1)) if gen else None,
+                                    gen_angle=float(rng.normal()) if gen else None, flags=int(rng.integers(0, 2))))
+        ms = M.MeasurementSet(sender="wams", seq=i, t_meas=1.25, t_send=1.3, area="A1", complete=True,
+                              missing=(), frames=tuple(frames))
+        raw = ms.pack()
+        assert decode(raw) == ms
+        assert _reference(raw) == ms
+
+
 def test_fast_path_normalises_like_the_validators():
     """Values in a form the fast check does not take (ints for floats, lists for tuples, other
     dtypes, non-contiguous arrays) are normalised as by the validators, never rejected."""

@@ -36,7 +36,8 @@ def test_every_type_is_sampled_and_tagged():
     assert {type(m) for m in SAMPLES.values()} == set(MESSAGE_TYPES.values())
     assert len(MESSAGE_TYPES) == 11
     for tag, cls in MESSAGE_TYPES.items():
-        assert cls.TYPE == tag and cls.SCHEMA == 1
+        # version 2: the frames of sets and batches travel as columns
+        assert cls.TYPE == tag and cls.SCHEMA == (2 if tag in ("mset", "pmub") else 1)
 
 
 def test_nested_frames_round_trip_with_arrays():
