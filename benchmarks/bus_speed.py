@@ -385,6 +385,7 @@ class _CpuSampler:
 
     def __init__(self):
         self.cpu: dict[str, dict[int, float]] = {}
+        self.samples: list[tuple[float, dict[str, float]]] = []    # (monotonic time, name -> CPU s)
         self._tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
@@ -421,7 +422,16 @@ class _CpuSampler:
             return
         while not self._stop.is_set():
             self._sample()
+            self.samples.append((time.monotonic(), {n: sum(v.values()) for n, v in self.cpu.items()}))
             self._stop.wait(0.1)
+
+    def between(self, t0: float, t1: float) -> dict[str, float]:
+        """CPU [s] of each process between the samples nearest to monotonic times t0 and t1."""
+        if not self.samples:
+            return {}
+        a = min(self.samples, key=lambda s: abs(s[0] - t0))[1]
+        b = min(self.samples, key=lambda s: abs(s[0] - t1))[1]
+        return {n: b[n] - a.get(n, 0.0) for n in b}
 
     def close(self) -> dict[str, float]:
         self._stop.set()
@@ -457,6 +467,7 @@ def run_distributed(duration: float, out: Path) -> dict:
         res["loop_s"] = (watcher.stopped - watcher.first_running) * duration / (duration - watcher.first_t)
         res["first_beat_t"] = watcher.first_t
         res["shutdown_s"] = t_end - watcher.stopped
+        res["cpu_loop_s"] = sampler.between(watcher.first_running, watcher.stopped)
     summary = out / "summary.json"
     if rc == 0 and summary.exists():
         res["J_omega"] = json.loads(summary.read_text()).get("J_omega")
@@ -488,6 +499,9 @@ def print_end_to_end(inp: dict, dist: dict, duration: float) -> None:
     if dist["cpu_s"]:
         print("   CPU per process [s]: " + ", ".join(f"{n} {c:.2f}" for n, c in dist["cpu_s"].items())
               + f" (sum {sum(dist['cpu_s'].values()):.2f})")
+    if dist.get("cpu_loop_s"):
+        print("   of which in the control loop [s]: " + ", ".join(f"{n} {c:.2f}" for n, c in dist["cpu_loop_s"].items())
+              + f" (sum {sum(dist['cpu_loop_s'].values()):.2f})")
     print("   (startup: launch() called -> plant's first heartbeat, i.e. spawn, imports, case and controllers "
           "built in every process, all joined; shutdown: plant's last heartbeat -> launch() returned)")
 

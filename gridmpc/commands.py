@@ -135,7 +135,25 @@ def _proc_config(args):
 
 
 def cmd_process(args) -> int:
-    """plant / wams / recorder / area: one process of a distributed run."""
+    """plant / wams / recorder / area: one process of a distributed run.
+
+    With the environment variable ``GRIDMPC_PROFILE=DIR`` the process runs under cProfile and
+    writes its statistics to ``DIR/<process>.prof`` when it ends (``python -m pstats``)."""
+    prof_dir = os.environ.get("GRIDMPC_PROFILE")
+    if not prof_dir:
+        return _run_process(args)
+    import cProfile
+
+    name = args.area if args.cmd == "area" else args.cmd
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(_run_process, args)
+    finally:
+        Path(prof_dir).mkdir(parents=True, exist_ok=True)
+        prof.dump_stats(str(Path(prof_dir) / f"{name}.prof"))
+
+
+def _run_process(args) -> int:
     from .context import build_context, setup_process
 
     name = args.area if args.cmd == "area" else args.cmd
