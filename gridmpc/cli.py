@@ -51,7 +51,22 @@ def _system(args):
     return PowerSystem(case, pst_compat=compat)
 
 
+def _step_diagnosis(ps, sc, args) -> str:
+    """Why a run diverged, when the step is beyond Heun's stability limit of the case's modes."""
+    import numpy as np
+
+    from plant.linearize import heun_step_limit, linearize
+
+    h = max(hs for _, hs in sc.pst_steps) if args.pst_steps else args.step
+    h_max, lam = heun_step_limit(np.linalg.eigvals(linearize(ps).A))
+    if h <= h_max:
+        return ""
+    return (f"; the largest step, {h:g} s, is beyond Heun's stability limit for this case, {h_max:.4g} s "
+            f"(set by the eigenvalue {lam.real:.4g}{lam.imag:+.4g}j s^-1): use a uniform --step below it")
+
+
 def cmd_simulate(args) -> int:
+    from plant.errors import SimulationError
     from plant.simulator import Simulator
 
     from .results import plot_response, timeseries_table, write_csv, write_json
@@ -61,7 +76,10 @@ def cmd_simulate(args) -> int:
     sc = _load_scenario(args.scenario, args.case)
     sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps)
     duration = sc.duration if args.duration is None else args.duration
-    rec = sim.run(duration)
+    try:
+        rec = sim.run(duration)
+    except SimulationError as exc:
+        raise SimulationError(f"{exc}{_step_diagnosis(ps, sc, args)}") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cols, data = timeseries_table(ps, rec)

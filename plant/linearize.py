@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 
 from .errors import SettingsError
@@ -312,3 +314,28 @@ def classify_modes(md: Modes, gen_area: dict[int, str], fmin: float = 0.1, fmax:
         out.append(ModeInfo(index=int(k), freq_hz=float(md.freq_hz[k]), damping=float(md.damping[k]), kind=kind,
                             areas=share, between=between, dominant=md.dominant_generators(k)))
     return out
+
+
+def heun_step_limit(eigenvalues: np.ndarray) -> tuple[float, complex]:
+    """Largest step h [s] for which Heun's method (explicit trapezoid) is stable on every mode:
+    |1 + h lam + (h lam)^2 / 2| <= 1 for all eigenvalues with a negative real part (modes at the
+    imaginary axis, like the angle reference, are neutral). Returns (h_max, the limiting eigenvalue);
+    (inf, 0) if no mode limits the step. Real lam: h_max = 2/|lam|."""
+    lam = np.asarray(eigenvalues, complex)
+    lam = lam[lam.real < -1e-6]
+    if not lam.size:
+        return math.inf, 0j
+
+    def unstable(h):
+        z = h * lam
+        return np.abs(1 + z + 0.5 * z * z) > 1 + 1e-12
+
+    lo = np.zeros(lam.size)
+    hi = 2.0 / np.abs(lam)            # Heun's region lies inside |z| <= 2 (the real-axis limit)
+    for _ in range(60):               # bisection on each mode's first crossing
+        mid = 0.5 * (lo + hi)
+        bad = unstable(mid)
+        hi = np.where(bad, mid, hi)
+        lo = np.where(bad, lo, mid)
+    k = int(np.argmin(lo))
+    return float(lo[k]), complex(lam[k])

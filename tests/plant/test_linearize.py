@@ -51,3 +51,30 @@ def test_linear_model_predicts_small_step(ps16):
     assert np.max(np.abs(dw_nl - dw_lin)) < 0.03 * scale
     dp_nl = rec.line("9-8").real - lm.y0[16]
     assert np.max(np.abs(dp_nl - y_lin[:, 16])) < 0.03 * np.max(np.abs(dp_nl))
+
+
+def test_heun_step_limit():
+    """Known boundaries of Heun's region |1 + z + z^2/2| <= 1: z = -2 on the real axis; on a ray
+    the amplification is 1 at the limit and above 1 just beyond it; neutral modes do not limit."""
+    from plant.linearize import heun_step_limit
+
+    h, lam = heun_step_limit(np.array([-128.0, -0.5 + 3j, 0.0, 1e-9 + 4j]))
+    assert h == pytest.approx(2 / 128, rel=1e-9) and lam == -128
+    lam = -1.0 + 50j                                   # lightly damped and fast: a small limit
+    h, _ = heun_step_limit(np.array([lam]))
+    amp = lambda hh: abs(1 + hh * lam + (hh * lam) ** 2 / 2)   # noqa: E731
+    assert amp(h) == pytest.approx(1.0, abs=1e-9) and amp(1.01 * h) > 1 and amp(0.99 * h) < 1
+    assert 0.005 < h < 0.02
+    assert heun_step_limit(np.array([0.0, 2j]))[0] == float("inf")
+
+
+def test_divergence_on_pst_steps_is_explained(tmp_path, capsys):
+    """paper70 on PST's 20 ms steps diverges (its fast exciters: -128 s^-1, limit 15.6 ms); the
+    command says so instead of only reporting the failed network solution."""
+    from gridmpc.cli import main
+
+    rc = main(["simulate", "--case", "paper70", "--scenario", "fault-bus1", "--pst-steps",
+               "--duration", "5", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "beyond Heun's stability limit for this case, 0.01559 s" in err
+    assert "-128.3" in err
