@@ -13,7 +13,9 @@ arrives, every frame of (t_k-1, t_k] has been sent, so each set's release time i
 frame's arrival, or its first frame's arrival + the wait window when frames are missing). A set of
 a PMU instant between two control instants is final as soon as the plant's batch of that instant
 has been handled (unless a measurement fault window is set on the area: a shifted time stamp can
-move a later frame into it), so it goes out then, with the same release time, not with the tick. Commands
+move a later frame into it), so it goes out then, with the same release time, not with the tick. Ticks
+are handled one at a time and each releases only the stamps up to its own time (a plant that waits
+for no controller can be a tick or more ahead of the WAMS). Commands
 are forwarded as Deliveries with ``t_apply`` = arrival time, or marked lost.
 ``realtime``: delays are real (wall-clock) waits; sets are released by the PDC against the wall clock.
 
@@ -84,6 +86,7 @@ class WamsProcess:
         self.expect = {s.name: {c.pmu_id for c in s.pmus} for s in ctx.specs}
         self.dt = self.cfg.run.control_period
         self.last_tick_t = -1.0
+        self.later_ticks: list = []                            # ticks received while handling one
         self.queue: list = []                                  # realtime: (due wall time, order, key, msg)
         self._order = 0
         self.tamper = MeasurementFaults(seed=_seed(seed, "tamper"))
@@ -256,7 +259,14 @@ class WamsProcess:
                 self.counters["tick_incomplete"] += 1
                 break
             got = bus.recv(timeout=0.05)
-            if got is not None:
+            if got is None:
+                continue
+            if got[0] == "clock":
+                # a plant that does not wait (silent controllers) may be a tick ahead: the next tick
+                # is handled after this one, never inside it (it would release this tick's sets
+                # and move the window under it)
+                self.later_ticks.append(got)
+            else:
                 self.dispatch(bus, got)
         self.last_tick_t = tick.t_meas
         t_poll = max([tick.t_meas] + list(self.arrivals.values())) + self.wait + 1e-9
@@ -266,7 +276,8 @@ class WamsProcess:
         self.early.clear()
         for area, pdc in self.pdc.items():
             served = False
-            for s in self._release(bus, area, t_poll):
+            # only this tick's stamps: with a plant a tick ahead, later ones may be complete already
+            for s in self._release(bus, area, t_poll, t_max=tick.t_meas):
                 self.got.pop((area, round(s.t_meas, 9)), None)
                 served |= abs(s.t_meas - tick.t_meas) < 1e-6
             self.got.pop((area, stamp_k), None)
@@ -279,9 +290,10 @@ class WamsProcess:
                     answers=tick.t_meas, t_apply=tick.t_meas, lost=True, origin="wams", origin_seq=bus.seq,
                     u=np.zeros(0), input_names=(), mode="zero"))
 
-    def _release(self, bus: Bus, area: str, t_poll: float) -> list:
-        """Lockstep: publish the sets of every stamp of the area's PDC due at t_poll (sim time)."""
-        out = self.pdc[area].poll(t_poll)
+    def _release(self, bus: Bus, area: str, t_poll: float, t_max: float | None = None) -> list:
+        """Lockstep: publish the sets of every stamp of the area's PDC due at t_poll (sim time),
+        up to the stamp t_max."""
+        out = self.pdc[area].poll(t_poll, t_max)
         for s in out:
             stamp = round(s.t_meas, 9)
             t_first = s.t_first if s.t_first is not None else s.t_meas
@@ -364,7 +376,7 @@ class WamsProcess:
                 nxt = self.pump(bus)
                 if nxt is not None:
                     timeout = max(0.0, min(timeout, nxt - time.time()))
-            got = bus.recv(timeout=timeout)
+            got = self.later_ticks.pop(0) if self.later_ticks else bus.recv(timeout=timeout)
             if got is None and bus.gone_for("plant") > 5.0:
                 self.log.warning("the plant is gone: stopping")
                 self.status(bus, "stopped")

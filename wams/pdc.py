@@ -132,12 +132,14 @@ class PDC:
         return True
 
     # ---- output --------------------------------------------------------------------------------
-    def poll(self, t_now: float) -> list[AlignedSet]:
-        """Release due time stamps (and all older pending ones), oldest first."""
+    def poll(self, t_now: float, t_max: float | None = None) -> list[AlignedSet]:
+        """Release due time stamps (and all older pending ones), oldest first; ``t_max``: only
+        stamps up to that time (later ones stay pending even when due)."""
         self._prune(t_now)
         n = len(self.expected_ids)
         deadline = t_now - self.wait
-        due = [k for k, b in self._pending.items() if len(b.frames) == n or b.t_first <= deadline]
+        k_max = math.inf if t_max is None else t_max / self.period + 0.01
+        due = [k for k, b in self._pending.items() if (len(b.frames) == n or b.t_first <= deadline) and k <= k_max]
         if not due:
             return []
         cutoff = max(due)

@@ -351,7 +351,9 @@ def test_partition_holds_then_ramps_the_cut_off_area_to_zero(net):
 
 
 # ---------------------------------------------------------------------------------------- process
-PROC_T = 20.0
+# lockstep runs on while the new A1 starts (3-4 s of wall time, more on a busy machine), and with
+# only A2 to wait for the plant covers 15-20 s of sim time meanwhile: leave it room
+PROC_T = 40.0
 
 
 @pytest.fixture(scope="module")
@@ -366,7 +368,7 @@ duration = 1.0
 at = 4.0
 kind = "proc_restart"
 process = "A1"
-""", duration=PROC_T)   # lockstep runs on while the new A1 starts (3-4 s of wall time): leave it room
+""", duration=PROC_T)
 
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
