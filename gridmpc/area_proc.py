@@ -9,7 +9,8 @@ mode "fallback" (counted, and announced in a Status note with the reason); the c
 stops on a bad message. A set whose data are older than ``RunConfig.max_meas_age()`` when the move
 is computed (a latency spike) is stale and treated as missing. After a stall (a hang, a slow start) it answers only the newest control
 instant waiting in its queue and skips the older ones (counted as ``skipped_backlog``); in real time
-a set older than one control period is stale and skipped too.
+a set older than one control period is stale and skipped too. It stops when the plant reports
+"stopped" (status/plant), or when the plant has been gone for ``PLANT_GONE_S``.
 """
 from __future__ import annotations
 
@@ -184,7 +185,7 @@ class AreaProcess:
                         if todo is not None:
                             self.counters["skipped_backlog"] += 1
                         todo = msg
-                elif kind == "clock" and msg.phase == "stop":
+                elif kind == "status" and msg.sender == "plant" and msg.state == "stopped":
                     if todo is not None:
                         self.answer(bus, todo)
                     self.status(bus, "stopped")
@@ -202,7 +203,9 @@ def main(ctx: RunContext, name: str, log) -> int:
     proc = AreaProcess(ctx, name, log)
     with Bus(ctx.cfg, name, ctx.registry()) as bus:
         k = bus.keys
-        for key in (k.dstate(name), k.pdc(name), k.clock()):
+        # the plant's status, not the clock: a controller needs only the end of the run ("stopped"),
+        # and a tick would wake it at every control instant, when the WAMS needs the CPU most
+        for key in (k.dstate(name), k.pdc(name), k.status("plant")):
             bus.subscribe(key)
         bus.watch_alive()
         bus.declare_alive()

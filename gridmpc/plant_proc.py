@@ -3,7 +3,8 @@
 Every control instant t_k it publishes the PMU frames of (t_k-1, t_k] (one PMUBatch per area and
 reporting instant, which the WAMS unpacks into the individual frames; in lockstep each instant's
 batches go out as soon as they are read, while the plant integrates on), one AreaState per
-controller, a ClockTick and then the time-series rows for the recorder. Commands come back as Deliveries (from the
+controller, a ClockTick and, once the commands answering t_k are in (lockstep) or right away (real
+time), the time-series rows for the recorder and every 10th instant its status heartbeat. Commands come back as Deliveries (from the
 WAMS) and are applied from their ``t_apply`` on (zero-order hold), clipped to the input bound
 (counted). A command is rejected (counted) if it does not come from its area's controller, names
 other inputs, or repeats or goes back in sequence.
@@ -249,8 +250,10 @@ class PlantProcess:
                                                           area=s.name, x=x, layout=self.layouts[s.name], y=y))
         bus.publish(keys.clock(), ClockTick(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send, k=k,
                                             period=self.cfg.run.control_period, phase="stop" if stop else "tick"))
-        # the rows for the recorder last: off the path tick -> WAMS -> controllers -> plant
-        self.publish_trace(bus, t, t_send)
+        if stop:
+            self.publish_trace(bus, t, t_send)
+        # otherwise the rows for the recorder go out once the commands are in (run()): off the path
+        # tick -> WAMS -> controllers -> WAMS -> plant, which they would slow down on a busy machine
 
     def publish_trace(self, bus: Bus, t: float, t_send: float) -> None:
         rec = self.driver.sim.rec
@@ -295,9 +298,8 @@ class PlantProcess:
             if stop:
                 self.driver.sim.finish()
             self.publish_instant(bus, t, k, readings, stop)
-            if k % 10 == 0 or stop:
-                self.status(bus, "stopped" if stop else "degraded" if any(self.silent.values()) else "running")
             if stop:
+                self.status(bus, "stopped")
                 break
             if lockstep:
                 deadline = time.monotonic() + cfg.run.timeout_s
@@ -317,6 +319,9 @@ class PlantProcess:
             else:
                 self.drain(bus)
                 self.watch_liveliness(bus, t)
+            self.publish_trace(bus, t, t if lockstep else time.time())
+            if k % 10 == 0:
+                self.status(bus, "degraded" if any(self.silent.values()) else "running")
             self.hold_and_ramp(t)
             self.flush_notes(bus)
         return 0
