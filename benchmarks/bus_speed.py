@@ -27,22 +27,31 @@ Prints figures only (no pass/fail):
 On a shared machine the end-to-end figures vary by some 20 % from run to run (both runs are
 CPU-bound): ``--repeat`` runs the comparison several times and prints the median ratio.
 
-Measured (2 cores, python 3.11; codec medians pack / decode):
+Measured (2 cores, python 3.11; codec medians pack / decode). A: one frame a message, validators
+on every field; B: PMUBatch, fast-path checks, early PDC sets; C: MeasurementSet/PMUBatch version 2
+(frames as columns), the controllers off the clock (the plant's status ends their run), the
+recorder's rows and the plant's heartbeat sent after the commands are in. C was measured while
+another job kept about one of the two cores busy (the in-process loop then takes 1.6-2.2 s instead
+of 1.6), so its ratios are pessimistic; B measured under the same load gave 4.3-5.3 s and 2.0-3.0.
 
-=====================================  ==============================  ==============================
-                                       before (one frame a message,    after (PMUBatch, fast-path
-                                       validators on every field)      checks, early PDC sets)
-=====================================  ==============================  ==============================
-PMUFrame (bus, 1 line)                 7.8 / 75 us                     3.8 / 10 us
-MeasurementSet (10 frames)             71 / 518 us                     31 / 92 us
-AreaState (x 60) / ControlCommand      5.1 / 26 us, 3.1 / 22 us        2.8 / 10 us, 2.7 / 8 us
-Zenoh round trip, back to back         median 0.67-0.74, p99 1.0-2.2   median 0.58, p99 0.82 ms
-distributed control loop, 20 s         12.4-13.7 s (in-process 3.9 s:  4.0-4.3 s (in-process 1.6-1.8
-                                       ratio 3.2-3.5)                  s after the plant's own
-                                                                       speed-ups: ratio 2.4-2.6)
-CPU per process (whole run)            plant 7.1, wams 6.2, recorder   plant 3.5, wams 2.6, recorder
-                                       3.2, A1 2.8, A2 2.8 s           1.7-2.6, A1 1.7, A2 2.1 s
-=====================================  ==============================  ==============================
+==========================  ======================  ======================  ===========================
+                            A                       B                       C
+==========================  ======================  ======================  ===========================
+PMUFrame (bus, 1 line)      7.8 / 75 us             3.8 / 10 us             (unchanged)
+MeasurementSet (10 frames)  71 / 518 us             31-34 / 92-98 us,       17 / 39 us, 1.1 kB
+                                                    2.0 kB
+AreaState (x 60) / Command  5.1 / 26, 3.1 / 22 us   2.8 / 10, 2.7 / 8 us    (unchanged)
+Zenoh round trip, b2b       median 0.67-0.74 ms     median 0.58 ms          median 0.57 ms
+distributed control loop    12.4-13.7 s (in-proc.   4.0-4.3 s (in-process   3.9-4.5 s (in-process
+(20 s run)                  3.9 s: ratio 3.2-3.5)   1.6-1.8 s: ratio        1.7-2.2 s: ratio 2.04-2.45,
+                                                    2.4-2.6)                median of 3: 2.07)
+CPU in the control loop     -                       plant 2.3-2.5, wams     plant 2.4-2.8, wams 1.3-1.5,
+                                                    1.4-1.6, recorder 0.45, recorder 0.5, A1/A2 0.7
+                                                    A1/A2 0.7-0.85 (sum     (sum 5.5-6.0)
+                                                    5.5-6.1)
+control instant, tick ->    -                       7.3 ms (traced)         4.2 ms (traced)
+commands back at the plant
+==========================  ======================  ======================  ===========================
 """
 from __future__ import annotations
 
