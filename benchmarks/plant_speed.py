@@ -12,7 +12,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np  # noqa: E402
+
 from plant.case import load_case  # noqa: E402
+from plant.linearize import heun_step_limit, linearize  # noqa: E402
 from plant.errors import SimulationError  # noqa: E402
 from plant.scenario import load_scenario  # noqa: E402
 from plant.simulator import Simulator  # noqa: E402
@@ -40,8 +43,9 @@ def main():
                     best = w if best is None else min(best, w)
                     steps = sim.n_steps
             except SimulationError as exc:
-                print(f"{name:10s} {label:12s} diverged at t = {sim.t:.2f} s ({exc}); the explicit Heun "
-                      f"step is beyond the stability limit of this case's fastest modes")
+                h_max, lam = heun_step_limit(np.linalg.eigvals(linearize(ps).A))
+                print(f"{name:10s} {label:12s} diverged at t = {sim.t:.2f} s ({exc}); Heun's stability "
+                      f"limit for this case is {h_max * 1e3:.1f} ms (eigenvalue {lam.real:.1f} s^-1)")
                 continue
             print(f"{name:10s} {label:12s} {steps:6d} {ps.n_states:6d} {best:9.3f} {best / args.duration:9.4f} "
                   f"{best / steps / 2 * 1e6:9.1f}")
