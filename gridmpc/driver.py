@@ -89,6 +89,14 @@ class PlantDriver:
                 at_from.append(net.lf[r[0]] == ps.bus_idx[a])
             self._pmu_rows.append((np.array(rows, int), np.array(at_from, bool), ps.bus_idx[p.config.bus],
                                    None if p.config.gen is None else ps.gen_idx[p.config.gen]))
+        # every PMU's lines measured in one gather: their rows concatenated, one slice per PMU
+        all_rows = [r for r, _, _, _ in self._pmu_rows]
+        self._flow_rows = np.concatenate(all_rows) if all_rows else np.zeros(0, int)
+        self._flow_from = (np.concatenate([f for _, f, _, _ in self._pmu_rows]) if all_rows
+                           else np.zeros(0, bool))
+        ends = np.cumsum([r.size for r in all_rows]).tolist()
+        self._flow_slices = [slice(e - r.size, e) for e, r in zip(ends, all_rows)]
+        self._flow_plans: dict[int, tuple] = {}
         self.pending: list[Pending] = []
         self._order = 0
         self.u = ps.u0.copy()
@@ -153,10 +161,15 @@ class PlantDriver:
         t = self.sim.t
         omega = ps.view(x, "mac")[1]
         delta = ps.view(x, "mac")[0]
+        net = self.sim.net
+        entry = self._flow_plans.get(id(net))
+        if entry is None or entry[0] is not net:       # one plan per network (reduced networks are cached)
+            entry = self._flow_plans[id(net)] = (net, ps.network.flow_plan(net, self._flow_rows, self._flow_from))
+        S_all = ps.network.flows_by_plan(entry[1], V)
         out = {}
-        for (spec, pmu), (rows, at_from, bi, gi) in zip(self.pmus, self._pmu_rows):
-            S = ps.network.line_flows(self.sim.net, V, rows, at_from) if rows.size else np.zeros(0, complex)
-            r = pmu.measure(t, V[bi], S, None if gi is None else float(omega[gi]), None if gi is None else float(delta[gi]))
+        for (spec, pmu), (rows, at_from, bi, gi), sl in zip(self.pmus, self._pmu_rows, self._flow_slices):
+            r = pmu.measure(t, V[bi], S_all[sl], None if gi is None else float(omega[gi]),
+                            None if gi is None else float(delta[gi]))
             if r is not None:
                 out[pmu.config.pmu_id] = r
         key = round(t, 9)

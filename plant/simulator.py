@@ -389,7 +389,8 @@ class Simulator:
     def evaluate_now(self) -> Evaluation:
         """Algebraic solution at the current state (no integration)."""
         x = self.x.copy()
-        _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, tol=self.tol, frozen=self.frozen)
+        _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, tol=self.tol, frozen=self.frozen,
+                                 anchor=self._anchor)
         return ev
 
     def run(self, duration: float | None = None) -> Recorder:
