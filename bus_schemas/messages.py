@@ -31,7 +31,7 @@ import numpy as np
 
 from . import _check as C
 from .errors import SchemaError
-from .wire import MAX_MESSAGE_BYTES, decode_array, encode_array, packb
+from .wire import MAX_MESSAGE_BYTES, decode_array, packb
 
 __all__ = [
     "Message", "PMUFrame", "PMUBatch", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
@@ -592,6 +592,33 @@ class PMUFrame(Message):
                        code="range")
 
 
+def _area_frames(msg: Message, empty_ok: bool) -> tuple:
+    """``msg.frames`` checked as a container of the area's PMUFrames (type, size, area, one frame per
+    PMU) and stored as a tuple; returns it. Time-stamp rules are the caller's."""
+    fr = msg.frames
+    where = msg._where("frames")
+    if not isinstance(fr, (list, tuple)):
+        raise SchemaError(f"{where}: expected a tuple of PMUFrame, got {type(fr).__name__}",
+                          code="type", field=where)
+    if not fr and not empty_ok:
+        raise SchemaError(f"{where}: a batch needs at least one frame", code="shape", field=where)
+    if len(fr) > C.MAX_ITEMS:
+        raise SchemaError(f"{where}: {len(fr)} frames, more than {C.MAX_ITEMS}", code="size", field=where)
+    for i, f in enumerate(fr):
+        if not isinstance(f, PMUFrame):
+            raise SchemaError(f"{where}[{i}]: expected a PMUFrame, got {type(f).__name__}",
+                              code="type", field=where)
+        if f.area != msg.area:
+            msg._fail("frames", f"frame {f.pmu_id!r} is of area {f.area!r}, not {msg.area!r}")
+    fr = tuple(fr)
+    object.__setattr__(msg, "frames", fr)
+    ids = [f.pmu_id for f in fr]
+    if len(set(ids)) != len(ids):
+        dup = sorted(i for i, c in Counter(ids).items() if c > 1)[:10]
+        msg._fail("frames", f"duplicate PMU ids {dup}")
+    return fr
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class PMUBatch(Message):
     """The PMU frames of one area taken at one reporting instant, in one message (plant -> WAMS).
@@ -624,29 +651,11 @@ class PMUBatch(Message):
 
     def _validate(self) -> None:
         self._norm("area", C.name)
-        fr = self.frames
-        where = self._where("frames")
-        if not isinstance(fr, (list, tuple)):
-            raise SchemaError(f"{where}: expected a tuple of PMUFrame, got {type(fr).__name__}",
-                              code="type", field=where)
-        if not fr:
-            raise SchemaError(f"{where}: a batch needs at least one frame", code="shape", field=where)
-        if len(fr) > C.MAX_ITEMS:
-            raise SchemaError(f"{where}: {len(fr)} frames, more than {C.MAX_ITEMS}", code="size", field=where)
-        for i, f in enumerate(fr):
-            if not isinstance(f, PMUFrame):
-                raise SchemaError(f"{where}[{i}]: expected a PMUFrame, got {type(f).__name__}",
-                                  code="type", field=where)
-            if f.area != self.area:
-                self._fail("frames", f"frame {f.pmu_id!r} is of area {f.area!r}, not {self.area!r}")
+        fr = _area_frames(self, empty_ok=False)
+        for f in fr:
             if not f.flags & FLAG_UNLOCKED and abs(f.t_meas - self.t_meas) > TIME_TOL:
                 self._fail("frames", f"frame {f.pmu_id!r} at t={f.t_meas!r} does not match the batch's "
                                      f"t_meas={self.t_meas!r}")
-        object.__setattr__(self, "frames", tuple(fr))
-        ids = [f.pmu_id for f in fr]
-        if len(set(ids)) != len(ids):
-            dup = sorted(i for i, c in Counter(ids).items() if c > 1)[:10]
-            self._fail("frames", f"duplicate PMU ids {dup}")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -688,31 +697,15 @@ class MeasurementSet(Message):
         n("area", C.name)
         n("complete", C.boolean)
         n("missing", C.names)
-        fr = self.frames
-        where = self._where("frames")
-        if not isinstance(fr, (list, tuple)):
-            raise SchemaError(f"{where}: expected a tuple of PMUFrame, got {type(fr).__name__}",
-                              code="type", field=where)
-        if len(fr) > C.MAX_ITEMS:
-            raise SchemaError(f"{where}: {len(fr)} frames, more than {C.MAX_ITEMS}", code="size", field=where)
-        for i, f in enumerate(fr):
-            if not isinstance(f, PMUFrame):
-                raise SchemaError(f"{where}[{i}]: expected a PMUFrame, got {type(f).__name__}",
-                                  code="type", field=where)
-            if f.area != self.area:
-                self._fail("frames", f"frame {f.pmu_id!r} is of area {f.area!r}, not {self.area!r}")
+        fr = _area_frames(self, empty_ok=True)
+        for f in fr:
             if f.flags & FLAG_STALE:
                 if f.t_meas > self.t_meas + TIME_TOL:
                     self._fail("frames", f"stale frame {f.pmu_id!r} at t={f.t_meas!r} is newer than the set")
             elif abs(f.t_meas - self.t_meas) > TIME_TOL:
                 self._fail("frames", f"frame {f.pmu_id!r} at t={f.t_meas!r} does not match the set's "
                                      f"t_meas={self.t_meas!r} (flag it stale if it is a repeat)")
-        object.__setattr__(self, "frames", tuple(fr))
-        ids = [f.pmu_id for f in fr]
-        if len(set(ids)) != len(ids):
-            dup = sorted(i for i, c in Counter(ids).items() if c > 1)[:10]
-            self._fail("frames", f"duplicate PMU ids {dup}")
-        both = sorted(set(ids) & set(self.missing))
+        both = sorted({f.pmu_id for f in fr} & set(self.missing))
         if both:
             self._fail("missing", f"PMUs {both} are both missing and present")
         if self.complete != (not self.missing):
