@@ -18,8 +18,9 @@ Silent controllers: a controller is *silent* when its liveliness token is gone, 
 it missed the control deadline (``timeout_s`` of wall time). The plant stops waiting for a silent
 controller, holds its last command for ``hold_s`` of simulated time after the command's application,
 then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). A silent controller
-rejoins when its liveliness token comes back or when it answers the current instant again (a
-command one control period late counts as catching up: the plant waits for it from then on). In
+rejoins when its liveliness token comes back or when it answers the current instant again (a late
+command answering an instant since it went silent counts as catching up: the plant waits for it
+from then on, so a controller resumed behind a plant that ran on without it can catch up). In
 lockstep a command that arrives after its application time has passed is rejected as late, and one
 applied later than ``RunConfig.max_cmd_age()`` after the measurements it answers is rejected as
 stale (the control deadline); in real time a command answering data older than two periods is late.
@@ -30,6 +31,7 @@ kinds no component owns. Transitions and applied faults are announced as Status 
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 
@@ -82,6 +84,7 @@ class PlantProcess:
         self.targets = Targets.of(ctx)
         self.max_age = self.cfg.max_cmd_age() if self.cfg.run.clock == "lockstep" else float("inf")
         self.silent: dict[str, bool] = {a: False for a in self.answered}
+        self.t_silent: dict[str, float] = {a: -math.inf for a in self.answered}   # sim time it went silent
         self.t_cmd = {a: 0.0 for a in self.answered}          # application time of the last command
         self.u_cmd = {s.name: np.zeros(len(s.input_names)) for s in ctx.specs}
         self.ramp = {a: 1.0 for a in self.answered}           # current hold/ramp factor
@@ -125,7 +128,9 @@ class PlantProcess:
             return
         if lockstep and t_apply < t_now - TOL:
             self.counters["rejected_late"] += 1
-            if self.silent[d.area] and d.answers >= t_now - dt - TOL:
+            if self.silent[d.area] and d.answers >= self.t_silent[d.area] - TOL:
+                # it answers an instant since it went silent: wait for it again, so that it can
+                # catch up with a plant that ran on without it
                 self._rejoin(d.area, t_now, "caught up")
             return
         if not lockstep and d.answers < t_now - 2 * dt - TOL:
@@ -162,6 +167,7 @@ class PlantProcess:
         self.answering.discard(area)
         if not self.silent[area]:
             self.silent[area] = True
+            self.t_silent[area] = t
             self.counters["silent"] += 1
             self._note(f"t={t:.2f}: {area} silent ({why}); holding its last command")
 
