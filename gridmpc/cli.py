@@ -58,6 +58,9 @@ def _step_diagnosis(ps, sc, args) -> str:
     from plant.linearize import heun_step_limit, linearize
 
     h = max(hs for _, hs in sc.pst_steps) if args.pst_steps else args.step
+    cap = ps.case.option("max_step")
+    if args.pst_steps and cap is not None:
+        h = min(h, cap)
     h_max, lam = heun_step_limit(np.linalg.eigvals(linearize(ps).A))
     if h <= h_max:
         return ""
@@ -75,6 +78,9 @@ def cmd_simulate(args) -> int:
     ps = _system(args)
     sc = _load_scenario(args.scenario, args.case)
     sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps)
+    if not args.pst_steps and sim.max_step is not None and args.step > sim.max_step:
+        log.warning("step %g s is above case %s's max_step %g s (its stability limit with margin)",
+                    args.step, ps.case.name, sim.max_step)
     duration = sc.duration if args.duration is None else args.duration
     try:
         rec = sim.run(duration)
@@ -88,7 +94,8 @@ def cmd_simulate(args) -> int:
     summary = {
         "case": ps.case.name, "scenario": sc.name, "duration_s": duration,
         "settings": {"step_s": None if args.pst_steps else args.step, "pst_steps": args.pst_steps,
-                     "pst_compat": ps.pst_compat, "network_tol_pu": sim.tol},
+                     "pst_compat": ps.pst_compat, "network_tol_pu": sim.tol,
+                     "case_max_step_s": sim.max_step},
         "events": [{"t": t, "event": d} for t, d in sim.applied],
         "steps": sim.n_steps, "samples": rec.n,
         "wall_time_s": sim.wall, "wall_per_sim_s": sim.wall / duration,

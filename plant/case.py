@@ -190,7 +190,8 @@ class Case:
     name : short name (``data16m``)
     tables : table name -> array (rows, columns); absent tables are (0, ncols) arrays
     base_mva : system base [MVA]; freq_hz : nominal frequency [Hz]
-    options : model options (``pst_compat``: reproduce PST's numerical quirks, see docs)
+    options : model options (:data:`OPTIONS`: ``pst_compat`` reproduce PST's numerical quirks, see
+              docs; ``max_step`` the largest integration step [s] the case is stable with)
     line_alias : (a, b) -> (a, c): monitored line a-b measured on segment a-c (TCSC insertion)
     source : where the numbers come from; doc : free text
     """
@@ -242,12 +243,33 @@ def _fail(origin: str, table: str, row: int | None, col: int | None, msg: str) -
     return CaseError(f"{where}: {msg}")
 
 
+OPTIONS = {
+    "pst_compat": "reproduce PST's numerical quirks (true/false)",
+    "max_step": "largest integration step [s] the case is stable with; PST step schedules are capped "
+                "to it (0 < max_step <= 0.05)",
+}
+
+
+def _check_options(case: Case, org: str) -> None:
+    for key, val in case.options.items():
+        if key not in OPTIONS:
+            raise CaseError(f"{org}: [options] unknown option {key!r} (known: {', '.join(OPTIONS)})")
+    pc = case.options.get("pst_compat", False)
+    if not isinstance(pc, bool):
+        raise CaseError(f"{org}: [options] pst_compat must be true or false, got {pc!r}")
+    if "max_step" in case.options:
+        h = case.options["max_step"]
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not (0 < h <= 0.05):
+            raise CaseError(f"{org}: [options] max_step must be a number of seconds in (0, 0.05], got {h!r}")
+
+
 def validate(case: Case) -> Case:
     """Check every table against its schema and the cross-references between tables.
 
     Raises CaseError naming table, row (1-based) and column (1-based) of the first problem.
     """
     org = case.origin or case.name
+    _check_options(case, org)
     for t in REQUIRED_TABLES:
         if t not in case.tables or case.tables[t].shape[0] == 0:
             raise CaseError(f"{org}: required table '{t}' is missing or empty")

@@ -182,9 +182,10 @@ def validate_step_schedule(rows, origin: str = "pst_steps") -> list[tuple[float,
     return out
 
 
-def pst_time_grid(rows: list[tuple[float, float]], t_end: float):
+def pst_time_grid(rows: list[tuple[float, float]], t_end: float, max_step: float | None = None):
     """PST's step grid: interval i from row i to row i+1 (the last to t_end), n = floor(len/h) >= 1
-    steps of len/n. Returns the list of (t_start, h, n) per interval (empty intervals skipped)."""
+    steps of len/n; with ``max_step`` (a case's stability cap) at least ceil(len/max_step) steps.
+    Returns the list of (t_start, h, n) per interval (empty intervals skipped)."""
     bounds = [r[0] for r in rows if r[0] < t_end] + [t_end]
     out = []
     for i in range(len(bounds) - 1):
@@ -193,6 +194,8 @@ def pst_time_grid(rows: list[tuple[float, float]], t_end: float):
             continue
         h = rows[i][1]
         n = max(1, math.floor(length / h))
+        if max_step is not None and length / n > max_step:
+            n = max(n, math.ceil(length / max_step - 1e-9))
         out.append((bounds[i], length / n, n))
     return out
 

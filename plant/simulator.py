@@ -139,7 +139,8 @@ class Simulator:
     ----------
     ps : the system; scenario : events (None = no events)
     step : uniform step [s] (ignored with ``pst_steps``)
-    pst_steps : use the scenario's PST step schedule
+    pst_steps : use the scenario's PST step schedule (each interval's step capped at the case's
+        ``max_step`` option, if it has one)
     monitor : lines to record, as "a-b" (measured at a toward b); default the issue's set
     tol : network mismatch tolerance [pu current]
     """
@@ -154,6 +155,8 @@ class Simulator:
         self.scenario = scenario or Scenario(name="flat")
         self.h = float(step)
         self.pst_steps = bool(pst_steps)
+        ms = ps.case.option("max_step")
+        self.max_step = None if ms is None else float(ms)   # the case's cap on PST schedule steps
         # PST's stage ordering (see _step) is reproduced with its step schedule on PST-compatible cases
         self.pst_stages = self.pst_steps and ps.pst_compat
         self._grid = None
@@ -349,7 +352,8 @@ class Simulator:
     def _advance_pst(self, t_end: float) -> None:
         if self._grid is None:
             t_all, tau = [], []
-            for t0, h, n in pst_time_grid(self.scenario.pst_steps, max(self.scenario.duration, t_end)):
+            for t0, h, n in pst_time_grid(self.scenario.pst_steps, max(self.scenario.duration, t_end),
+                                          self.max_step):
                 pts = t0 + h * np.arange(1, n + 1)
                 t_all.extend(pts)
                 # PST switches the corrector's network by time: an interval's last step evaluates it at
@@ -374,7 +378,7 @@ class Simulator:
         for ts, hs in self.scenario.pst_steps:
             if ts <= t0 + TIME_TOL:
                 h = hs
-        return h
+        return h if self.max_step is None else min(h, self.max_step)
 
     def finish(self) -> None:
         """Record the final sample (algebraics at the current state)."""

@@ -67,6 +67,10 @@ def test_tiny_case_loads(tmp_path):
     (lambda s: s + "\n[foo]\ncolumns=[]\nrows=[]\n", r"unknown table 'foo'"),
     (lambda s: s.replace("[1, 2, 0.01, 0.1, 0.0]", "[1, 2, nan, 0.1, 0.0]"),
      r"table 'line' row 1 column 3 \('R'\): value nan is not a finite number"),
+    (lambda s: s + "\n[options]\nmax_step = 0.2\n", r"\[options\] max_step must be a number of seconds in \(0, 0.05\]"),
+    (lambda s: s + "\n[options]\nmax_step = \"fast\"\n", r"max_step must be a number of seconds"),
+    (lambda s: s + "\n[options]\nmax_stp = 0.01\n", r"\[options\] unknown option 'max_stp'"),
+    (lambda s: s + "\n[options]\npst_compat = 1\n", r"pst_compat must be true or false"),
 ])
 def test_malformed_case(tmp_path, edit, match):
     with pytest.raises(CaseError, match=match):

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from plant.linearize import linearize, modal_analysis
+from plant.linearize import heun_step_limit, linearize, modal_analysis
 from plant.simulator import Simulator
 
 # PST svm_mgen on data16m (PST 4.0.1 code, Octave); shared/reference/pst/inter_area_modes.csv
@@ -68,13 +68,40 @@ def test_heun_step_limit():
     assert heun_step_limit(np.array([0.0, 2j]))[0] == float("inf")
 
 
-def test_divergence_on_pst_steps_is_explained(tmp_path, capsys):
-    """paper70 on PST's 20 ms steps diverges (its fast exciters: -128 s^-1, limit 15.6 ms); the
-    command says so instead of only reporting the failed network solution."""
+def test_divergence_beyond_the_step_limit_is_explained(tmp_path, capsys, caplog):
+    """paper70 on uniform 20 ms steps diverges (its fast exciters: -128 s^-1, limit 15.6 ms); the
+    command warns that the step is above the case's max_step, and when the run fails says why
+    instead of only reporting the failed network solution."""
     from gridmpc.cli import main
 
-    rc = main(["simulate", "--case", "paper70", "--scenario", "fault-bus1", "--pst-steps",
+    rc = main(["simulate", "--case", "paper70", "--scenario", "fault-bus1", "--step", "0.02",
                "--duration", "5", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
+    assert "above case paper70's max_step 0.01 s" in caplog.text
     assert rc == 2 and "beyond Heun's stability limit for this case, 0.01559 s" in err
     assert "-128.3" in err
+
+
+def test_case_max_step_is_inside_the_stability_limit(ps70):
+    """paper70 declares max_step = 10 ms: with margin inside Heun's limit of its eigenvalues, and
+    above every step of PST's schedule that it caps nothing it need not."""
+    h_lim, _ = heun_step_limit(np.linalg.eigvals(linearize(ps70).A))
+    cap = ps70.case.option("max_step")
+    assert cap == 0.01 and cap <= 0.8 * h_lim
+
+
+def test_pst_steps_are_capped_by_the_case(tmp_path):
+    """With --pst-steps, paper70 runs PST's schedule with the 20 ms interval cut to 10 ms steps, and
+    stays stable (it diverged at 3.9 s before the cap)."""
+    from gridmpc.cli import main
+    import json
+
+    rc = main(["simulate", "--case", "paper70", "--scenario", "fault-bus1", "--pst-steps",
+               "--duration", "6", "--no-plot", "--out", str(tmp_path / "o")])
+    assert rc == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["settings"]["case_max_step_s"] == 0.01
+    # 0-0.1: 10 steps, 0.1-0.15: 9 (PST's floor), 0.15-0.2: 10, 0.2-0.5: 60, 0.5-1: 50,
+    # 1-6: 500 (PST's 20 ms would give 250)
+    assert s["steps"] == 10 + 9 + 10 + 60 + 50 + 500
+    assert s["max_speed_deviation_pu"] < 0.01
