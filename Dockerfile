@@ -10,17 +10,21 @@ ENV PYTHONUNBUFFERED=1 \
 
 WORKDIR /app
 
-# The dependencies first, read from pyproject.toml: this layer is rebuilt only when it changes.
+# The dependencies first, read from pyproject.toml (with the `fast` extra: numba for the plant's
+# compiled step): this layer is rebuilt only when it changes.
 COPY pyproject.toml ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; print('\n'.join(p['dependencies'] + p['optional-dependencies']['fast']))" \
         > /tmp/requirements.txt \
  && pip install -r /tmp/requirements.txt
 
 # The project as a working tree in /app, installed editable: the code finds scenarios/ (plant/scenario.py
 # SCENARIOS_DIR = <package>/../scenarios) and area_controller/configs/ next to its packages.
 COPY . .
+# (building a Simulator compiles the plant's step kernel into plant/__pycache__, so that the plant
+# container starts without compiling)
 RUN pip install --no-deps -e . \
  && python -c "from plant.scenario import load_scenario; from area_controller.areas import resolve_config_path; load_scenario('fault-bus1'); resolve_config_path('paper70-2areas')" \
+ && python -c "from plant.case import load_case; from plant.system import PowerSystem; from plant.simulator import Simulator; assert Simulator(PowerSystem(load_case('paper70'))).kernel is not None" \
  && gridmpc --help > /dev/null
 
 ENTRYPOINT ["gridmpc"]

@@ -17,10 +17,13 @@ arrives; commands applied after the next control instant are counted as late.
 Silent controllers: a controller is *silent* when its liveliness token is gone, or (lockstep) when
 it missed the control deadline (``timeout_s`` of wall time). The plant stops waiting for a silent
 controller, holds its last command for ``hold_s`` of simulated time after the command's application,
-then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). A silent controller
-rejoins when its liveliness token comes back or when it answers the current instant again (a late
-command answering an instant since it went silent counts as catching up: the plant waits for it
-from then on, so a controller resumed behind a plant that ran on without it can catch up). In
+then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). In lockstep, while a
+controller is silent the run advances at most ``silent_speed`` simulated seconds per wall second, so
+that a hung or restarting controller has wall time to come back. A silent controller rejoins when
+its liveliness token comes back or when it answers the current instant again (in lockstep any
+command answering an instant since it went silent counts as catching up, late or not: the plant
+waits for it from then on, so a controller resumed behind a plant that ran on without it catches
+up). In
 lockstep a command that arrives after its application time has passed is rejected as late, and one
 applied later than ``RunConfig.max_cmd_age()`` after the measurements it answers is rejected as
 stale (the control deadline); in real time a command answering data older than two periods is late.
@@ -140,6 +143,9 @@ class PlantProcess:
             self.counters["late"] += 1
         if self.silent[d.area] and d.answers >= t_now - TOL - (0 if lockstep else dt):
             self._rejoin(d.area, t_now, "answers on time")
+        elif lockstep and self.silent[d.area] and d.answers >= self.t_silent[d.area] - TOL:
+            # behind, but in time for its application: it keeps up again, so wait for it
+            self._rejoin(d.area, t_now, "caught up")
         before = self.driver.clipped
         self.driver.schedule(d.area, t_apply, d.u)
         self.counters["clipped"] += self.driver.clipped - before
@@ -294,6 +300,7 @@ class PlantProcess:
         expected = set(self.answered)
         self.was_alive = {a for a in expected if a in bus.alive}
         wall0 = time.monotonic()
+        t_pace = wall0
         for k in range(n + 1):
             t = min(k * dt, T)
             if lockstep:
@@ -322,6 +329,14 @@ class PlantProcess:
                             self._silence(a, t, f"no command within the {cfg.run.timeout_s:g} s deadline")
                         break
                     self.drain(bus, timeout=min(left, 0.05))
+                if cfg.run.silent_speed > 0 and any(self.silent.values()):
+                    # nobody to wait for, or not everybody: pace the run so that a stopped or
+                    # restarting controller has wall time to come back before the run is over
+                    wait = t_pace + dt / cfg.run.silent_speed - time.monotonic()
+                    while wait > 0:
+                        self.drain(bus, timeout=min(wait, 0.05))
+                        wait = t_pace + dt / cfg.run.silent_speed - time.monotonic()
+                t_pace = time.monotonic()
             else:
                 self.drain(bus)
                 self.watch_liveliness(bus, t)

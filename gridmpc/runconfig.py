@@ -5,7 +5,8 @@ e.g. ``GRIDMPC_RUN_SCHEME=coord1``, ``GRIDMPC_WAMS_LATENCY_MS=50``), which is ho
 passes them; the launcher uses the file.
 
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
-             speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, supervised, stale_margin_s
+             speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, silent_speed, supervised,
+             stale_margin_s
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
@@ -45,6 +46,8 @@ class RunSection:
     startup_s: float = 30.0        # wall time to wait for every process to join
     hold_s: float = 0.5            # sim time the plant holds a silent controller's last command
     ramp_s: float = 0.5            # then ramps its inputs to zero over this sim time
+    silent_speed: float = 5.0      # lockstep: at most this many sim seconds per wall second while a
+                                   # controller is silent (room to come back); 0 = no limit
     supervised: bool = False       # set by the launcher: the plant waits for it before starting
     stale_margin_s: float = 0.1    # data older than the expected WAMS delay + this are stale
 
@@ -143,6 +146,9 @@ class RunConfig:
                             ("pmu_rate", w.pmu_rate, 0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
                 raise SettingsError(f"{name} must be a positive number, got {v!r}")
+        if isinstance(r.silent_speed, bool) or not (isinstance(r.silent_speed, (int, float))
+                                                    and math.isfinite(r.silent_speed) and r.silent_speed >= 0):
+            raise SettingsError(f"silent_speed must be a number >= 0 (0: no limit), got {r.silent_speed!r}")
         for name, v in (("hold_s", r.hold_s), ("ramp_s", r.ramp_s), ("stale_margin_s", r.stale_margin_s)):
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 3600):
                 raise SettingsError(f"{name} must be a number of seconds in [0, 3600], got {v!r}")

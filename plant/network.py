@@ -462,6 +462,23 @@ class NetworkModel:
         Vm = Vnode[m_node]
         return Vm * np.conj(y_self * Vm + y_mut * Vnode[o_node]) * ok
 
+    def solution_flow_plan(self, net: ReducedNetwork, rows: np.ndarray, at_from: np.ndarray):
+        """:meth:`flow_plan` for flows straight from a network solution (psi, V_n): the rows of R1
+        and R2 giving the measuring nodes' voltages, then the far nodes', instead of the node numbers."""
+        m_node, o_node, y_self, y_mut, ok = self.flow_plan(net, rows, at_from)
+        nodes = np.concatenate((m_node, o_node))
+        return (np.ascontiguousarray(net.R1[nodes]), np.ascontiguousarray(net.R2[nodes]), y_self, y_mut, ok)
+
+    @staticmethod
+    def flows_from_solution(plan, psi: np.ndarray, Vn: np.ndarray) -> np.ndarray:
+        """:meth:`flows_by_plan` from the network solution (internal voltages psi, retained-node
+        voltages V_n) and a :meth:`solution_flow_plan`: only the lines' end voltages are formed."""
+        R1, R2, y_self, y_mut, ok = plan
+        Vmo = R1 @ psi + R2 @ Vn
+        k = y_self.size
+        Vm = Vmo[:k]
+        return Vm * np.conj(y_self * Vm + y_mut * Vmo[k:]) * ok
+
     def line_flows(self, net: ReducedNetwork, Vnode: np.ndarray, rows: np.ndarray, at_from: np.ndarray):
         """Complex power S = V conj(I) [pu] entering line ``rows`` at their from (or to) end.
 

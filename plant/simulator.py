@@ -34,7 +34,11 @@ TIME_TOL = 1e-9
 
 
 class Recorder:
-    """Samples of a run; grows by doubling. ``arrays()`` returns trimmed arrays."""
+    """Samples of a run; grows by doubling. ``arrays()`` returns trimmed arrays.
+
+    Bus voltages are kept as the network solution of each sample (internal voltages psi and
+    retained-node voltages V_n, with the network they belong to) and expanded to every bus
+    (V = R1 psi + R2 V_n) on first read, in one product per network segment."""
 
     def __init__(self, sim: "Simulator", capacity: int = 1024):
         self.sim = sim
@@ -43,36 +47,67 @@ class Recorder:
         self.cap = capacity
         self.ng = ps.mac.n
         self.nb = ps.case.n("bus")
+        self.n_ret = ps.network.retained.size
         self._t = np.zeros(capacity)
         self._x = np.zeros((capacity, ps.n_states))
         self._u = np.zeros((capacity, ps.n_inputs))
-        self._V = np.zeros((capacity, self.nb), complex)
+        self._psi = np.zeros((capacity, self.ng), complex)
+        self._vn = np.zeros((capacity, self.n_ret), complex)
         self._pe = np.zeros((capacity, self.ng))
         self._qe = np.zeros((capacity, self.ng))
         self._vex = np.zeros((capacity, self.ng))
         self._lines = np.zeros((capacity, len(sim.monitor)), complex)
+        self._segments: list[tuple[int, object]] = []   # (first row, network) of each stretch
+        self._V = np.zeros((0, self.nb), complex)         # expanded bus voltages of rows < _v_done
+        self._v_done = 0
 
     def _grow(self):
         self.cap *= 2
-        for k in ("_t", "_x", "_u", "_V", "_pe", "_qe", "_vex", "_lines"):
+        for k in ("_t", "_x", "_u", "_psi", "_vn", "_pe", "_qe", "_vex", "_lines"):
             a = getattr(self, k)
             b = np.zeros((self.cap,) + a.shape[1:], a.dtype)
             b[: self.n] = a[: self.n]
             setattr(self, k, b)
 
-    def add(self, t, x, u, ev: Evaluation, Vnode, lines):
+    def note_network(self, net) -> None:
+        """The samples from the next one on belong to network ``net``."""
+        if not self._segments or self._segments[-1][1] is not net:
+            if self._segments and self._segments[-1][0] == self.n:
+                self._segments[-1] = (self.n, net)
+            else:
+                self._segments.append((self.n, net))
+
+    def add(self, t, x, u, ev: Evaluation, lines, net):
         if self.n == self.cap:
             self._grow()
+        self.note_network(net)
         i = self.n
         self._t[i] = t
         self._x[i] = x
         self._u[i] = u
-        self._V[i] = Vnode[: self.nb]
+        self._psi[i] = ev.psi
+        self._vn[i, : ev.Vn.size] = ev.Vn
         self._pe[i] = ev.alg.pelect
         self._qe[i] = ev.alg.qelect
         self._vex[i] = ev.vex
         self._lines[i] = lines
         self.n += 1
+
+    @property
+    def V(self) -> np.ndarray:
+        """Bus voltage phasors [pu] of every sample (rows) and bus (columns, case order)."""
+        if self._v_done < self.n:
+            V = np.zeros((self.n, self.nb), complex)
+            V[: self._v_done] = self._V[: self._v_done]
+            bounds = [s for s, _ in self._segments[1:]] + [self.n]
+            for (a, net), b in zip(self._segments, bounds):
+                a, b = max(a, self._v_done), min(b, self.n)
+                if a >= b:
+                    continue
+                k = net.n
+                V[a:b] = self._psi[a:b] @ net.R1[: self.nb].T + self._vn[a:b, :k] @ net.R2[: self.nb].T
+            self._V, self._v_done = V, self.n
+        return self._V[: self.n]
 
     @property
     def t(self):
@@ -85,10 +120,6 @@ class Recorder:
     @property
     def u(self):
         return self._u[: self.n]
-
-    @property
-    def V(self):
-        return self._V[: self.n]
 
     @property
     def pe(self):
@@ -143,12 +174,15 @@ class Simulator:
         ``max_step`` option, if it has one)
     monitor : lines to record, as "a-b" (measured at a toward b); default the issue's set
     tol : network mismatch tolerance [pu current]
+    jit : use the compiled step of :mod:`plant.jit` where it applies (None: when numba is there and
+        ``GRIDMPC_JIT`` is not 0); the numpy path does every other step
     """
 
     DEFAULT_MONITOR = ("1-2", "9-8", "1-27")
 
     def __init__(self, ps: PowerSystem, scenario: Scenario | None = None, step: float = 0.005,
-                 pst_steps: bool = False, monitor=None, tol: float = 1e-7, record: bool = True):
+                 pst_steps: bool = False, monitor=None, tol: float = 1e-7, record: bool = True,
+                 jit: bool | None = None):
         if not (isinstance(step, (int, float)) and math.isfinite(step) and 1e-5 <= step <= 0.05):
             raise SettingsError(f"step {step!r} s out of range [1e-5, 0.05]")
         self.ps = ps
@@ -185,8 +219,11 @@ class Simulator:
         self.rec = Recorder(self) if record else None
         self.n_steps = 0
         self.wall = 0.0
-        self._last_eval: Evaluation | None = None
         self._apply_events_upto(0.0)
+        from . import jit as _jit
+
+        use = _jit.StepKernel.usable(self) if jit is None else (bool(jit) and _jit.StepKernel.usable(self))
+        self.kernel = _jit.StepKernel(self) if use else None
 
     # ---------------------------------------------------------------- monitored lines
     def _monitor_rows(self):
@@ -220,14 +257,18 @@ class Simulator:
             self._mon_sum[self._mon_owner, np.arange(len(owner))] = 1.0
         self.monitor = self.monitor_names
 
-    def _line_flows(self, ev: Evaluation, net) -> tuple[np.ndarray, np.ndarray]:
-        Vnode = net.bus_voltages(ev.psi, ev.Vn)
+    def _flow_plan(self, net):
+        """The monitored lines' flow plan on network ``net`` (built on first use)."""
         entry = self._flow_plans.get(id(net))
         if entry is None or entry[0] is not net:
-            entry = self._flow_plans[id(net)] = (net, self.ps.network.flow_plan(net, self._mon_rows,
-                                                                                self._mon_from))
-        S = self.ps.network.flows_by_plan(entry[1], Vnode)
-        return Vnode, (S if self._mon_sum is None else self._mon_sum @ S)
+            entry = self._flow_plans[id(net)] = (net, self.ps.network.solution_flow_plan(net, self._mon_rows,
+                                                                                         self._mon_from))
+        return entry[1]
+
+    def _line_flows(self, ev: Evaluation, net) -> np.ndarray:
+        """Complex power of the monitored lines [pu] at this evaluation."""
+        S = self.ps.network.flows_from_solution(self._flow_plan(net), ev.psi, ev.Vn)
+        return S if self._mon_sum is None else self._mon_sum @ S
 
     # ---------------------------------------------------------------- events and inputs
     def _apply_events_upto(self, t: float) -> bool:
@@ -287,14 +328,20 @@ class Simulator:
     def _step(self, h: float, t_next: float, t_stage2: float | None = None) -> None:
         """One Heun step of length h to t_next. ``t_stage2``: time whose network the corrector
         stage uses (PST mode); None = the network in force at the step start."""
+        k = self.kernel
+        if k is not None and not (t_stage2 is not None and self._ev_i < len(self.events)
+                                  and self.events[self._ev_i].t <= t_stage2):
+            if k.step(h):
+                self.t = t_next
+                self.n_steps += 1
+                return
         ps = self.ps
         x0 = self.x
         compat = self.pst_stages
         f0, ev0 = ps.evaluate(x0, self.u, self.net, self.Vn, pss_field=self.pss_prev if compat else None,
                               tol=self.tol, frozen=self.frozen, anchor=self._anchor, slot=0)
         if self.rec is not None:
-            Vnode, lines = self._line_flows(ev0, self.net)
-            self.rec.add(self.t, x0, self.u, ev0, Vnode, lines)
+            self.rec.add(self.t, x0, self.u, ev0, self._line_flows(ev0, self.net), self.net)
         x1 = x0 + h * f0
         net1, frozen1 = self.net, self.frozen
         if t_stage2 is not None and self._ev_i < len(self.events) and self.events[self._ev_i].t <= t_stage2:
@@ -387,8 +434,7 @@ class Simulator:
         pf = self.pss_prev if self.pst_stages else None
         x = self.x.copy()
         _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, pss_field=pf, tol=self.tol, frozen=self.frozen)
-        Vnode, lines = self._line_flows(ev, self.net)
-        self.rec.add(self.t, x, self.u, ev, Vnode, lines)
+        self.rec.add(self.t, x, self.u, ev, self._line_flows(ev, self.net), self.net)
 
     def evaluate_now(self) -> Evaluation:
         """Algebraic solution at the current state (no integration)."""

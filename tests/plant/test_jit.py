@@ -1,0 +1,112 @@
+"""The compiled Heun step (plant/jit.py) against the numpy path it stands in for: the same run
+sample for sample, on both cases and both step modes, through faults, limits, input changes and a
+generator trip; and the steps it must hand back really go to the numpy path."""
+import numpy as np
+import pytest
+
+from plant import jit
+from plant.case import load_case
+from plant.scenario import Scenario, load_scenario, make_event
+from plant.simulator import Simulator
+from plant.system import PowerSystem
+
+pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+
+
+def _pair(ps, sc, duration, inputs=(), **kw):
+    """The same run twice, numpy path and compiled step; ``inputs``: (time, {name: value}) changes."""
+    recs = []
+    for use in (False, True):
+        sim = Simulator(ps, sc, jit=use, **kw)
+        assert (sim.kernel is not None) == use
+        for t, u in inputs:
+            sim.advance(t)
+            sim.set_inputs(ps.input_vector(u))
+        sim.advance(duration)
+        sim.finish()
+        recs.append((sim, sim.rec))
+    return recs
+
+
+def _agree(ra, rb, tol=1e-9):
+    assert ra.n == rb.n
+    np.testing.assert_array_equal(ra.t, rb.t)
+    for name in ("x", "V", "lines", "pe", "qe", "vex", "u"):
+        a, b = getattr(ra, name), getattr(rb, name)
+        assert np.max(np.abs(a - b)) < tol, name
+
+
+def test_pst_run_with_pst_stage_ordering(ps16):
+    """data16m, PST's schedule and its stage quirks (the G9 field reads the other stage's PSS output),
+    fault with line trip: the compiled step takes all but the switching steps."""
+    (sa, ra), (sb, rb) = _pair(ps16, load_scenario("pst-fault-bus1-trip"), 10.0, pst_steps=True)
+    _agree(ra, rb)
+    k = sb.kernel
+    assert k.steps >= 0.99 * sb.n_steps and sb.n_steps - k.steps >= 2   # the fault and the clearing
+
+
+def test_paper70_with_inputs_and_the_tcsc(ps70):
+    """paper70, uniform 5 ms, fault at bus 1, then exciter, TCSC and governor inputs switched on and
+    off: every recorded quantity agrees to 1e-9."""
+    u1 = {"exc_G10": 0.1, "exc_G3": -0.1, "tcsc_1": 0.1, "gov_G12": 0.05}
+    u2 = {"exc_G10": -0.05, "tcsc_1": -0.1}
+    (sa, ra), (sb, rb) = _pair(ps70, load_scenario("fault-bus1"), 6.0, inputs=[(1.0, u1), (2.5, u2), (4.0, {})])
+    _agree(ra, rb)
+    # the rest are steps with a field on its ceiling (the fault, and the +0.1 pu input on G10)
+    assert sb.kernel.steps >= 0.85 * sb.n_steps
+    assert set(sb.kernel.reasons) <= {"a limited state outside its limits", "TCSC moved > 0.05 pu",
+                                      "no chord Jacobian yet"}
+    assert np.ptp(rb.state("TCSC1.B")) > 0.01       # the TCSC really moved
+
+
+def test_limits_hand_the_step_back(ps70):
+    """A large exciter input drives G10's field to its 5 pu ceiling: while E_fd is on the limit the
+    numpy path (its anti-windup) does the steps, and the runs still agree."""
+    (sa, ra), (sb, rb) = _pair(ps70, load_scenario("flat"), 3.0, inputs=[(0.5, {"exc_G10": 1.0}), (1.5, {})])
+    _agree(ra, rb)
+    efd = rb.state("EXC_G10.efd")
+    assert np.max(efd) == pytest.approx(5.0, abs=1e-9)
+    assert sb.kernel.handed_back > 20 and sb.kernel.steps > 0.5 * sb.n_steps
+
+
+def test_generator_trip_runs_on_the_numpy_path(ps70):
+    """Tripped machines (frozen states) are the numpy path's: before the trip the compiled step, after
+    it the numpy path, and the two runs agree."""
+    sc = Scenario(name="trip-g12", events=[make_event({"t": 0.5, "kind": "trip_gen", "gen": 12})], duration=2.0)
+    (sa, ra), (sb, rb) = _pair(ps70, sc, 2.0)
+    _agree(ra, rb)
+    assert 90 <= sb.kernel.steps <= 110 and sb.kernel.handed_back == 0   # no tries once a machine is out
+
+
+def test_without_recording_and_switched_off(ps70, monkeypatch):
+    """record=False ends in the same state; GRIDMPC_JIT=0 switches the compiled step off."""
+    sc = load_scenario("fault-bus1")
+    a = Simulator(ps70, sc, jit=False, record=False)
+    b = Simulator(ps70, sc, record=False)
+    assert b.kernel is not None
+    a.advance(2.0)
+    b.advance(2.0)
+    assert np.max(np.abs(a.x - b.x)) < 1e-9
+    monkeypatch.setenv("GRIDMPC_JIT", "0")
+    assert not jit.enabled() and Simulator(ps70, sc).kernel is None
+    monkeypatch.setenv("GRIDMPC_JIT", "1")
+    assert jit.enabled()
+
+
+def test_network_solver_state_matches():
+    """After a run the network's solver state (prediction errors of both stages, statistics) is what
+    the numpy path leaves, so a run continued on either path is the same."""
+    ps = PowerSystem(load_case("paper70"))
+    sc = load_scenario("fault-bus1")
+    sims = []
+    for use in (False, True):
+        ps.network._cache.clear()
+        s = Simulator(ps, sc, jit=use)
+        s.advance(1.0)
+        sims.append(s)
+    na, nb = sims[0].net, sims[1].net
+    assert na.stats["solves"] == nb.stats["solves"]
+    assert abs(na.stats["iterations"] - nb.stats["iterations"]) <= 2
+    assert sorted(na._pred_err) == sorted(nb._pred_err) == [0, 1]
+    for slot in (0, 1):
+        assert np.max(np.abs(na._pred_err[slot] - nb._pred_err[slot])) < 1e-12
