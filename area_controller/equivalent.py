@@ -79,7 +79,6 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
     full = ps.case
     idx = ps.bus_idx
     V0 = ps.pf.V
-    bus_area = areas.area_of_bus()
     gen_area = areas.area_of_gen()
     A = set(area.buses)
     ext = [int(b) for b in full.bus_numbers if int(b) not in A]
@@ -144,7 +143,7 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
     Ybb_eq = Ybb.copy()
     new_bus = int(full.bus_numbers.max())
     new_gen = int(ps.gen_numbers.max())
-    groups, rei_rows, rei_bus_rows, mac_rows, gov_rows, eq_pf = [], [], [], [], [], []
+    groups, rei_rows, mac_rows, gov_rows, eq_pf = [], [], [], [], []
     gov = full.tables["governor"]
     gov_gens = {int(r[1]): r for r in gov}
     for j, (nbr, members) in enumerate(zip(group_names, group_members)):

@@ -349,7 +349,6 @@ def _check_semantics(case: Case, org: str) -> None:
             raise _fail(org, "machine", i, c("machine", "Tdop"), "transient models need T'do > 0")
     for t in ("exciter_static", "exciter_dc"):
         a = case.tables[t]
-        gcol = c(t, "gen")
         lo, hi = (c(t, "Efd_min"), c(t, "Efd_max")) if t == "exciter_static" else (c(t, "VRmin"), c(t, "VRmax"))
         for i, row in enumerate(a):
             if row[hi] < row[lo]:

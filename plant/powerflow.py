@@ -73,7 +73,6 @@ def solve_power_flow(case: Case, tol: float = 1e-10, max_iter: int = 30) -> Powe
     Starting point: the bus table's V and theta (flat start where they are 1 and 0).
     """
     bus = case.tables["bus"]
-    nb = bus.shape[0]
     btype = bus[:, col_index("bus", "type")].astype(int)
     Vm = bus[:, col_index("bus", "V")].astype(float).copy()
     th = np.radians(bus[:, col_index("bus", "theta")])

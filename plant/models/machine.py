@@ -95,7 +95,7 @@ def machine_params(case: Case, bus_idx: dict[int, int]) -> MachineParams:
     Tdop, Tdopp, xq, xqp, xqpp = c("Tdop"), c("Tdopp"), c("xq"), c("xqp"), c("xqpp")
     Tqop, Tqopp, H, D0, D1 = c("Tqop"), c("Tqopp"), c("H"), c("D0"), c("D1")
     kind = np.where(xd == 0, EM, np.where(xdpp == 0, TRA, SUB))
-    sub, tra, em = kind == SUB, kind == TRA, kind == EM
+    sub, em = kind == SUB, kind == EM
     # PST mac_sub data fixes
     xqpp = np.where(sub, xdpp, xqpp)
     Tqop = np.where(Tqop == 0, 999.0, Tqop)
