@@ -184,7 +184,7 @@ def cmd_launch(args) -> int:
     r.out = args.out
     r.estimator = args.estimator
     w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
-    for name in ("timeout_s", "hold_s", "ramp_s"):
+    for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed"):
         if getattr(args, name) is not None:
             setattr(r, name, getattr(args, name))
     for name in ("r_tie", "r_input", "feedback", "offset_decay"):
@@ -300,6 +300,9 @@ def register_processes(sub) -> None:
                     help="sim seconds the plant holds a silent controller's last command (default 0.5)")
     la.add_argument("--ramp-s", dest="ramp_s", type=float, default=None,
                     help="then ramps its inputs to zero over this time (default 0.5)")
+    la.add_argument("--silent-speed", dest="silent_speed", type=float, default=None,
+                    help="lockstep: at most this many sim seconds per wall second while a controller is "
+                         "silent, so that it has time to come back (default 5; 0 = no limit)")
     la.add_argument("--r-tie", dest="r_tie", type=float, default=None)
     la.add_argument("--r-input", dest="r_input", type=float, default=None)
     la.add_argument("--feedback", choices=("innovation", "paper"), default=None)

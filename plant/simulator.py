@@ -97,8 +97,11 @@ class Recorder:
     def V(self) -> np.ndarray:
         """Bus voltage phasors [pu] of every sample (rows) and bus (columns, case order)."""
         if self._v_done < self.n:
-            V = np.zeros((self.n, self.nb), complex)
-            V[: self._v_done] = self._V[: self._v_done]
+            if self._V.shape[0] < self.n:                 # grows by doubling, like the samples
+                V = np.zeros((max(self.cap, 2 * self._V.shape[0]), self.nb), complex)
+                V[: self._v_done] = self._V[: self._v_done]
+                self._V = V
+            V = self._V
             bounds = [s for s, _ in self._segments[1:]] + [self.n]
             for (a, net), b in zip(self._segments, bounds):
                 a, b = max(a, self._v_done), min(b, self.n)
@@ -106,7 +109,7 @@ class Recorder:
                     continue
                 k = net.n
                 V[a:b] = self._psi[a:b] @ net.R1[: self.nb].T + self._vn[a:b, :k] @ net.R2[: self.nb].T
-            self._V, self._v_done = V, self.n
+            self._v_done = self.n
         return self._V[: self.n]
 
     @property

@@ -125,3 +125,25 @@ def test_a_run_does_not_depend_on_what_ran_before_on_the_same_system(ps70):
     other.run(2.0)
     b = Simulator(ps70, sc, step=0.005).run(1.0)
     assert np.array_equal(a.x, b.x) and np.array_equal(a.lines, b.lines)
+
+
+def test_bus_voltages_read_during_a_run_are_those_of_the_whole_run(ps70):
+    """The recorder expands bus voltages from the network solutions on read: reading them part way
+    (as the plant process does for its recorder rows) and again at the end gives the samples of one
+    read at the end, across the fault's three networks; and V at bus 1 is 0 during the fault."""
+    sc = load_scenario("fault-bus1")
+    a = Simulator(ps70, sc)
+    parts = []
+    for t in (0.12, 0.5, 2.0):
+        a.advance(t)
+        parts.append(a.rec.V.copy())
+    b = Simulator(ps70, sc)
+    b.advance(2.0)
+    Vb = b.rec.V
+    assert a.rec.n == b.rec.n == parts[-1].shape[0]
+    for p in parts:
+        np.testing.assert_allclose(p, Vb[: p.shape[0]], rtol=0, atol=1e-12)   # BLAS blocks differ
+    t = b.rec.t
+    on = (t > 0.1 + 1e-9) & (t < 0.15 - 1e-9)
+    assert on.sum() >= 8 and np.max(np.abs(Vb[on, ps70.bus_idx[1]])) < 1e-5
+    assert np.min(np.abs(Vb[t < 0.1 - 1e-9, ps70.bus_idx[1]])) > 0.9
