@@ -196,9 +196,12 @@ def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
             if seen_bus[gen_bus[g]] != a.name:
                 raise AreaConfigError(f"{org}: generator {g}'s bus {gen_bus[g]} is in area {seen_bus[gen_bus[g]]}, "
                                       f"not in its own area {a.name}")
-    # tie lines (and TCSCs bridging two areas, which the configuration must avoid)
+    # tie lines in service (and TCSCs bridging two areas, which the configuration must avoid)
     line = case.tables["line"]
+    status = case.col("line", "status")
     for r, row in enumerate(line):
+        if status[r] == 0:
+            continue
         f, t = int(row[0]), int(row[1])
         af, at = seen_bus[f], seen_bus[t]
         if af != at:

@@ -47,7 +47,10 @@ def cmd_run(args) -> int:
     ps, sc = _setup(args)
     settings = _settings(args)
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
-                          step=args.step, estimator=args.estimator, progress=_bar(f"{args.scheme}", enabled=not args.quiet))
+                          step=args.step, estimator=args.estimator, progress=_bar(f"{args.scheme}", enabled=not args.quiet),
+                          update_models=not args.no_model_update)
+    for u in res.summary.get("model_updates", []):
+        print(f"t = {u['t']:.2f} s: {u['note']}")
     s = write_run(Path(args.out), res)
     print(f"{args.scheme}: J_omega = {s['J_omega']:.4e} pu^2 s, J_tie = {s['J_tie']:.4f} pu^2 s, "
           f"damping of P_1_2 = {100 * s['damping_tie']:.1f} %, wall {res.wall_s:.2f} s; results in {args.out}")
@@ -85,7 +88,7 @@ def cmd_compare(args) -> int:
         for scheme in SCHEME_ORDER:
             bar.set_postfix_str(scheme)
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
-                                  estimator=args.estimator)
+                                  estimator=args.estimator, update_models=not args.no_model_update)
             write_run(out / scheme, res)
             results[scheme] = res
             bar.update(1)
@@ -111,6 +114,9 @@ def register(sub) -> None:
                              "over the horizon (default 1: held constant, as in the paper)")
         sp.add_argument("--estimator", choices=("boundary", "coi"), default="boundary",
                         help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia")
+        sp.add_argument("--no-model-update", dest="no_model_update", action="store_true",
+                        help="keep the controllers' models of the initial grid after a line trip (the paper's "
+                             "setting; by default they are rebuilt for the new topology)")
         sp.add_argument("--out", required=True)
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 

@@ -48,12 +48,16 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                     areas="paper70-2areas", settings: MPCSettings | None = None, step: float = 0.005,
                     equivalent: str = "aggregate", estimator: str = "boundary",
                     bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = 50.0,
-                    seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0) -> RunResult:
+                    seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0,
+                    update_models: bool = True) -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
 
     ``delay``: a fixed dead time [s] between a measurement and the application of the command
     computed from it (the MPC settings' ``delay`` should then be set to match). ``pmu_noise``: RMS
-    total vector error of every PMU (see :class:`wams.pmu.PMU`)."""
+    total vector error of every PMU (see :class:`wams.pmu.PMU`). ``update_models``: when a line
+    trip (or reclosure) has changed the grid, the controllers are rebuilt at the next control
+    instant for the new topology (:func:`rebuild_for_topology`); False keeps the models of the
+    initial grid (the paper's setting)."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
     if bundles is None:
@@ -66,10 +70,19 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     runtimes = [ControllerRuntime(b) for b in bundles]
     sim = driver.sim
     n = int(round(T / settings.dt))
+    topo_seen = sim.topo
+    model_updates = []
     w0 = time.perf_counter()
     for k in range(n):
         t = k * settings.dt
         driver.advance(t)
+        if update_models and bundles and sim.topo != topo_seen:
+            topo_seen = sim.topo
+            new, note = rebuild_for_topology(ps, sim.topo, bundles, scheme, areas, settings, equivalent, estimator)
+            model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
+            if new is not None:
+                bundles = new
+                runtimes = [ControllerRuntime(b) for b in bundles]
         for rt in runtimes:
             x, y = driver.area_state(rt.name)
             now = driver.readings_at(t) if rt.needs_frames else None
@@ -88,7 +101,34 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     wall = time.perf_counter() - w0
     res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall)
     res.summary = summarize(res, scenario, settings)
+    res.summary["model_updates"] = model_updates
     return res
+
+
+def rebuild_for_topology(ps: PowerSystem, topo, bundles: list[ControllerBundle], scheme: str, areas,
+                         settings: MPCSettings, equivalent: str = "aggregate", estimator: str = "boundary"):
+    """Controllers of ``scheme`` rebuilt for the grid after the switching ``topo`` (its lines out of
+    service, linearized at the new topology's power flow: :meth:`PowerSystem.after`). Returns
+    (bundles, note); bundles is None, with the reason in the note, when there is nothing to rebuild
+    for (a fault still on, tripped machines, load steps, an island) or the new controllers would not
+    fit the plant's view of the old ones (other inputs or states): the old ones then go on."""
+    ps_new = ps.after(topo)
+    if topo.faults or topo.stub_faults:
+        return None, "fault on: models kept"
+    if ps_new is None:
+        return None, "no steady state for this topology (machines out, load steps or an island): models kept"
+    lines = ps_new.case.name.split(" without ")[-1] if ps_new is not ps else "none"
+    try:
+        new = build_controllers(ps_new, scheme, areas if isinstance(areas, str) or areas is None else areas.name,
+                                settings, equivalent=equivalent, estimator=estimator)
+    except Exception as exc:  # noqa: BLE001 - any failure keeps the running controllers
+        return None, f"rebuild for lines out {lines} failed ({exc}): models kept"
+    for old, b in zip(bundles, new):
+        if (old.name != b.name or list(old.model.input_names) != list(b.model.input_names)
+                or not np.array_equal(np.asarray(old.estimator.cols), np.asarray(b.estimator.cols))):
+            return None, f"rebuilt {b.name} does not match the running one: models kept"
+    log.info("controllers rebuilt for the grid with lines out: %s", lines)
+    return new, f"models rebuilt for lines out: {lines}"
 
 
 def _inject_grid_faults(sim: Simulator, scenario: Scenario) -> None:

@@ -61,6 +61,7 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("B", "pu", "real", 0.0),
         ("tap", "-", "nonneg", 0.0),
         ("phase", "deg", "real", 0.0),
+        ("status", "-", "status", 1.0),    # 1 in service, 0 out (no admittance, no flow)
     ],
     "machine": [
         ("mac", "-", "id", None),
@@ -305,6 +306,8 @@ def validate(case: Case) -> Case:
                     raise _fail(org, t, i, j, f"value {v:g} must be > 0")
                 if kind == "nonneg" and v < 0:
                     raise _fail(org, t, i, j, f"value {v:g} must be >= 0")
+                if kind == "status" and v not in (0.0, 1.0):
+                    raise _fail(org, t, i, j, f"status {v:g} must be 1 (in service) or 0 (out)")
                 if kind == "frac" and not 0.0 <= v <= 1.0:
                     raise _fail(org, t, i, j, f"fraction {v:g} must lie in [0, 1]")
             if kind == "id":
@@ -545,9 +548,10 @@ def insert_tcsc(case: Case, line, buses, compensation: float, K: float = 1.0, T:
     if f != a:  # orient so that a is the 'from' end of the first segment
         a, b = f, t
     R, X, B = row[2], row[3], row[4]
-    seg1 = np.array([a, p, R / 2, X / 2, B / 2, row[5], row[6]])
-    cap = np.array([p, q, 0.0, -compensation * X, 0.0, 0.0, 0.0])
-    seg2 = np.array([q, b, R / 2, X / 2, B / 2, 0.0, 0.0])
+    st = row[col_index("line", "status")]
+    seg1 = np.array([a, p, R / 2, X / 2, B / 2, row[5], row[6], st])
+    cap = np.array([p, q, 0.0, -compensation * X, 0.0, 0.0, 0.0, st])
+    seg2 = np.array([q, b, R / 2, X / 2, B / 2, 0.0, 0.0, st])
     case.tables["line"] = np.vstack([lines[:i], seg1, cap, seg2, lines[i + 1:]])
     bus = case.tables["bus"]
     ref = bus[case.bus_numbers == a][0]

@@ -37,15 +37,16 @@ def branch_admittances(line: np.ndarray, idx: dict[int, int]):
 
     Returns from/to bus indices and Y_ff, Y_ft, Y_tf, Y_tt with I_f = Y_ff V_f + Y_ft V_t and
     I_t = Y_tf V_f + Y_tt V_t (currents into the line). The from side carries the complex ratio
-    c = (1/a) exp(-j phi), a = tap (1 if tap = 0).
+    c = (1/a) exp(-j phi), a = tap (1 if tap = 0). Rows with status 0 get zero admittances.
     """
     f = np.array([idx[int(b)] for b in line[:, 0]], dtype=int)
     t = np.array([idx[int(b)] for b in line[:, 1]], dtype=int)
     R, X, B, tap, ph = line[:, 2], line[:, 3], line[:, 4], line[:, 5], line[:, 6]
-    y = 1.0 / (R + 1j * X)
+    on = line[:, 7] if line.shape[1] > 7 else 1.0      # status: an out-of-service line admits nothing
+    y = on / (R + 1j * X)
     a = np.where(tap == 0, 1.0, tap)
     c = np.exp(-1j * np.radians(ph)) / a
-    ych = 1j * B / 2
+    ych = on * 1j * B / 2
     yff = (y + ych) * np.abs(c) ** 2
     yft = -y * c
     ytf = -y * np.conj(c)

@@ -665,7 +665,7 @@ def read_pst_case(path: str | Path) -> Case:
     tcsc = _get(f, "tcsc_con", 7)
     tables = {
         "bus": _fit(_get(f, "bus", 10), [0.0] * 10 + [999.0, -999.0]),
-        "line": _fit(_get(f, "line", 5), [0.0] * 7),
+        "line": np.hstack([_fit(_get(f, "line", 5), [0.0] * 7), np.ones((_get(f, "line", 5).shape[0], 1))]),
         "machine": _machines(f),
         "exciter_static": static,
         "exciter_dc": dc,

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .case import Case
+from .case import col_index as case_col
 from .errors import CaseError
 from .models import exciter as exc
 from .models import governor as gov
@@ -56,6 +57,7 @@ class PowerSystem:
 
     def __init__(self, case: Case, pf: PowerFlowResult | None = None, pst_compat: bool | None = None):
         self.case = case
+        self._base: "PowerSystem | None" = None    # the system this one is a post-switching state of
         self.pf = pf if pf is not None else solve_power_flow(case)
         self.pst_compat = bool(case.option("pst_compat", False) if pst_compat is None else pst_compat)
         self.base_mva = case.base_mva
@@ -260,6 +262,42 @@ class PowerSystem:
             if n.split(".")[0] in prefixes:
                 mask[i] = True
         return mask
+
+    def after(self, topo: Topology) -> "PowerSystem | None":
+        """The system once the switching ``topo`` has settled: this case with the lines ``topo`` takes
+        out (both ends open, or one end: an open-ended line carries nothing here) at status 0, at its
+        own power flow (same generation schedule; the swing bus takes the change in losses). The
+        model a controller should predict with after a line trip. An approximation of where the
+        plant settles: this power flow holds the loads at their nominal powers and lets the swing
+        bus take the imbalance, while the plant's loads depend on voltage and its governors share
+        the change (after losing tie 8-9 of paper70, P_1_2 is -1.04 pu here and settles at -1.36 pu
+        in the simulation); the controllers regulate deviations and track the measured state, which
+        is enough for them (tests/area_controller/test_topology_update.py). None when ``topo`` holds what has
+        no steady state of this kind (a fault still on, tripped machines, load steps), or when the
+        power flow of the new topology fails (an island). Cached per set of lines."""
+        if topo.faults or topo.stub_faults or topo.gens_out or topo.load_delta:
+            return None
+        rows = frozenset(topo.lines_out) | frozenset(r for r, _end in topo.open_ends)
+        if not rows:
+            return self._base or self
+        cache = self.__dict__.setdefault("_after", {})
+        if rows not in cache:
+            from .errors import GridMPCError
+
+            case = self.case.copy()
+            status = case.tables["line"][:, case_col("line", "status")]
+            status[sorted(rows)] = 0.0
+            line = case.tables["line"]
+            case.name = f"{self.case.name} without " + ", ".join(
+                f"{int(line[r, 0])}-{int(line[r, 1])}" for r in sorted(rows))
+            try:
+                ps = PowerSystem(case, pst_compat=self.pst_compat)
+            except (GridMPCError, np.linalg.LinAlgError, FloatingPointError):
+                ps = None
+            if ps is not None:
+                ps._base = self._base or self
+            cache[rows] = ps
+        return cache[rows]
 
     def input_vector(self, values: dict[str, float] | None = None) -> np.ndarray:
         """Input vector from a {name: value} mapping (missing inputs are 0)."""

@@ -67,6 +67,8 @@ def test_tiny_case_loads(tmp_path):
     (lambda s: s + "\n[foo]\ncolumns=[]\nrows=[]\n", r"unknown table 'foo'"),
     (lambda s: s.replace("[1, 2, 0.01, 0.1, 0.0]", "[1, 2, nan, 0.1, 0.0]"),
      r"table 'line' row 1 column 3 \('R'\): value nan is not a finite number"),
+    (lambda s: s.replace('"B"]\nrows = [[1, 2, 0.01, 0.1, 0.0]]', '"B", "status"]\nrows = [[1, 2, 0.01, 0.1, 0.0, 2]]'),
+     r"table 'line' row 1 column 8 \('status'\): status 2 must be 1 \(in service\) or 0 \(out\)"),
     (lambda s: s + "\n[options]\nmax_step = 0.2\n", r"\[options\] max_step must be a number of seconds in \(0, 0.05\]"),
     (lambda s: s + "\n[options]\nmax_step = \"fast\"\n", r"max_step must be a number of seconds"),
     (lambda s: s + "\n[options]\nmax_stp = 0.01\n", r"\[options\] unknown option 'max_stp'"),

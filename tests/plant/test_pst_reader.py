@@ -143,7 +143,7 @@ def test_defaults_and_exciter_split(tmp_path):
     text += "pss_con = [1 1 20 10 0.2 0.1 0 0 0.1];\ntcsc_con = [];\n"
     c = read_pst_case(write(tmp_path, text))
     np.testing.assert_array_equal(c.tables["bus"][:, 10:], [[999, -999], [999, -999]])
-    np.testing.assert_array_equal(c.tables["line"], [[1, 2, 0.01, 0.1, 0, 0, 0]])
+    np.testing.assert_array_equal(c.tables["line"], [[1, 2, 0.01, 0.1, 0, 0, 0, 1]])   # status: in service
     assert c.tables["machine"].shape == (1, 21) and not c.tables["machine"][0, 16:].any()
     np.testing.assert_array_equal(c.tables["exciter_static"], [[1, 0.01, 200, 0, 0, 0, 5, -5]])
     assert c.tables["exciter_dc"].shape == (0, 17)

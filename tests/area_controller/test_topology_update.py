@@ -1,0 +1,76 @@
+"""Controllers after a line trip: the post-switching system (lines at status 0, its own power
+flow), the tie lines it leaves, and the closed loop with and without rebuilt models."""
+import numpy as np
+import pytest
+
+from area_controller.areas import load_areas
+from gridmpc.runner import rebuild_for_topology, run_closed_loop
+from plant.network import Topology
+from plant.scenario import load_scenario
+from area_controller.build import build_controllers
+from area_controller.schemes import MPCSettings
+
+
+def _topo_out(ps, a, b):
+    return Topology(lines_out=frozenset(ps.network.line_rows(a, b)))
+
+
+def test_post_switching_system_has_the_tripped_network(ps70):
+    """ps.after(topo) is the case with the tripped line at status 0: its network is the original one
+    with the line out, there is no flow on the line at its power flow, and the areas lose that tie."""
+    topo = _topo_out(ps70, 8, 9)
+    post = ps70.after(topo)
+    assert post is not None and post is ps70.after(topo)            # cached
+    assert ps70.after(Topology()) is ps70 and post.after(Topology()) is ps70
+    r = ps70.network.line_rows(8, 9)[0]
+    assert post.case.col("line", "status")[r] == 0 and ps70.case.col("line", "status")[r] == 1
+    a, b = post.network.reduced(Topology()), ps70.network.reduced(topo)
+    # the lines: the same two-ports, the tripped one zero
+    for k, (ya, yb) in enumerate(zip((post.network.yff, post.network.yft), (ps70.network.yff, ps70.network.yft))):
+        assert ya[r] == 0 and yb[r] != 0
+        np.testing.assert_array_equal(np.delete(ya, r), np.delete(yb, r))
+    # the reduced networks agree up to the constant-impedance loads, which are converted at the new
+    # power flow's voltages (a known approximation of the post-trip operating point: < 0.1 %)
+    for name in ("Y11", "Y12", "Y21", "Y22"):
+        A, B = getattr(a, name), getattr(b, name)
+        assert np.max(np.abs(A - B)) < 1e-3 * np.max(np.abs(B)), name
+    # the line carries nothing at the new operating point; the rest of the transfer moved over
+    S = post.network.line_flows(a, post.pf.V, np.array([r]), np.array([True]))
+    assert S[0] == 0
+    r12 = np.array(ps70.network.line_rows(1, 69))           # tie 1-2 (its segment at bus 1)
+    p_pre = ps70.network.line_flows(b, ps70.pf.V, r12, np.array([True]))[0].real
+    p_post = post.network.line_flows(a, post.pf.V, r12, np.array([True]))[0].real
+    assert p_pre == pytest.approx(-0.96, abs=0.01) and p_post < p_pre - 0.05   # more NYPS -> NETS over 1-2
+    ties = {(t.bus, t.far) for area in load_areas("paper70-2areas", post).areas for t in area.ties}
+    assert (8, 9) not in ties and (9, 8) not in ties and len(ties) == 2 * 2
+    assert len({(t.bus, t.far) for area in load_areas("paper70-2areas", ps70).areas for t in area.ties}) == 2 * 3
+
+
+def test_no_rebuild_while_a_fault_is_on_or_a_machine_is_out(ps70):
+    b = build_controllers(ps70, "implicit", "paper70-2areas", MPCSettings())
+    on = Topology(faults=frozenset({(ps70.bus_idx[1], 1e-7)}))
+    new, note = rebuild_for_topology(ps70, on, b, "implicit", "paper70-2areas", MPCSettings())
+    assert new is None and "fault on" in note
+    new, note = rebuild_for_topology(ps70, Topology(gens_out=frozenset({3})), b, "implicit", "paper70-2areas",
+                                     MPCSettings())
+    assert new is None and "no steady state" in note
+    new, note = rebuild_for_topology(ps70, _topo_out(ps70, 8, 9), b, "implicit", "paper70-2areas", MPCSettings())
+    assert new is not None and "8-9" in note
+    assert [len(x.area.ties) for x in new] == [2, 2] and [len(x.area.ties) for x in b] == [3, 3]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scheme", ["central", "implicit", "coord2"])
+def test_rebuilt_models_damp_the_swing_after_a_tie_trip(ps70, scheme):
+    """Loss of tie 8-9: with the models of the intact grid the MPCs destabilize the inter-area mode
+    (the distributed ones until the voltages collapse); rebuilt at the next control instant for the
+    grid without the line, every scheme more than halves J_omega against the PSSs alone and damps
+    the tie swing (zeta of P_1_2 4 % -> > 30 %)."""
+    sc = load_scenario("trip-tie-8-9")
+    none = run_closed_loop(ps70, sc, "none", 20.0).summary
+    s = run_closed_loop(ps70, sc, scheme, 20.0).summary
+    assert s["model_updates"] == [{"t": pytest.approx(0.1), "note": "models rebuilt for lines out: 8-9",
+                                   "rebuilt": True}]
+    assert s["J_omega"] < 0.5 * none["J_omega"]
+    assert s["damping_tie"] > 0.3 > none["damping_tie"]
+    assert s["qp_failures"] == 0
