@@ -71,18 +71,23 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     sim = driver.sim
     n = int(round(T / settings.dt))
     topo_seen = sim.topo
+    model_lines = _lines_out(sim.topo)     # the lines out of service the models are built for
     model_updates = []
     w0 = time.perf_counter()
     for k in range(n):
         t = k * settings.dt
         driver.advance(t)
         if update_models and bundles and sim.topo != topo_seen:
-            topo_seen = sim.topo
-            new, note = rebuild_for_topology(ps, sim.topo, bundles, scheme, areas, settings, equivalent, estimator)
-            model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
-            if new is not None:
-                bundles = new
-                runtimes = [ControllerRuntime(b) for b in bundles]
+            topo_seen = topo = sim.topo
+            # a fault is a transient: the models wait for the grid it leaves (the same one, mostly)
+            if not (topo.faults or topo.stub_faults) and (_lines_out(topo) != model_lines or topo.gens_out
+                                                           or topo.load_delta):
+                new, note = rebuild_for_topology(ps, topo, bundles, scheme, areas, settings, equivalent, estimator)
+                model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
+                if new is not None:
+                    bundles = new
+                    runtimes = [ControllerRuntime(b) for b in bundles]
+                    model_lines = _lines_out(topo)
         for rt in runtimes:
             x, y = driver.area_state(rt.name)
             now = driver.readings_at(t) if rt.needs_frames else None
@@ -103,6 +108,11 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     res.summary = summarize(res, scenario, settings)
     res.summary["model_updates"] = model_updates
     return res
+
+
+def _lines_out(topo) -> frozenset:
+    """Line rows a topology takes out of service (both ends, or one end open)."""
+    return frozenset(topo.lines_out) | frozenset(r for r, _end in topo.open_ends)
 
 
 def rebuild_for_topology(ps: PowerSystem, topo, bundles: list[ControllerBundle], scheme: str, areas,
