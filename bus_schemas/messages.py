@@ -51,6 +51,7 @@ PROCESS_STATES = ("starting", "running", "degraded", "fallback", "stopping", "st
 TIME_TOL = 1e-6     # tolerance of time comparisons between fields [s]
 BUS_MAX = 2**31 - 1
 LINE_RE = re.compile(r"([1-9][0-9]{0,8})-([1-9][0-9]{0,8})")
+LINE_ROW_RE = re.compile(r"L[1-9][0-9]{0,5}")       # a row of the case's line table, 1-based
 LAYOUT_RE = re.compile(r"[0-9a-f]{16}")
 
 
@@ -116,6 +117,13 @@ def _ids_ok(v) -> bool:
         if not _is_id(s):
             return False
     return len(v) < 2 or len(set(v)) == len(v)
+
+
+def _rows_ok(v: tuple) -> bool:
+    """AreaState.lines_out valid: unique 'L<row>' ids of str."""
+    if len(v) > C.MAX_ITEMS or not all(type(s) is str and LINE_ROW_RE.fullmatch(s) is not None for s in v):
+        return False
+    return len(set(v)) == len(v)
 
 
 def _lines_ok(bus: int, v) -> bool:
@@ -257,6 +265,8 @@ def _frames_from_columns(v, area):
     if type(v) is not dict or v.keys() != _COL_KEYS or not _is_id(area):
         return None
     snd, seq, ids, bus, nl, li, gen, fl = [v[k] for k in _COL_LISTS]
+    if type(ids) is not list:
+        return None
     n = len(ids)
     if n > C.MAX_ITEMS:
         return None
@@ -718,21 +728,27 @@ class AreaState(Message):
 
     ``x`` is ordered as the state names hashed into ``layout`` (see :func:`layout_hash`); units are
     those of the plant's states (pu, rad). ``y`` holds measured outputs, possibly empty.
+    ``lines_out``: the lines out of service in the grid the snapshot's state belongs to, as the
+    topology processor of an EMS reports them ("L<k>": row k, 1-based, of the run's case line table;
+    held at the pre-fault set while a fault is on); the controllers rebuild their models when it
+    changes.
     """
 
     TYPE: ClassVar[str] = "state"
-    SCHEMA: ClassVar[int] = 1
+    SCHEMA: ClassVar[int] = 2        # 2: lines_out
 
     area: str = _w("ar")                                       #: area id
     x: np.ndarray = _w("x", "array")                           #: area states, >= 1 element
     layout: str = _w("lay")                                    #: layout_hash(state names)
     y: np.ndarray = _w("y", "array", default_factory=_empty)   #: measured outputs (may be empty)
+    lines_out: tuple[str, ...] = _w("lo", "names", default=())  #: lines out of service, "L<row>"
 
     def _fast_ok(self) -> bool:
         d = self.__dict__
-        lay = d["layout"]
+        lay, lo = d["layout"], d["lines_out"]
         return (_header_ok(self) and _is_id(d["area"]) and _arr_ok(d["x"], min_len=1) and _arr_ok(d["y"])
-                and type(lay) is str and LAYOUT_RE.fullmatch(lay) is not None)
+                and type(lay) is str and LAYOUT_RE.fullmatch(lay) is not None
+                and type(lo) is tuple and (not lo or _rows_ok(lo)))
 
     def _validate(self) -> None:
         self._norm("area", C.name)
@@ -743,6 +759,7 @@ class AreaState(Message):
         if not LAYOUT_RE.fullmatch(self.layout):
             self._fail("layout", f"{self.layout[:40]!r} is not a layout hash (16 hex digits)", code="name")
         self._norm("y", C.array)
+        self._norm("lines_out", C.names, pattern=LINE_ROW_RE)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -23,7 +23,8 @@ from bus_schemas import ControlCommand, Status, layout_hash
 
 from .bus import Bus
 from .context import RunContext
-from .control import ControllerRuntime, MissingMeasurement
+from .control import ControllerRuntime, MissingMeasurement, rebuild_for_lines
+from .driver import PlantDriver
 
 TOL = 1e-6
 PLANT_GONE_S = 5.0   # wall s without the plant's liveliness token before a controller stops
@@ -51,9 +52,37 @@ class AreaProcess:
         self.t_last = 0.0            # latest control instant answered [s]
         self.deferred: list = []     # messages received while waiting for a state snapshot
         self.max_age = self.cfg.max_meas_age()
-        if not self.lockstep and self.bundle.mpc.settings.deadline is None:
+        self._realtime_deadline(self.bundle)
+        self.model_lines: frozenset = frozenset()   # lines out of service the model is built for
+
+    def _realtime_deadline(self, bundle) -> None:
+        if not self.lockstep and bundle.mpc.settings.deadline is None:
             # real time: a solve slower than the control period is too late to use
-            self.bundle.mpc.settings.deadline = self.dt
+            bundle.mpc.settings.deadline = self.dt
+
+    def follow_topology(self, bus: Bus, s, t: float) -> None:
+        """Rebuild the controller when the snapshot's lines out of service differ from its model's
+        (:func:`gridmpc.control.rebuild_for_lines`, as the in-process runner does)."""
+        if not self.cfg.run.update_models:
+            return
+        try:
+            rows = PlantDriver.line_rows(s.lines_out, self.ctx.ps.case.n("line"))
+        except ValueError as exc:
+            self.counters["bad_lines_out"] += 1
+            self.log.warning("t=%.2f: %s", t, exc)
+            return
+        if rows == self.model_lines:
+            return
+        self.model_lines = rows
+        r = self.cfg.run
+        new, note = rebuild_for_lines(self.ctx.ps, rows, [self.bundle], r.scheme, r.areas, self.ctx.settings,
+                                      estimator=r.estimator, only=self.name)
+        self.counters["model_rebuilds" if new is not None else "model_rebuilds_refused"] += 1
+        if new is not None:
+            self.bundle = new[0]
+            self._realtime_deadline(self.bundle)
+            self.rt = ControllerRuntime(self.bundle)
+        self.status(bus, "running" if self.mode == "mpc" else "degraded", note=f"t={t:.2f}: {note}")
 
     def is_instant(self, t: float) -> bool:
         k = round(t / self.dt)
@@ -117,6 +146,7 @@ class AreaProcess:
         if st is None or abs(st[0].t_meas - t) > TOL:
             self.counters["missing_state"] += 1
         else:
+            self.follow_topology(bus, st[0], t)
             x, y = st[0].x, st[0].y
             if self.lockstep and st[1] > t_calc:
                 t_calc = st[1]          # the controller waits for its state snapshot to arrive

@@ -193,6 +193,7 @@ def cmd_launch(args) -> int:
     for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed"):
         if getattr(args, name) is not None:
             setattr(r, name, getattr(args, name))
+    r.update_models = not args.no_model_update
     for name in ("r_tie", "r_input", "feedback", "offset_decay"):
         v = getattr(args, name, None)
         if v is not None:
@@ -306,6 +307,8 @@ def register_processes(sub) -> None:
                     help="sim seconds the plant holds a silent controller's last command (default 0.5)")
     la.add_argument("--ramp-s", dest="ramp_s", type=float, default=None,
                     help="then ramps its inputs to zero over this time (default 0.5)")
+    la.add_argument("--no-model-update", dest="no_model_update", action="store_true",
+                    help="controllers keep the models of the initial grid after a line trip")
     la.add_argument("--silent-speed", dest="silent_speed", type=float, default=None,
                     help="lockstep: at most this many sim seconds per wall second while a controller is "
                          "silent, so that it has time to come back (default 5; 0 = no limit)")

@@ -18,11 +18,15 @@ Degradation rules (each counted in ``rejected``, by reason):
 """
 from __future__ import annotations
 
+import logging
 from collections import Counter
 
 import numpy as np
 
-from area_controller.build import ControllerBundle
+from area_controller.build import ControllerBundle, build_controllers
+from area_controller.schemes import MPCSettings
+from plant.network import Topology
+from plant.system import PowerSystem
 from area_controller.estimators import BoundaryEstimator
 from area_controller.schemes import StepInfo
 
@@ -32,6 +36,9 @@ VM_MAX = 2.0          # pu: a voltage magnitude above this is bad data
 S_MAX = 50.0          # pu (5 GW): a line flow above this is bad data
 Y_MAX = 0.05          # pu (3 Hz): a speed deviation above this is bad data
 T_TOL = 1e-6          # s: a reading must be stamped at the instant it is used for
+
+
+_log = logging.getLogger(__name__)
 
 
 class MissingMeasurement(Exception):
@@ -155,3 +162,45 @@ class ControllerRuntime:
                 info.mode = "predicting"
             return info
         return b.mpc.step(xhat, y, p, t)
+
+
+# ---------------------------------------------------------------------------------- topology
+def rebuild_for_lines(ps: PowerSystem, lines: frozenset, bundles: list[ControllerBundle], scheme: str, areas,
+                      settings: MPCSettings, equivalent: str = "aggregate", estimator: str = "boundary",
+                      only: str | None = None):
+    """Controllers of ``scheme`` rebuilt for the grid with the line rows ``lines`` out of service
+    (linearized at that topology's power flow: :meth:`PowerSystem.after`). Returns (bundles, note);
+    bundles is None, with the reason in the note, when the new grid has no power flow (an island),
+    the build fails, or the new controllers would not fit the plant's view of the old ones (other
+    inputs or states): the old ones then go on. ``only``: rebuild just this area's controller
+    (``bundles`` then holds just the running one). Used alike by the in-process runner and the
+    area-controller process, each when the lines out of service of its state snapshot change."""
+    return rebuild_for_topology(ps, Topology(lines_out=frozenset(lines)), bundles, scheme, areas, settings,
+                                equivalent, estimator, only)
+
+
+def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[ControllerBundle], scheme: str, areas,
+                         settings: MPCSettings, equivalent: str = "aggregate", estimator: str = "boundary",
+                         only: str | None = None):
+    """:func:`rebuild_for_lines` for a whole topology: None with a note for one that still holds a
+    fault, tripped machines or load steps (no steady state of this kind)."""
+    if topo.faults or topo.stub_faults:
+        return None, "fault on: models kept"
+    ps_new = ps.after(topo)
+    if ps_new is None:
+        return None, "no steady state for this topology (machines out, load steps or an island): models kept"
+    lines = ps_new.case.name.split(" without ")[-1] if ps_new is not ps else "none"
+    try:
+        new = build_controllers(ps_new, scheme, areas if isinstance(areas, str) or areas is None else areas.name,
+                                settings, equivalent=equivalent, estimator=estimator,
+                                only=only if scheme != "central" else None)
+    except Exception as exc:  # noqa: BLE001 - any failure keeps the running controllers
+        return None, f"rebuild for lines out {lines} failed ({exc}): models kept"
+    if len(new) != len(bundles):
+        return None, "rebuilt controllers do not match the running ones: models kept"
+    for old, b in zip(bundles, new):
+        if (old.name != b.name or list(old.model.input_names) != list(b.model.input_names)
+                or not np.array_equal(np.asarray(old.estimator.cols), np.asarray(b.estimator.cols))):
+            return None, f"rebuilt {b.name} does not match the running one: models kept"
+    _log.info("controllers rebuilt for the grid with lines out: %s", lines)
+    return new, f"models rebuilt for lines out: {lines}"

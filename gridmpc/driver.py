@@ -104,6 +104,7 @@ class PlantDriver:
         self.applied = 0
         self.clipped = 0
         self._next_pmu = 0
+        self._model_lines: frozenset = frozenset()
 
     # ------------------------------------------------------------------ inputs
     def schedule(self, area: str, t_apply: float, u: np.ndarray) -> None:
@@ -180,6 +181,30 @@ class PlantDriver:
 
     def readings_at(self, t: float) -> dict[str, PMUReading]:
         return self.readings.get(round(t, 9), {})
+
+    # ------------------------------------------------------------------ topology
+    def model_lines_out(self) -> frozenset:
+        """Line rows out of service (both ends, or one end open) in the grid the controllers' models
+        should be for: the current topology's, held at the last fault-free one while a fault is on
+        (a fault is a transient; the models wait for the grid it leaves)."""
+        topo = self.sim.topo
+        if not (topo.faults or topo.stub_faults):
+            self._model_lines = frozenset(topo.lines_out) | frozenset(r for r, _e in topo.open_ends)
+        return self._model_lines
+
+    @staticmethod
+    def line_ids(rows) -> tuple[str, ...]:
+        """Line rows as AreaState.lines_out ids ("L<row + 1>"), sorted."""
+        return tuple(f"L{r + 1}" for r in sorted(rows))
+
+    @staticmethod
+    def line_rows(ids, n_lines: int) -> frozenset:
+        """AreaState.lines_out ids back to line rows; ValueError for a row the case does not have."""
+        rows = frozenset(int(i[1:]) - 1 for i in ids)
+        bad = sorted(r + 1 for r in rows if not 0 <= r < n_lines)
+        if bad:
+            raise ValueError(f"lines_out names rows {bad} the case's line table (of {n_lines}) does not have")
+        return rows
 
     # ------------------------------------------------------------------ snapshots
     def area_state(self, area: str) -> tuple[np.ndarray, np.ndarray]:

@@ -256,10 +256,12 @@ class PlantProcess:
         t_send = t if self.cfg.run.clock == "lockstep" else time.time()
         publish_frames(bus, readings, t_send)
         if not stop:
+            lines_out = self.driver.line_ids(self.driver.model_lines_out())
             for s in self.ctx.specs:
                 x, y = self.driver.area_state(s.name)
                 bus.publish(keys.state(s.name), AreaState(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send,
-                                                          area=s.name, x=x, layout=self.layouts[s.name], y=y))
+                                                          area=s.name, x=x, layout=self.layouts[s.name], y=y,
+                                                          lines_out=lines_out))
         bus.publish(keys.clock(), ClockTick(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send, k=k,
                                             period=self.cfg.run.control_period, phase="stop" if stop else "tick"))
         if stop:

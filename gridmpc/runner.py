@@ -21,7 +21,7 @@ from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
 
-from .control import ControllerRuntime, MissingMeasurement
+from .control import ControllerRuntime, MissingMeasurement, rebuild_for_lines
 from .driver import AreaSpec, PlantDriver
 
 from .metrics import dominant_damping, j_omega, j_tie
@@ -56,7 +56,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     computed from it (the MPC settings' ``delay`` should then be set to match). ``pmu_noise``: RMS
     total vector error of every PMU (see :class:`wams.pmu.PMU`). ``update_models``: when a line
     trip (or reclosure) has changed the grid, the controllers are rebuilt at the next control
-    instant for the new topology (:func:`rebuild_for_topology`); False keeps the models of the
+    instant for the new topology (:func:`gridmpc.control.rebuild_for_lines`); False keeps the models of the
     initial grid (the paper's setting)."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
@@ -70,24 +70,20 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     runtimes = [ControllerRuntime(b) for b in bundles]
     sim = driver.sim
     n = int(round(T / settings.dt))
-    topo_seen = sim.topo
-    model_lines = _lines_out(sim.topo)     # the lines out of service the models are built for
+    model_lines = driver.model_lines_out()     # the lines out of service the models are built for
     model_updates = []
     w0 = time.perf_counter()
     for k in range(n):
         t = k * settings.dt
         driver.advance(t)
-        if update_models and bundles and sim.topo != topo_seen:
-            topo_seen = topo = sim.topo
-            # a fault is a transient: the models wait for the grid it leaves (the same one, mostly)
-            if not (topo.faults or topo.stub_faults) and (_lines_out(topo) != model_lines or topo.gens_out
-                                                           or topo.load_delta):
-                new, note = rebuild_for_topology(ps, topo, bundles, scheme, areas, settings, equivalent, estimator)
-                model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
-                if new is not None:
-                    bundles = new
-                    runtimes = [ControllerRuntime(b) for b in bundles]
-                    model_lines = _lines_out(topo)
+        lines = driver.model_lines_out()
+        if update_models and bundles and lines != model_lines:
+            model_lines = lines
+            new, note = rebuild_for_lines(ps, lines, bundles, scheme, areas, settings, equivalent, estimator)
+            model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
+            if new is not None:
+                bundles = new
+                runtimes = [ControllerRuntime(b) for b in bundles]
         for rt in runtimes:
             x, y = driver.area_state(rt.name)
             now = driver.readings_at(t) if rt.needs_frames else None
@@ -108,37 +104,6 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     res.summary = summarize(res, scenario, settings)
     res.summary["model_updates"] = model_updates
     return res
-
-
-def _lines_out(topo) -> frozenset:
-    """Line rows a topology takes out of service (both ends, or one end open)."""
-    return frozenset(topo.lines_out) | frozenset(r for r, _end in topo.open_ends)
-
-
-def rebuild_for_topology(ps: PowerSystem, topo, bundles: list[ControllerBundle], scheme: str, areas,
-                         settings: MPCSettings, equivalent: str = "aggregate", estimator: str = "boundary"):
-    """Controllers of ``scheme`` rebuilt for the grid after the switching ``topo`` (its lines out of
-    service, linearized at the new topology's power flow: :meth:`PowerSystem.after`). Returns
-    (bundles, note); bundles is None, with the reason in the note, when there is nothing to rebuild
-    for (a fault still on, tripped machines, load steps, an island) or the new controllers would not
-    fit the plant's view of the old ones (other inputs or states): the old ones then go on."""
-    ps_new = ps.after(topo)
-    if topo.faults or topo.stub_faults:
-        return None, "fault on: models kept"
-    if ps_new is None:
-        return None, "no steady state for this topology (machines out, load steps or an island): models kept"
-    lines = ps_new.case.name.split(" without ")[-1] if ps_new is not ps else "none"
-    try:
-        new = build_controllers(ps_new, scheme, areas if isinstance(areas, str) or areas is None else areas.name,
-                                settings, equivalent=equivalent, estimator=estimator)
-    except Exception as exc:  # noqa: BLE001 - any failure keeps the running controllers
-        return None, f"rebuild for lines out {lines} failed ({exc}): models kept"
-    for old, b in zip(bundles, new):
-        if (old.name != b.name or list(old.model.input_names) != list(b.model.input_names)
-                or not np.array_equal(np.asarray(old.estimator.cols), np.asarray(b.estimator.cols))):
-            return None, f"rebuilt {b.name} does not match the running one: models kept"
-    log.info("controllers rebuilt for the grid with lines out: %s", lines)
-    return new, f"models rebuilt for lines out: {lines}"
 
 
 def _inject_grid_faults(sim: Simulator, scenario: Scenario) -> None:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from area_controller.areas import load_areas
-from gridmpc.runner import rebuild_for_topology, run_closed_loop
+from gridmpc.control import rebuild_for_topology
+from gridmpc.runner import run_closed_loop
 from plant.network import Topology
 from plant.scenario import load_scenario
 from area_controller.build import build_controllers

@@ -36,8 +36,9 @@ def test_every_type_is_sampled_and_tagged():
     assert {type(m) for m in SAMPLES.values()} == set(MESSAGE_TYPES.values())
     assert len(MESSAGE_TYPES) == 11
     for tag, cls in MESSAGE_TYPES.items():
-        # version 2: the frames of sets and batches travel as columns
-        assert cls.TYPE == tag and cls.SCHEMA == (2 if tag in ("mset", "pmub") else 1)
+        # version 2: the frames of sets and batches travel as columns; the state carries lines_out
+        assert cls.TYPE == tag and cls.SCHEMA == (2 if tag in ("mset", "pmub", "state") else 1)
+
 
 
 def test_nested_frames_round_trip_with_arrays():
@@ -199,3 +200,16 @@ def test_layout_pinned_value():
     assert layout_hash(names) == hashlib.sha256(msgpack.packb(names)).hexdigest()[:16]
     with pytest.raises(SchemaError, match="layout hash"):
         AreaState(sender="plant", seq=0, t_meas=0.0, t_send=0.0, area="A1", x=np.zeros(2), layout="G1.delta")
+
+
+@pytest.mark.parametrize("bad, match", [
+    (("8-9",), r"lines_out\[0\]: malformed '8-9'"),
+    (("L0",), r"lines_out\[0\]: malformed 'L0'"),
+    (("L18", "L18"), "duplicate names"),
+    ("L18", "expected a list of str"),
+])
+def test_area_state_lines_out_are_checked(bad, match):
+    s = SAMPLES["state"]
+    with pytest.raises(SchemaError, match=match):
+        AreaState(sender="plant", seq=0, t_meas=2.0, t_send=2.0, area="A2", x=s.x, layout=s.layout, lines_out=bad)
+    assert decode(s.pack()).lines_out == ("L18", "L3")

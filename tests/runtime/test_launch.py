@@ -42,6 +42,30 @@ def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
     assert np.max(np.abs(data[:, cols.index("u_G10")])) > 1e-4      # the controllers did act
 
 
+@pytest.mark.slow
+def test_controllers_rebuild_after_a_tie_trip_as_in_process(tmp_path, ps70):
+    """Loss of tie 8-9 at 0.1 s, distributed: the plant's state snapshots say the line is out, each
+    controller rebuilds its model at that instant (a Status note), and the run equals the in-process
+    one (which rebuilds at the same instant) to 1e-9 on every column."""
+    from gridmpc.runner import run_closed_loop
+    from gridmpc.results import timeseries_table
+    from plant.scenario import load_scenario
+
+    cfg = config(tmp_path, "trip", duration=4.0, scenario="trip-tie-8-9")
+    assert launch(cfg, progress=False) == 0
+    dist = read_csv(tmp_path / "trip" / "timeseries.csv")
+    res = run_closed_loop(ps70, load_scenario("trip-tie-8-9"), "coord2", 4.0)
+    assert [u["note"] for u in res.summary["model_updates"]] == ["models rebuilt for lines out: 8-9"]
+    cols, data = timeseries_table(ps70, res.rec, with_inputs=True)
+    for i, c in enumerate(cols):
+        np.testing.assert_allclose(dist[c], data[:, i], rtol=0, atol=1e-9, err_msg=c)
+    s = _summary(tmp_path / "trip")
+    notes = [(e["process"], e["note"]) for e in s["events"]]
+    for area in ("A1", "A2"):
+        assert (area, "t=0.10: models rebuilt for lines out: 8-9") in notes
+        assert s["processes"][area]["model_rebuilds"] == 1
+
+
 def _summary(path):
     return json.loads((path / "summary.json").read_text())
 
