@@ -52,6 +52,7 @@ TIME_TOL = 1e-6     # tolerance of time comparisons between fields [s]
 BUS_MAX = 2**31 - 1
 LINE_RE = re.compile(r"([1-9][0-9]{0,8})-([1-9][0-9]{0,8})")
 LINE_ROW_RE = re.compile(r"L[1-9][0-9]{0,5}")       # a row of the case's line table, 1-based
+GEN_ID_RE = re.compile(r"G[1-9][0-9]{0,5}")         # a generator number
 LAYOUT_RE = re.compile(r"[0-9a-f]{16}")
 
 
@@ -119,9 +120,9 @@ def _ids_ok(v) -> bool:
     return len(v) < 2 or len(set(v)) == len(v)
 
 
-def _rows_ok(v: tuple) -> bool:
-    """AreaState.lines_out valid: unique 'L<row>' ids of str."""
-    if len(v) > C.MAX_ITEMS or not all(type(s) is str and LINE_ROW_RE.fullmatch(s) is not None for s in v):
+def _pattern_ids_ok(v: tuple, pattern: re.Pattern) -> bool:
+    """AreaState.lines_out / gens_out valid: unique str ids matching ``pattern``."""
+    if len(v) > C.MAX_ITEMS or not all(type(s) is str and pattern.fullmatch(s) is not None for s in v):
         return False
     return len(set(v)) == len(v)
 
@@ -731,24 +732,27 @@ class AreaState(Message):
     ``lines_out``: the lines out of service in the grid the snapshot's state belongs to, as the
     topology processor of an EMS reports them ("L<k>": row k, 1-based, of the run's case line table;
     held at the pre-fault set while a fault is on); the controllers rebuild their models when it
-    changes.
+    changes. ``gens_out``: the generators tripped ("G<number>"); a controller whose model does not
+    cover them stops (see ``gridmpc.control``).
     """
 
     TYPE: ClassVar[str] = "state"
-    SCHEMA: ClassVar[int] = 2        # 2: lines_out
+    SCHEMA: ClassVar[int] = 2        # 2: lines_out, gens_out
 
     area: str = _w("ar")                                       #: area id
     x: np.ndarray = _w("x", "array")                           #: area states, >= 1 element
     layout: str = _w("lay")                                    #: layout_hash(state names)
     y: np.ndarray = _w("y", "array", default_factory=_empty)   #: measured outputs (may be empty)
     lines_out: tuple[str, ...] = _w("lo", "names", default=())  #: lines out of service, "L<row>"
+    gens_out: tuple[str, ...] = _w("go", "names", default=())   #: generators tripped, "G<number>"
 
     def _fast_ok(self) -> bool:
         d = self.__dict__
-        lay, lo = d["layout"], d["lines_out"]
+        lay, lo, go = d["layout"], d["lines_out"], d["gens_out"]
         return (_header_ok(self) and _is_id(d["area"]) and _arr_ok(d["x"], min_len=1) and _arr_ok(d["y"])
                 and type(lay) is str and LAYOUT_RE.fullmatch(lay) is not None
-                and type(lo) is tuple and (not lo or _rows_ok(lo)))
+                and type(lo) is tuple and (not lo or _pattern_ids_ok(lo, LINE_ROW_RE))
+                and type(go) is tuple and (not go or _pattern_ids_ok(go, GEN_ID_RE)))
 
     def _validate(self) -> None:
         self._norm("area", C.name)
@@ -760,6 +764,7 @@ class AreaState(Message):
             self._fail("layout", f"{self.layout[:40]!r} is not a layout hash (16 hex digits)", code="name")
         self._norm("y", C.array)
         self._norm("lines_out", C.names, pattern=LINE_ROW_RE)
+        self._norm("gens_out", C.names, pattern=GEN_ID_RE)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

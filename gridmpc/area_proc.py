@@ -23,7 +23,7 @@ from bus_schemas import ControlCommand, Status, layout_hash
 
 from .bus import Bus
 from .context import RunContext
-from .control import ControllerRuntime, MissingMeasurement, rebuild_for_lines
+from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
 from .driver import PlantDriver
 
 TOL = 1e-6
@@ -54,11 +54,23 @@ class AreaProcess:
         self.max_age = self.cfg.max_meas_age()
         self._realtime_deadline(self.bundle)
         self.model_lines: frozenset = frozenset()   # lines out of service the model is built for
+        self.stopped: str | None = None             # why the controller stopped (a generator trip)
+        gen_trip_note(frozenset(), self.cfg.run.after_gen_trip)   # checks the policy
 
     def _realtime_deadline(self, bundle) -> None:
         if not self.lockstep and bundle.mpc.settings.deadline is None:
             # real time: a solve slower than the control period is too late to use
             bundle.mpc.settings.deadline = self.dt
+
+    def follow_gen_trips(self, bus: Bus, s, t: float) -> None:
+        """Stop (zero from now on, PSSs only) once the snapshot reports a generator trip, unless the
+        run says keep (:func:`gridmpc.control.gen_trip_note`, as the in-process runner does)."""
+        if self.stopped or not s.gens_out:
+            return
+        self.stopped = gen_trip_note(PlantDriver.gen_numbers(s.gens_out), self.cfg.run.after_gen_trip)
+        if self.stopped:
+            self.counters["stopped_gen_trip"] += 1
+            self.log.warning("t=%.2f: %s", t, self.stopped)
 
     def follow_topology(self, bus: Bus, s, t: float) -> None:
         """Rebuild the controller when the snapshot's lines out of service differ from its model's
@@ -147,6 +159,7 @@ class AreaProcess:
             self.counters["missing_state"] += 1
         else:
             self.follow_topology(bus, st[0], t)
+            self.follow_gen_trips(bus, st[0], t)
             x, y = st[0].x, st[0].y
             if self.lockstep and st[1] > t_calc:
                 t_calc = st[1]          # the controller waits for its state snapshot to arrive
@@ -161,13 +174,16 @@ class AreaProcess:
             x = y = None
             now, prev = {}, {}
         why = ""
-        try:
-            info = self.rt.step(t, x, y, now, prev)
-            u, mode = info.u, info.mode
-        except MissingMeasurement as exc:
-            self.counters["missing_measurement"] += 1
-            why = str(exc)
-            self.log.info("t=%.2f: %s", t, exc)
+        if self.stopped:
+            why = self.stopped               # u stays zero, mode "fallback"
+        else:
+            try:
+                info = self.rt.step(t, x, y, now, prev)
+                u, mode = info.u, info.mode
+            except MissingMeasurement as exc:
+                self.counters["missing_measurement"] += 1
+                why = str(exc)
+                self.log.info("t=%.2f: %s", t, exc)
         self.counters[f"mode_{mode}"] += 1
         if mode != self.mode:
             note = f"t={t:.2f}: mode {self.mode} -> {mode}" + (f" ({why})" if why else "")

@@ -48,7 +48,7 @@ def cmd_run(args) -> int:
     settings = _settings(args)
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
                           step=args.step, estimator=args.estimator, progress=_bar(f"{args.scheme}", enabled=not args.quiet),
-                          update_models=not args.no_model_update)
+                          update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip)
     for u in res.summary.get("model_updates", []):
         print(f"t = {u['t']:.2f} s: {u['note']}")
     s = write_run(Path(args.out), res)
@@ -88,7 +88,8 @@ def cmd_compare(args) -> int:
         for scheme in SCHEME_ORDER:
             bar.set_postfix_str(scheme)
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
-                                  estimator=args.estimator, update_models=not args.no_model_update)
+                                  estimator=args.estimator, update_models=not args.no_model_update,
+                                  after_gen_trip=args.after_gen_trip)
             write_run(out / scheme, res)
             results[scheme] = res
             bar.update(1)
@@ -117,6 +118,9 @@ def register(sub) -> None:
         sp.add_argument("--no-model-update", dest="no_model_update", action="store_true",
                         help="keep the controllers' models of the initial grid after a line trip (the paper's "
                              "setting; by default they are rebuilt for the new topology)")
+        sp.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
+                        help="once a generator trips the controllers stop, PSSs only (default), or keep "
+                             "going with their old models")
         sp.add_argument("--out", required=True)
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -194,6 +198,7 @@ def cmd_launch(args) -> int:
         if getattr(args, name) is not None:
             setattr(r, name, getattr(args, name))
     r.update_models = not args.no_model_update
+    r.after_gen_trip = args.after_gen_trip
     for name in ("r_tie", "r_input", "feedback", "offset_decay"):
         v = getattr(args, name, None)
         if v is not None:
@@ -309,6 +314,8 @@ def register_processes(sub) -> None:
                     help="then ramps its inputs to zero over this time (default 0.5)")
     la.add_argument("--no-model-update", dest="no_model_update", action="store_true",
                     help="controllers keep the models of the initial grid after a line trip")
+    la.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
+                    help="once a generator trips the controllers stop, PSSs only (default), or keep going")
     la.add_argument("--silent-speed", dest="silent_speed", type=float, default=None,
                     help="lockstep: at most this many sim seconds per wall second while a controller is "
                          "silent, so that it has time to come back (default 5; 0 = no limit)")

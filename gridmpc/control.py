@@ -204,3 +204,21 @@ def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[Controll
             return None, f"rebuilt {b.name} does not match the running one: models kept"
     _log.info("controllers rebuilt for the grid with lines out: %s", lines)
     return new, f"models rebuilt for lines out: {lines}"
+
+
+AFTER_GEN_TRIP = ("stop", "keep")
+
+
+def gen_trip_note(gens_out: frozenset, policy: str) -> str | None:
+    """What a controller does when the generators ``gens_out`` (numbers) are tripped: its model
+    (own units and the neighbours' equivalents alike) still holds them, and no rebuild follows a
+    machine outage. ``policy`` "stop" (default): it stops and sends zero from then on, the PSSs go on
+    alone (on paper70, tripping G12 with the models kept makes every MPC scheme collapse the voltages
+    within seconds); "keep": it goes on with the old model (tripping G5, coord2 then does 20 times
+    better than the PSSs alone). Returns the note of a stop, or None."""
+    if policy not in AFTER_GEN_TRIP:
+        raise ValueError(f"after_gen_trip must be one of {AFTER_GEN_TRIP}, got {policy!r}")
+    if not gens_out or policy == "keep":
+        return None
+    names = ", ".join(f"G{g}" for g in sorted(gens_out))
+    return f"{names} tripped: the model no longer fits the grid; controller stopped, PSSs only"

@@ -192,6 +192,19 @@ class PlantDriver:
             self._model_lines = frozenset(topo.lines_out) | frozenset(r for r, _e in topo.open_ends)
         return self._model_lines
 
+    def gens_out(self) -> frozenset:
+        """Numbers of the generators tripped so far."""
+        return frozenset(int(self.ps.gen_numbers[g]) for g in self.sim.topo.gens_out)
+
+    @staticmethod
+    def gen_ids(numbers) -> tuple[str, ...]:
+        """Generator numbers as AreaState.gens_out ids ("G<number>"), sorted."""
+        return tuple(f"G{g}" for g in sorted(numbers))
+
+    @staticmethod
+    def gen_numbers(ids) -> frozenset:
+        return frozenset(int(i[1:]) for i in ids)
+
     @staticmethod
     def line_ids(rows) -> tuple[str, ...]:
         """Line rows as AreaState.lines_out ids ("L<row + 1>"), sorted."""

@@ -257,11 +257,12 @@ class PlantProcess:
         publish_frames(bus, readings, t_send)
         if not stop:
             lines_out = self.driver.line_ids(self.driver.model_lines_out())
+            gens_out = self.driver.gen_ids(self.driver.gens_out())
             for s in self.ctx.specs:
                 x, y = self.driver.area_state(s.name)
                 bus.publish(keys.state(s.name), AreaState(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send,
                                                           area=s.name, x=x, layout=self.layouts[s.name], y=y,
-                                                          lines_out=lines_out))
+                                                          lines_out=lines_out, gens_out=gens_out))
         bus.publish(keys.clock(), ClockTick(sender="plant", seq=bus.next_seq(), t_meas=t, t_send=t_send, k=k,
                                             period=self.cfg.run.control_period, phase="stop" if stop else "tick"))
         if stop:

@@ -6,7 +6,7 @@ passes them; the launcher uses the file.
 
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
              speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, silent_speed, supervised,
-             stale_margin_s, update_models
+             stale_margin_s, update_models, after_gen_trip
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
@@ -51,6 +51,7 @@ class RunSection:
     supervised: bool = False       # set by the launcher: the plant waits for it before starting
     stale_margin_s: float = 0.1    # data older than the expected WAMS delay + this are stale
     update_models: bool = True     # controllers rebuild their models when lines go out of service
+    after_gen_trip: str = "stop"   # "stop": controllers stop (PSSs only) once a generator trips; "keep"
 
 
 @dataclass
@@ -155,6 +156,8 @@ class RunConfig:
                 raise SettingsError(f"{name} must be a number of seconds in [0, 3600], got {v!r}")
         if not isinstance(r.supervised, bool):
             raise SettingsError(f"supervised must be true or false, got {r.supervised!r}")
+        if r.after_gen_trip not in ("stop", "keep"):
+            raise SettingsError(f"after_gen_trip must be 'stop' or 'keep', got {r.after_gen_trip!r}")
         if not isinstance(r.update_models, bool):
             raise SettingsError(f"update_models must be true or false, got {r.update_models!r}")
         n = r.control_period / r.step

@@ -21,7 +21,7 @@ from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
 
-from .control import ControllerRuntime, MissingMeasurement, rebuild_for_lines
+from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
 from .driver import AreaSpec, PlantDriver
 
 from .metrics import dominant_damping, j_omega, j_tie
@@ -49,7 +49,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                     equivalent: str = "aggregate", estimator: str = "boundary",
                     bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = 50.0,
                     seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0,
-                    update_models: bool = True) -> RunResult:
+                    update_models: bool = True, after_gen_trip: str = "stop") -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
 
     ``delay``: a fixed dead time [s] between a measurement and the application of the command
@@ -57,7 +57,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     total vector error of every PMU (see :class:`wams.pmu.PMU`). ``update_models``: when a line
     trip (or reclosure) has changed the grid, the controllers are rebuilt at the next control
     instant for the new topology (:func:`gridmpc.control.rebuild_for_lines`); False keeps the models of the
-    initial grid (the paper's setting)."""
+    initial grid (the paper's setting). ``after_gen_trip``: "stop" (the controllers stop once a
+    generator trips, the PSSs go on alone) or "keep" (see :func:`gridmpc.control.gen_trip_note`)."""
     settings = (settings or MPCSettings()).validate()
     T = scenario.duration if duration is None else float(duration)
     if bundles is None:
@@ -71,11 +72,18 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     sim = driver.sim
     n = int(round(T / settings.dt))
     model_lines = driver.model_lines_out()     # the lines out of service the models are built for
+    gen_trip_note(frozenset(), after_gen_trip)   # checks the policy
+    stopped = None                             # why the controllers stopped (a generator trip)
     model_updates = []
     w0 = time.perf_counter()
     for k in range(n):
         t = k * settings.dt
         driver.advance(t)
+        if bundles and not stopped:
+            stopped = gen_trip_note(driver.gens_out(), after_gen_trip)
+            if stopped:
+                model_updates.append({"t": t, "note": stopped, "rebuilt": False})
+                log.warning("t=%.2f: %s", t, stopped)
         lines = driver.model_lines_out()
         if update_models and bundles and lines != model_lines:
             model_lines = lines
@@ -89,8 +97,10 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
             now = driver.readings_at(t) if rt.needs_frames else None
             prev = driver.readings_at(max(t - rt.tau, 0.0)) if rt.needs_frames else None
             try:
-                info = rt.step(t, x, y, now, prev)
-                u = info.u
+                if stopped:
+                    u = np.zeros(len(rt.b.u_index))
+                else:
+                    u = rt.step(t, x, y, now, prev).u
             except MissingMeasurement as exc:
                 log.warning("%s: %s; zero input", rt.name, exc)
                 u = np.zeros(len(rt.b.u_index))

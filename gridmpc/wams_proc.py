@@ -210,7 +210,8 @@ class WamsProcess:
             return
         if self.lockstep:
             fwd = AreaState(sender="wams", seq=bus.next_seq(), t_meas=s.t_meas, t_send=t_a, area=s.area, x=s.x,
-                            layout=s.layout, y=s.y, lines_out=s.lines_out)
+                            layout=s.layout, y=s.y, lines_out=s.lines_out,
+                            gens_out=s.gens_out)
             bus.publish(bus.keys.dstate(s.area), fwd)
         else:
             self._later(t_a, ("state", s.area), s)
@@ -356,7 +357,8 @@ class WamsProcess:
             elif kind == "state":
                 bus.publish(bus.keys.dstate(area), AreaState(sender="wams", seq=bus.next_seq(), t_meas=msg.t_meas,
                                                              t_send=due, area=area, x=msg.x, layout=msg.layout,
-                                                             y=msg.y, lines_out=msg.lines_out))
+                                                             y=msg.y, lines_out=msg.lines_out,
+                                                             gens_out=msg.gens_out))
             elif kind == "cmd":
                 self._deliver(bus, msg, due)
         for area, pdc in self.pdc.items():

@@ -75,3 +75,27 @@ def test_rebuilt_models_damp_the_swing_after_a_tie_trip(ps70, scheme):
     assert s["J_omega"] < 0.5 * none["J_omega"]
     assert s["damping_tie"] > 0.3 > none["damping_tie"]
     assert s["qp_failures"] == 0
+
+
+@pytest.mark.slow
+def test_a_generator_trip_stops_the_controllers_unless_told_to_keep_going(ps70):
+    """Tripping G12 (NYPS, 13.5 pu) with the models of the intact grid makes the MPCs collapse the
+    voltages; by default they stop at the trip and the run is the PSSs-alone run from then on. With
+    "keep" on the milder G5 trip they go on (and do better than the PSSs alone)."""
+    from plant.errors import SimulationError
+    from plant.scenario import Scenario, make_event
+
+    def trip(g):
+        return Scenario(name=f"trip-g{g}", events=[make_event({"t": 0.1, "kind": "trip_gen", "gen": g})],
+                        duration=6.0)
+
+    none = run_closed_loop(ps70, trip(12), "none", 6.0).summary
+    s = run_closed_loop(ps70, trip(12), "coord2", 6.0).summary
+    assert s["model_updates"][0]["note"].startswith("G12 tripped: the model no longer fits the grid")
+    assert s["J_omega"] == pytest.approx(none["J_omega"], rel=0.05)     # only 0.1 s of MPC before the trip
+    with pytest.raises(SimulationError):
+        run_closed_loop(ps70, trip(12), "coord2", 6.0, after_gen_trip="keep")
+    keep = run_closed_loop(ps70, trip(5), "coord2", 6.0, after_gen_trip="keep").summary
+    assert keep["model_updates"] == [] and keep["J_omega"] < run_closed_loop(ps70, trip(5), "none", 6.0).summary["J_omega"]
+    with pytest.raises(ValueError, match="after_gen_trip"):
+        run_closed_loop(ps70, trip(5), "coord2", 1.0, after_gen_trip="maybe")

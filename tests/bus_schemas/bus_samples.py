@@ -34,7 +34,7 @@ def make_samples() -> dict[str, object]:
                          frames=(pmu_frame(seq=5), gen_frame(seq=6, flags=0))),
         "state": AreaState(sender="plant", seq=0, t_meas=2.0, t_send=2.0, area="A2",
                            x=np.linspace(-1.0, 1.0, 12), layout=layout_hash([f"s{i}" for i in range(12)]),
-                           y=np.array([0.5, 1.5]), lines_out=("L18", "L3")),
+                           y=np.array([0.5, 1.5]), lines_out=("L18", "L3"), gens_out=("G12",)),
         "cmd": ControlCommand(sender="A1", seq=11, t_meas=1.3, t_send=1.31, area="A1",
                               u=np.array([0.01, -0.02, 0.003]), input_names=("exc_G10", "exc_G12", "tcsc_1"),
                               mode="mpc", answers=1.25),

@@ -387,7 +387,7 @@ def test_wire_format_is_pinned():
     assert isinstance(d["p"]["b"], bytes)
     keys = {name: list(msgpack.unpackb(m.pack(), raw=False))[6:] for name, m in S.items()}
     assert keys["mset"] == ["ar", "ok", "miss", "fr"]
-    assert keys["state"] == ["ar", "x", "lay", "y", "lo"]
+    assert keys["state"] == ["ar", "x", "lay", "y", "lo", "go"]
     assert keys["cmd"] == ["ar", "u", "in", "mode", "ans"]
     assert keys["tick"] == ["k", "per", "ph"]
     assert keys["fault"] == ["fid", "kind", "par", "ta"]

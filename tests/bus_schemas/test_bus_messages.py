@@ -207,9 +207,13 @@ def test_layout_pinned_value():
     (("L0",), r"lines_out\[0\]: malformed 'L0'"),
     (("L18", "L18"), "duplicate names"),
     ("L18", "expected a list of str"),
+    ({"gens_out": ("12",)}, r"gens_out\[0\]: malformed '12'"),
+    ({"gens_out": ("G1", "G1")}, "duplicate names"),
 ])
-def test_area_state_lines_out_are_checked(bad, match):
+def test_area_state_lines_and_gens_out_are_checked(bad, match):
     s = SAMPLES["state"]
+    kw = bad if isinstance(bad, dict) else {"lines_out": bad}
     with pytest.raises(SchemaError, match=match):
-        AreaState(sender="plant", seq=0, t_meas=2.0, t_send=2.0, area="A2", x=s.x, layout=s.layout, lines_out=bad)
-    assert decode(s.pack()).lines_out == ("L18", "L3")
+        AreaState(sender="plant", seq=0, t_meas=2.0, t_send=2.0, area="A2", x=s.x, layout=s.layout, **kw)
+    d = decode(s.pack())
+    assert d.lines_out == ("L18", "L3") and d.gens_out == ("G12",)

@@ -164,9 +164,18 @@ def test_grid_faults_are_applied_by_the_plant_at_their_times(grid):
     # the tripped unit delivers nothing
     assert np.max(np.abs(ts["Pe_G1"][window(ts, 6.52, 8.0)])) < 1e-9
     assert np.max(np.abs(ts["Pe_G1"][window(ts, 6.0, 6.5)])) > 1.0
-    # the controllers kept controlling through all of it, and did better than the PSSs alone
+    # the controllers kept controlling through the fault, the line trip (their models rebuilt for
+    # the grid without 1-27, and again after the reclosure) and the load step; the generator trip
+    # stopped them (PSSs only from 6.5 s), and they did better than the PSSs alone
     pr = s["processes"]
-    assert pr["A1"].get("mode_fallback", 0) == 0 and pr["A2"].get("mode_fallback", 0) == 0
+    for a in ("A1", "A2"):
+        got = [n for _, n in notes(s, a)]
+        assert "t=2.00: models rebuilt for lines out: 1-27" in got and "t=3.00: models rebuilt for lines out: none" in got
+        assert pr[a]["model_rebuilds"] == 2 and pr[a]["stopped_gen_trip"] == 1
+        assert pr[a].get("mode_fallback", 0) == round((8.0 - 6.5) / 0.1)   # the instants 6.5 ... 7.9
+        assert any("G1 tripped" in n and "fallback" in n for n in got)
+    u = inputs(ts, A1_INPUTS + A2_INPUTS)
+    assert np.all(u[window(ts, 6.6, 8.0)] == 0.0) and np.any(u[window(ts, 5.0, 6.5)] != 0.0)
     assert s["J_omega"] < grid["none"]
 
 
