@@ -545,6 +545,22 @@ class StepKernel:
         return True
 
 
+_broken: list[str] = []     # why the compiled step failed to build in this process (then not tried again)
+
+
+def make_kernel(sim) -> "StepKernel | None":
+    """The compiled step for ``sim``, or None (with one warning per process) if numba fails to
+    compile or load it: the numpy path then does every step."""
+    if _broken:
+        return None
+    try:
+        return StepKernel(sim)
+    except Exception as exc:  # noqa: BLE001 - a broken numba/LLVM install must not stop a simulation
+        _broken.append(f"{type(exc).__name__}: {exc}")
+        log.warning("the compiled plant step is unavailable (%s); using the numpy path", _broken[0][:300])
+        return None
+
+
 class Solution:
     """A network solution (Y21 psi, V_n): what the next solve's linear prediction starts from."""
 

@@ -226,7 +226,7 @@ class Simulator:
         from . import jit as _jit
 
         use = _jit.StepKernel.usable(self) if jit is None else (bool(jit) and _jit.StepKernel.usable(self))
-        self.kernel = _jit.StepKernel(self) if use else None
+        self.kernel = _jit.make_kernel(self) if use else None
 
     # ---------------------------------------------------------------- monitored lines
     def _monitor_rows(self):

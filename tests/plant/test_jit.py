@@ -110,3 +110,17 @@ def test_network_solver_state_matches():
     assert sorted(na._pred_err) == sorted(nb._pred_err) == [0, 1]
     for slot in (0, 1):
         assert np.max(np.abs(na._pred_err[slot] - nb._pred_err[slot])) < 1e-12
+
+
+def test_a_kernel_that_fails_to_build_falls_back_to_numpy(ps70, monkeypatch, caplog):
+    """A broken numba (compile or cache error) costs speed, not the run: one warning, numpy path."""
+    def boom(*a, **k):
+        raise RuntimeError("LLVM exploded")
+
+    monkeypatch.setattr(jit, "_broken", [])
+    monkeypatch.setattr(jit.StepKernel, "_warm_up", boom)
+    sim = Simulator(ps70, load_scenario("fault-bus1"))
+    assert sim.kernel is None and "LLVM exploded" in caplog.text
+    sim.advance(0.5)
+    assert Simulator(ps70, load_scenario("flat")).kernel is None      # not tried again
+    assert caplog.text.count("compiled plant step is unavailable") == 1
