@@ -214,8 +214,9 @@ def gen_trip_note(gens_out: frozenset, policy: str) -> str | None:
     (own units and the neighbours' equivalents alike) still holds them, and no rebuild follows a
     machine outage. ``policy`` "stop" (default): it stops and sends zero from then on, the PSSs go on
     alone (on paper70, tripping G12 with the models kept makes every MPC scheme collapse the voltages
-    within seconds); "keep": it goes on with the old model (tripping G5, coord2 then does 20 times
-    better than the PSSs alone). Returns the note of a stop, or None."""
+    within seconds); "keep": it goes on with the old model (after smaller trips J_omega then falls
+    far below the PSSs', but by holding the frequency at 1 pu through lower voltages, not by
+    damping: see the README). Returns the note of a stop, or None."""
     if policy not in AFTER_GEN_TRIP:
         raise ValueError(f"after_gen_trip must be one of {AFTER_GEN_TRIP}, got {policy!r}")
     if not gens_out or policy == "keep":

@@ -81,7 +81,8 @@ def test_rebuilt_models_damp_the_swing_after_a_tie_trip(ps70, scheme):
 def test_a_generator_trip_stops_the_controllers_unless_told_to_keep_going(ps70):
     """Tripping G12 (NYPS, 13.5 pu) with the models of the intact grid makes the MPCs collapse the
     voltages; by default they stop at the trip and the run is the PSSs-alone run from then on. With
-    "keep" on the milder G5 trip they go on (and do better than the PSSs alone)."""
+    "keep" on the milder G5 trip they go on (J_omega below the PSSs', mostly by holding the
+    frequency up through lower voltages)."""
     from plant.errors import SimulationError
     from plant.scenario import Scenario, make_event
 
