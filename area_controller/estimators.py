@@ -12,6 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
+from plant.errors import SettingsError
+
 from .area_model import AreaModel
 
 
@@ -62,11 +64,25 @@ class BoundaryEstimator:
     #: mismatch in a swing gives up to ~1, 0.5 % PMU noise up to ~4, a 0.05 pu bias ~10
     bad_data_residual = 6.0
 
+    #: smallest / largest singular value of the fit's Jacobian at the operating point below which the
+    #: neighbours' equivalent angles count as unobservable from the boundary PMUs (paper70: 1.0 with
+    #: one equivalent per neighbour; 0.001-0.014 for the areas of paper70-2areas-coherent4 and
+    #: paper70-5areas, whose controllers then collapse the grid on the paper's fault)
+    min_observability = 0.05
+
     def __init__(self, model: AreaModel, area_case, plant_state_names: list[str], x0_plant: np.ndarray,
                  omega_b: float):
         self.model = model
         self.ac = area_case
         self.omega_b = omega_b
+        self.observability = self.observability_of(area_case)
+        if self.observability < self.min_observability:
+            raise SettingsError(
+                f"area {model.name}: its {len(area_case.boundary)} boundary buses do not observe the "
+                f"angles of its {len(area_case.groups)} neighbour equivalents (smallest / largest singular "
+                f"value of the boundary fit {self.observability:.3g} < {self.min_observability:g}; the "
+                f"estimates would be noise and the MPCs destabilize the grid): use the 'coi' estimator, "
+                f"or an area configuration with one equivalent per neighbour area")
         eq_heads = {f"G{g.gen}" for g in area_case.groups} | {f"GOV_G{g.gen}" for g in area_case.groups}
         own_rows = [i for i, nm in enumerate(model.full_names) if nm.split(".")[0] not in eq_heads]
         Town = np.zeros_like(model.Tfull)
@@ -97,6 +113,14 @@ class BoundaryEstimator:
         self._Vb_last = None
         self.degraded = 0
         self.bad_data = 0           # boundary readings dropped as inconsistent
+
+    @staticmethod
+    def observability_of(area_case) -> float:
+        """smallest / largest singular value of d(boundary currents)/d(equivalent angles) at the
+        operating point (1 for a single equivalent; 0 for angles the boundary cannot tell apart)."""
+        G = 1j * np.asarray(area_case.J0)
+        sv = np.linalg.svd(np.vstack([G.real, G.imag]), compute_uv=False)
+        return float(sv[-1] / sv[0]) if sv.size and sv[0] > 0 else 0.0
 
     def angles(self, Va: np.ndarray, Sa: np.ndarray, phi0: np.ndarray | None = None) -> np.ndarray | None:
         """Neighbour angle deviations d_j [rad] from tie-end voltages Va and powers Sa (per tie).

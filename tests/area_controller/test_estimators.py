@@ -101,3 +101,19 @@ def test_pmu_noise_does_not_destroy_the_distributed_control(ps70):
     clean = run_closed_loop(ps70, sc, "coord2", 20.0).summary["J_omega"]
     noisy = run_closed_loop(ps70, sc, "coord2", 20.0, pmu_noise=0.005).summary["J_omega"]
     assert noisy < 1.3 * clean and noisy < 0.5 * none
+
+
+@pytest.mark.parametrize("cfg, area", [("paper70-5areas", "NETS"), ("paper70-2areas-coherent4", "A2")])
+def test_boundary_estimator_refuses_what_the_boundary_cannot_observe(ps70, cfg, area):
+    """Several equivalents behind few boundary buses: the fit's Jacobian is near singular (its
+    singular values spread over 1e3), the angle estimates would be noise (the MPCs then collapse the
+    grid on the paper's fault), so the boundary estimator refuses with the way out; 'coi' builds."""
+    from area_controller.build import build_controllers
+    from area_controller.schemes import MPCSettings
+    from plant.errors import SettingsError
+
+    with pytest.raises(SettingsError, match=rf"area {area}: its \d boundary buses do not observe .* use the 'coi' estimator"):
+        build_controllers(ps70, "implicit", cfg, MPCSettings())
+    assert build_controllers(ps70, "implicit", cfg, MPCSettings(), estimator="coi")
+    two = build_controllers(ps70, "implicit", "paper70-2areas", MPCSettings())
+    assert [b.estimator.observability for b in two] == [pytest.approx(1.0), pytest.approx(1.0)]
