@@ -23,7 +23,7 @@ import numpy as np
 
 from .bus import Bus
 from .context import RunContext
-from .metrics import dominant_damping, integral, j_omega, j_tie
+from .metrics import dominant_damping, integral, j_omega, j_osc, j_tie
 from .results import write_json
 
 FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this window
@@ -128,7 +128,9 @@ class RecorderProcess:
             p12 = col["P_1_2"]
             zeta, f = dominant_damping(t, p12, t0 + 0.5)
             u = np.column_stack([col[c] for c in self.cols if c.startswith("u_")])
+            M = self.ctx.ps.mac.H / self.ctx.ps.mac.s if om.shape[1] == self.ctx.ps.mac.n else None
             s.update({"duration_s": float(t[-1]), "clearing_time_s": t0, "J_omega": j_omega(t, om, t0),
+                      "J_osc": j_osc(t, om, t0, M),
                       "J_tie": j_tie(t, p12, t0), "damping_tie": zeta, "freq_tie_Hz": f,
                       "u_max_abs": float(np.max(np.abs(u))), "samples": int(t.size)})
             s["faults"] = self.fault_report(t, om, p12)

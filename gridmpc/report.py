@@ -31,20 +31,22 @@ def write_comparison(out: Path, results: dict) -> str:
     for k in results:
         e = s[k]
         rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc), e["damping_tie"],
-                     e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan")))
+                     e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan"), e.get("J_osc", float("nan"))))
     with open(out / "comparison.csv", "w") as fh:
-        fh.write("scheme,J_omega,J_tie,improvement_pct,damping_tie,qp_ms_p99\n")
+        fh.write("scheme,J_omega,J_tie,improvement_pct,damping_tie,qp_ms_p99,J_osc\n")
         for r in rows:
-            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f}\n")
-    lines = ["| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | damping of P_1_2 [%] | QP p99 [ms] |",
-             "|---|---|---|---|---|---|"]
+            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.6e}\n")
+    lines = ["| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | damping of P_1_2 [%] | QP p99 [ms] "
+             "| J_osc [pu²s] |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r[0]} | {r[1]:.4e} | {r[2]:.4f} | {r[3]:.1f} | {100 * r[4]:.1f} | "
-                     f"{'' if np.isnan(r[5]) else f'{r[5]:.3f}'} |")
+                     f"{'' if np.isnan(r[5]) else f'{r[5]:.3f}'} | {r[6]:.4e} |")
     sc = next(iter(results.values()))
     head = (f"Case {sc.ps.case.name}, scenario {s['none']['scenario']}, {s['none']['duration_s']:.0f} s. "
             f"J from the fault clearing ({s['none']['clearing_time_s']:g} s) to the end; improvement = "
-            f"100 (J_none - J)/(J_none - J_central) on J_omega.\n\n")
+            f"100 (J_none - J)/(J_none - J_central) on J_omega. J_osc: J_omega without the common "
+            f"frequency (speeds against the centre of inertia).\n\n")
     table = "\n".join(lines)
     (out / "comparison.md").write_text(head + table + "\n")
     for fname, pair, title in FIGURES:

@@ -24,7 +24,7 @@ from plant.system import PowerSystem
 from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
 from .driver import AreaSpec, PlantDriver
 
-from .metrics import dominant_damping, j_omega, j_tie
+from .metrics import dominant_damping, j_omega, j_osc, j_tie
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +152,7 @@ def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings) -> dict
         "case": res.ps.case.name, "scenario": scenario.name, "scheme": res.scheme,
         "duration_s": float(rec.t[-1]), "clearing_time_s": t0,
         "J_omega": j_omega(rec.t, rec.omega(), t0), "J_tie": j_tie(rec.t, p12, t0),
+        "J_osc": j_osc(rec.t, rec.omega(), t0, res.ps.mac.H / res.ps.mac.s),
         "damping_tie": zeta, "freq_tie_Hz": f,
         "u_max_abs": float(np.max(np.abs(u_all))) if u_all.size else 0.0,
         "qp_ms_median": float(np.median(times) * 1e3) if times.size else None,

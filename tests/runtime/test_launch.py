@@ -40,6 +40,9 @@ def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
     for i, c in enumerate(cols):
         np.testing.assert_allclose(dist[c], data[:, i], rtol=0, atol=1e-9, err_msg=c)
     assert np.max(np.abs(data[:, cols.index("u_G10")])) > 1e-4      # the controllers did act
+    s = json.loads((tmp_path / "l0" / "summary.json").read_text())
+    for k in ("J_omega", "J_osc", "J_tie"):
+        assert s[k] == pytest.approx(res.summary[k], rel=1e-6), k
 
 
 @pytest.mark.slow
