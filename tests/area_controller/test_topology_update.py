@@ -100,3 +100,15 @@ def test_a_generator_trip_stops_the_controllers_unless_told_to_keep_going(ps70):
     assert keep["model_updates"] == [] and keep["J_omega"] < run_closed_loop(ps70, trip(5), "none", 6.0).summary["J_omega"]
     with pytest.raises(ValueError, match="after_gen_trip"):
         run_closed_loop(ps70, trip(5), "coord2", 1.0, after_gen_trip="maybe")
+
+
+@pytest.mark.slow
+def test_a_fault_cleared_by_a_line_trip_rebuilds_once_the_line_is_out(ps70):
+    """pst-fault-bus1-trip: the models wait while the fault is on (0.10-0.15 s) and the line hangs on
+    one end (0.15-0.20 s), rebuild once it is out (0.20 s); coord2 then halves J_omega against the
+    PSSs alone (with the initial models it collapses the voltages)."""
+    sc = load_scenario("pst-fault-bus1-trip")
+    s = run_closed_loop(ps70, sc, "coord2", 10.0).summary
+    assert [(round(u["t"], 2), u["note"]) for u in s["model_updates"]] == [(0.2, "models rebuilt for lines out: 1-69")]
+    assert s["J_omega"] < 0.6 * run_closed_loop(ps70, sc, "none", 10.0).summary["J_omega"]
+
