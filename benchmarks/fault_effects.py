@@ -20,16 +20,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-DISTURBANCE = """
-[[events]]
-t = 0.10
-kind = "fault"
-bus = 1
-[[events]]
-t = 0.15
-kind = "clear_fault"
-bus = 1
-"""
 
 # label -> [[inject]] rows (TOML); all during the swing that follows the bus-1 fault
 FAULTS = {
@@ -78,7 +68,7 @@ def main() -> int:
     print(f"fault_effects: coord2, paper70 / fault-bus1, {args.duration:g} s, distributed lockstep; runs in {tmp}")
     for i, (label, inject) in enumerate(rows):
         sc = tmp / f"s{i}.toml"
-        sc.write_text(f'name = "s{i}"\nduration = {args.duration}\n' + DISTURBANCE
+        sc.write_text(f'extends = "fault-bus1"\nname = "s{i}"\nduration = {args.duration}\n'
                       + (f"[[inject]]\n{inject}\n" if inject else ""))
         cfg = RunConfig()
         cfg.run.out = str(tmp / f"r{i}")

@@ -1,6 +1,7 @@
 """Scenarios: timed events (faults, switching, unit trips, load steps) and a PST-style step schedule.
 
-A scenario file (TOML, ``scenarios/<name>.toml``) looks like::
+A scenario file (TOML, ``scenarios/<name>.toml``) looks like (``extends = "fault-bus1"`` starts
+from a shipped one and adds to it)::
 
     name = "fault-bus1"
     description = "..."
@@ -138,22 +139,35 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     raise ScenarioError(f"scenario '{name_or_path}' not found: not a .toml file, and not one of {', '.join(known)}")
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a scenario by name (``scenarios/<name>.toml``) or path."""
+def load_scenario(name_or_path: str | Path, _seen: tuple = ()) -> Scenario:
+    """Load a scenario by name (``scenarios/<name>.toml``) or path.
+
+    ``extends = "<scenario>"`` starts from another scenario: its events and injected faults come
+    first, its duration and step schedule hold unless this file sets them."""
     path = resolve_scenario_path(name_or_path)
     org = path.name
+    if path.resolve() in _seen:
+        raise ScenarioError(f"{org}: 'extends' forms a cycle")
     try:
         with open(path, "rb") as fh:
             doc = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{org}: not valid TOML: {exc}") from None
-    known = {"name", "description", "duration", "pst_steps", "events", "inject"}
+    known = {"name", "description", "duration", "pst_steps", "events", "inject", "extends"}
     unknown = set(doc) - known
     if unknown:
         raise ScenarioError(f"{org}: unknown keys {', '.join(sorted(unknown))}")
-    dur = doc.get("duration", 20.0)
+    base = None
+    if "extends" in doc:
+        ext = doc["extends"]
+        if not isinstance(ext, str):
+            raise ScenarioError(f"{org}: extends must be a scenario name or path, got {ext!r}")
+        base = load_scenario(ext, _seen + (path.resolve(),))
+    dur = doc.get("duration", base.duration if base else 20.0)
     if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not (0 < dur < 1e6):
         raise ScenarioError(f"{org}: duration must be a positive number of seconds, got {dur!r}")
+    if not isinstance(doc.get("events", []), list):
+        raise ScenarioError(f"{org}: events must be an array of tables ([[events]])")
     events = [make_event(e, f"{org} event {i + 1}") for i, e in enumerate(doc.get("events", []))]
     steps = doc.get("pst_steps")
     if steps is not None:
@@ -161,8 +175,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     inject = doc.get("inject", [])
     if not isinstance(inject, list) or not all(isinstance(r, dict) for r in inject):
         raise ScenarioError(f"{org}: inject must be an array of tables ([[inject]])")
+    inject = [dict(r) for r in inject]
+    if base is not None:
+        events = base.events + events
+        inject = base.inject + inject
+        steps = steps if steps is not None else base.pst_steps
     return Scenario(name=doc.get("name", path.stem), events=events, duration=float(dur), pst_steps=steps,
-                    description=doc.get("description", ""), inject=[dict(r) for r in inject])
+                    description=doc.get("description", base.description if base else ""), inject=inject)
 
 
 def validate_step_schedule(rows, origin: str = "pst_steps") -> list[tuple[float, float]]:

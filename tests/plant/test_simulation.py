@@ -147,3 +147,26 @@ def test_bus_voltages_read_during_a_run_are_those_of_the_whole_run(ps70):
     on = (t > 0.1 + 1e-9) & (t < 0.15 - 1e-9)
     assert on.sum() >= 8 and np.max(np.abs(Vb[on, ps70.bus_idx[1]])) < 1e-5
     assert np.min(np.abs(Vb[t < 0.1 - 1e-9, ps70.bus_idx[1]])) > 0.9
+
+
+def test_a_scenario_extends_another(tmp_path):
+    """extends: the base's events and injections first, its duration and step schedule unless set
+    here; a cycle or a bad base is refused."""
+    base = load_scenario("fault-bus1")
+    p = tmp_path / "more.toml"
+    p.write_text('extends = "fault-bus1"\nname = "more"\nduration = 8\n'
+                 '[[events]]\nt = 2.0\nkind = "trip_line"\nline = [8, 9]\n'
+                 '[[inject]]\nat = 3.0\nkind = "pmu_dropout"\narea = "A1"\npmu = "B1"\nduration = 1.0\n')
+    sc = load_scenario(p)
+    assert sc.name == "more" and sc.duration == 8.0 and sc.pst_steps == base.pst_steps
+    assert sc.events[:2] == base.events and sc.events[2].kind == "trip_line" and len(sc.inject) == 1
+    c = tmp_path / "c.toml"
+    c.write_text(f'extends = "{c}"\n')
+    with pytest.raises(ScenarioError, match="'extends' forms a cycle"):
+        load_scenario(c)
+    c.write_text('extends = "no-such-scenario"\n')
+    with pytest.raises(ScenarioError, match="scenario 'no-such-scenario' not found"):
+        load_scenario(c)
+    c.write_text('extends = 3\n')
+    with pytest.raises(ScenarioError, match="extends must be a scenario name"):
+        load_scenario(c)

@@ -24,20 +24,10 @@ pytestmark = [pytest.mark.bus, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
 A1_INPUTS = [f"u_G{g}" for g in range(10, 17)] + ["u_TCSC"]
 A2_INPUTS = [f"u_G{g}" for g in range(1, 10)]
-DISTURBANCE = """
-[[events]]
-t = 0.10
-kind = "fault"
-bus = 1
-[[events]]
-t = 0.15
-kind = "clear_fault"
-bus = 1
-"""
-
-
 def scenario(path: Path, name: str, duration: float, inject: str, disturbance: bool = True) -> Path:
-    path.write_text(f'name = "{name}"\nduration = {duration}\n' + (DISTURBANCE if disturbance else "") + inject)
+    """A scenario of the faults ``inject`` ([[inject]] tables), on top of the paper's bus-1 fault."""
+    base = 'extends = "fault-bus1"\n' if disturbance else ""
+    path.write_text(f'{base}name = "{name}"\nduration = {duration}\n' + inject)
     return path
 
 
