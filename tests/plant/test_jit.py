@@ -45,6 +45,14 @@ def test_pst_run_with_pst_stage_ordering(ps16):
     assert k.steps >= 0.99 * sb.n_steps and sb.n_steps - k.steps >= 2   # the fault and the clearing
 
 
+def test_pst_compatible_case_on_uniform_steps(ps16):
+    """data16m on uniform 5 ms steps: PST-compatible semantics without PST's stage ordering (the
+    G9 field reads this stage's PSS output, unclipped)."""
+    (sa, ra), (sb, rb) = _pair(ps16, load_scenario("pst-fault-bus1-trip"), 5.0, step=0.005)
+    _agree(ra, rb)
+    assert sb.kernel.steps >= 0.99 * sb.n_steps
+
+
 def test_paper70_with_inputs_and_the_tcsc(ps70):
     """paper70, uniform 5 ms, fault at bus 1, then exciter, TCSC and governor inputs switched on and
     off: every recorded quantity agrees to 1e-9."""
