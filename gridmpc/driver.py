@@ -155,8 +155,8 @@ class PlantDriver:
 
     def read(self) -> list[PMUReading]:
         """PMU readings at the current instant (the network solution of the current state)."""
-        ev = self.sim.evaluate_now()
-        V = self.sim.net.bus_voltages(ev.psi, ev.Vn)
+        psi, Vn = self.sim.network_solution()
+        V = self.sim.net.bus_voltages(psi, Vn)
         x = self.sim.x
         ps = self.ps
         t = self.sim.t

@@ -193,6 +193,49 @@ def _gather(C, I, W, r):
 
 
 @njit
+def _rotor(x, k_dq, psid, psiq, e, psi):
+    """psi''d, psi''q, e^{j delta}, psi (machine.rotor_phasors) into the arrays; returns the mean
+    rotor angle [rad] (the network solve's rotated frame)."""
+    ng = psi.shape[0]
+    ref = 0.0
+    for g in range(ng):
+        d_ = x[g]
+        ref += d_
+        psid[g] = k_dq[0, g] * x[2 * ng + g] + k_dq[1, g] * x[3 * ng + g]
+        psiq[g] = k_dq[2, g] * x[4 * ng + g] + k_dq[3, g] * x[5 * ng + g]
+        e[g] = math.cos(d_) + 1j * math.sin(d_)
+        psi[g] = e[g] * (psid[g] + 1j * psiq[g])
+    return ref * (1.0 / ng)
+
+
+@njit
+def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c, info):
+    """The network solution at state x alone (Simulator.evaluate_now without the derivatives): psi
+    and V written, info = [status, iterations]."""
+    lim_i, lim_lo, lim_hi = Fl[0], Fl[1], Fl[2]
+    info[0] = LIMITS
+    if not _within(x, lim_i, lim_lo, lim_hi):
+        return
+    k_dq = M[0]
+    tcsc_x = Fz[17]
+    ng = psi.shape[0]
+    n = V.shape[0]
+    psid = np.empty(ng)
+    psiq = np.empty(ng)
+    e = np.empty(ng, np.complex128)
+    ref = _rotor(x, k_dq, psid, psiq, e, psi)
+    B = np.empty(tcsc_x.shape[0])
+    for k in range(tcsc_x.shape[0]):
+        B[k] = x[tcsc_x[k]]
+    z = np.zeros(n, np.complex128)
+    st, it, pred = _solve(psi, B, V0, has_anchor, ca, Va, z, False, ref, N, tol, max_iter, V, c,
+                          np.empty(n, np.complex128), np.empty(n, np.complex128), np.empty(n, np.bool_),
+                          np.empty(n, np.complex128))
+    info[0] = st
+    info[1] = it
+
+
+@njit
 def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr, tol, max_iter,
            dx, V, c, perr, psi, W, vex, pe, qe, work_F, work_lv, work_d):
     """One evaluation: dx, the solution V (and c, perr), psi, the stage's W signal buffer (y1 inside),
@@ -208,15 +251,7 @@ def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr,
     psid = np.empty(ng)
     psiq = np.empty(ng)
     e = np.empty(ng, np.complex128)
-    ref = 0.0
-    for g in range(ng):
-        d_ = x[g]
-        ref += d_
-        psid[g] = k_dq[0, g] * x[2 * ng + g] + k_dq[1, g] * x[3 * ng + g]
-        psiq[g] = k_dq[2, g] * x[4 * ng + g] + k_dq[3, g] * x[5 * ng + g]
-        e[g] = math.cos(d_) + 1j * math.sin(d_)
-        psi[g] = e[g] * (psid[g] + 1j * psiq[g])
-    ref *= 1.0 / ng
+    ref = _rotor(x, k_dq, psid, psiq, e, psi)
     B = np.empty(tcsc_x.shape[0])
     for k in range(tcsc_x.shape[0]):
         B[k] = x[tcsc_x[k]]
@@ -559,6 +594,31 @@ def make_kernel(sim) -> "StepKernel | None":
         _broken.append(f"{type(exc).__name__}: {exc}")
         log.warning("the compiled plant step is unavailable (%s); using the numpy path", _broken[0][:300])
         return None
+
+
+def solution_now(kernel: "StepKernel"):
+    """(psi, V_n) at the simulator's current state through :func:`solve_now`, or None when the
+    numpy path must do it (see :meth:`plant.simulator.Simulator.network_solution`)."""
+    sim = kernel.sim
+    net = sim.net
+    if sim.frozen is not None:
+        return None
+    N, Fl = kernel._net(net, sim._flow_plan(net), sim._mon_sum)
+    n = net.n
+    anc = sim._anchor
+    has_anchor = anc is not None and anc.Vn.shape[0] == n
+    ca, Va = (anc.c_net, anc.Vn) if has_anchor else (kernel._empty_c, kernel._empty_c)
+    psi = np.empty(sim.ps.mac.n, complex)
+    V = np.empty(n, complex)
+    c = np.empty(n, complex)
+    info = kernel._info
+    solve_now(sim.x, kernel.M, kernel.Fz, N, Fl, sim.Vn, has_anchor, ca, Va, sim.tol, 40, psi, V, c, info)
+    if info[0] != OK:
+        return None
+    net.stats["solves"] += 1
+    net.stats["iterations"] += int(info[1])
+    net.last_c = c
+    return psi, V
 
 
 class Solution:

@@ -446,6 +446,18 @@ class Simulator:
                                  anchor=self._anchor)
         return ev
 
+    def network_solution(self) -> tuple[np.ndarray, np.ndarray]:
+        """(psi, V_n) at the current state: the internal voltages and retained-node voltages of
+        :meth:`evaluate_now`, through the compiled solve when it applies."""
+        if self.kernel is not None:
+            from .jit import solution_now
+
+            r = solution_now(self.kernel)
+            if r is not None:
+                return r
+        ev = self.evaluate_now()
+        return ev.psi, ev.Vn
+
     def run(self, duration: float | None = None) -> Recorder:
         """Run the scenario to ``duration`` (default: the scenario's) and return the recorder."""
         T = self.scenario.duration if duration is None else float(duration)

@@ -132,3 +132,16 @@ def test_a_kernel_that_fails_to_build_falls_back_to_numpy(ps70, monkeypatch, cap
     sim.advance(0.5)
     assert Simulator(ps70, load_scenario("flat")).kernel is None      # not tried again
     assert caplog.text.count("compiled plant step is unavailable") == 1
+
+
+def test_the_network_solution_now_matches_evaluate_now(ps70):
+    """Simulator.network_solution (the PMUs' read) through the compiled solve equals evaluate_now's
+    at instants of a fault run, the fault and its clearing included."""
+    sim = Simulator(ps70, load_scenario("fault-bus1"))
+    for t in (0.05, 0.12, 0.16, 0.5, 1.3):
+        sim.advance(t)
+        psi, Vn = sim.network_solution()
+        ev = sim.evaluate_now()
+        assert np.max(np.abs(psi - ev.psi)) < 1e-12 and np.max(np.abs(Vn - ev.Vn)) < 1e-9
+        if t > 0.2:
+            assert jit.solution_now(sim.kernel) is not None      # the compiled solve did it
