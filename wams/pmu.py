@@ -145,6 +145,10 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_EMPTY = _readonly(np.zeros(0))          # p, q of a PMU without lines (shared, read-only)
+_NO_FAULTS: dict = {}
+
+
 class PMU:
     """Stateful PMU: frequency estimation, noise and faults; see the module docstring."""
 
@@ -234,55 +238,71 @@ class PMU:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
-        S = np.asarray(S_lines, dtype=complex).reshape(-1)
-        if S.size != self._n:
-            raise ValueError(f"PMU {self.config.pmu_id!r}: expected {self._n} line flows, got {S.size}")
-        faults = self.active_faults(t) if self._faults else {}
+        n = self._n
+        if n:
+            S = np.asarray(S_lines, dtype=complex).reshape(-1)
+            size = S.size
+        else:
+            S, size = None, len(S_lines)
+        if size != n:
+            raise ValueError(f"PMU {self.config.pmu_id!r}: expected {n} line flows, got {size}")
+        faults = self.active_faults(t) if self._faults else _NO_FAULTS
 
-        z = self._rng.standard_normal(2 + 2 * self._n)  # always drawn: stream independent of faults
-        sigma = math.hypot(self.noise_tve, faults.get("noise") or 0.0)
+        z = self._rng.standard_normal(2 + 2 * n)  # always drawn: stream independent of faults
+        sigma = math.hypot(self.noise_tve, faults.get("noise") or 0.0) if faults else self.noise_tve
         V = complex(V)
         if sigma > 0:
             s = sigma * _SQRT_HALF
             V *= complex(1.0 + s * z[0], s * z[1])
-            if self._n:
+            if n:
                 S = S * (1.0 + s * (z[2::2] + 1j * z[3::2]))
         vm, va = abs(V), math.atan2(V.imag, V.real)
         if math.isfinite(V.real) and math.isfinite(V.imag):
             freq, rocof = self._estimate(t, va)
         else:
             vm = va = freq = rocof = math.nan
-        p, q = S.real.copy(), S.imag.copy()
+        if n:
+            p, q = S.real.copy(), S.imag.copy()
+        else:
+            p = q = _EMPTY
 
         flags = 0
-        bias = faults.get("bias")
-        if bias is not None:
-            vm += bias
-            p += bias
-        if "nan" in faults:
-            vm = math.nan
         t_out = t
-        shift = faults.get("timestamp")
-        if shift is not None:
-            t_out = t + shift
-            flags |= FLAG_TIME_UNLOCKED
-
-        if "dropout" in faults:
-            return None
-        if "freeze" in faults:
-            last = self._last_good
-            if last is None:
+        if faults:
+            bias = faults.get("bias")
+            if bias is not None:
+                vm += bias
+                if n:
+                    p += bias
+            if "nan" in faults:
+                vm = math.nan
+            shift = faults.get("timestamp")
+            if shift is not None:
+                t_out = t + shift
+                flags |= FLAG_TIME_UNLOCKED
+            if "dropout" in faults:
                 return None
-            return replace(last, t=t_out, flags=last.flags & ~FLAG_TIME_UNLOCKED | FLAG_STALE | flags)
+            if "freeze" in faults:
+                last = self._last_good
+                if last is None:
+                    return None
+                return replace(last, t=t_out, flags=last.flags & ~FLAG_TIME_UNLOCKED | FLAG_STALE | flags)
 
-        if not (math.isfinite(vm) and math.isfinite(freq) and math.isfinite(rocof)
-                and np.isfinite(p).all() and np.isfinite(q).all()):
+        finite = math.isfinite(vm) and math.isfinite(freq) and math.isfinite(rocof)
+        if finite and n and not math.isfinite(float(np.add.reduce(p)) + float(np.add.reduce(q))):
+            finite = bool(np.isfinite(p).all() and np.isfinite(q).all())   # an overflowing sum is no proof
+        if not finite:
             flags |= FLAG_INVALID
+        if n:
+            p.setflags(write=False)
+            q.setflags(write=False)
         cfg = self.config
-        reading = PMUReading(cfg.pmu_id, cfg.area, cfg.bus, t_out, vm, va, freq, rocof, self._line_ids,
-                             _readonly(p), _readonly(q),
-                             None if gen_speed is None else float(gen_speed),
-                             None if gen_angle is None else float(gen_angle), flags)
+        # the frozen dataclass filled directly (its __init__ only assigns: 3x faster on this hot path)
+        reading = object.__new__(PMUReading)
+        reading.__dict__.update(pmu_id=cfg.pmu_id, area=cfg.area, bus=cfg.bus, t=t_out, vm=vm, va=va, freq=freq,
+                                rocof=rocof, line_ids=self._line_ids, p=p, q=q,
+                                gen_speed=None if gen_speed is None else float(gen_speed),
+                                gen_angle=None if gen_angle is None else float(gen_angle), flags=flags)
         if not flags & FLAG_INVALID:
             self._last_good = reading
         return reading
