@@ -101,6 +101,10 @@ def cmd_simulate(args) -> int:
         "wall_time_s": sim.wall, "wall_per_sim_s": sim.wall / duration,
         "total_wall_time_s": time.perf_counter() - t0,
         "max_speed_deviation_pu": float(np.max(np.abs(om - 1.0))),
+        "compiled_step": ({"steps": sim.kernel.steps, "numpy_steps": sim.n_steps - sim.kernel.steps,
+                           "handed_back": dict(sim.kernel.reasons)} if sim.kernel is not None
+                          else {"steps": 0, "numpy_steps": sim.n_steps,
+                                "why_not": "numba not installed, GRIDMPC_JIT=0, or the case's models are not covered"}),
     }
     write_json(out / "summary.json", summary)
     if not args.no_plot:

@@ -105,3 +105,8 @@ def test_pst_steps_are_capped_by_the_case(tmp_path):
     # 1-6: 500 (PST's 20 ms would give 250)
     assert s["steps"] == 10 + 9 + 10 + 60 + 50 + 500
     assert s["max_speed_deviation_pu"] < 0.01
+    from plant import jit
+
+    if jit.enabled():       # the compiled step did nearly all of it (the fields' ceilings: the rest)
+        cs = s["compiled_step"]
+        assert cs["steps"] + cs["numpy_steps"] == s["steps"] and cs["numpy_steps"] < 0.05 * s["steps"]
