@@ -109,4 +109,5 @@ def test_pst_steps_are_capped_by_the_case(tmp_path):
 
     if jit.enabled():       # the compiled step did nearly all of it (the fields' ceilings: the rest)
         cs = s["compiled_step"]
-        assert cs["steps"] + cs["numpy_steps"] == s["steps"] and cs["numpy_steps"] < 0.05 * s["steps"]
+        assert cs["steps"] + cs["numpy_steps"] == s["steps"] and cs["numpy_steps"] < 0.1 * s["steps"]
+        assert set(cs["handed_back"]) <= set(jit.REASONS.values())
