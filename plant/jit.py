@@ -209,17 +209,10 @@ def _rotor(x, k_dq, psid, psiq, e, psi):
 
 
 @njit
-def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c, info):
-    """The network solution at state x alone (Simulator.evaluate_now without the derivatives): psi
-    and V written, info = [status, iterations]."""
-    lim_i, lim_lo, lim_hi = Fl[0], Fl[1], Fl[2]
-    info[0] = LIMITS
-    if not _within(x, lim_i, lim_lo, lim_hi):
-        return
-    k_dq = M[0]
-    tcsc_x = Fz[17]
+def _machines_and_tcsc(x, k_dq, tcsc_x, psi):
+    """What a network solve needs from the state: the rotor phasors (psi written; psi''d, psi''q,
+    e^{j delta} returned), the mean rotor angle and the TCSC susceptances."""
     ng = psi.shape[0]
-    n = V.shape[0]
     psid = np.empty(ng)
     psiq = np.empty(ng)
     e = np.empty(ng, np.complex128)
@@ -227,6 +220,19 @@ def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c,
     B = np.empty(tcsc_x.shape[0])
     for k in range(tcsc_x.shape[0]):
         B[k] = x[tcsc_x[k]]
+    return psid, psiq, e, ref, B
+
+
+@njit
+def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c, info):
+    """The network solution at state x alone (Simulator.evaluate_now without the derivatives): psi
+    and V written, info = [status, iterations]."""
+    lim_i, lim_lo, lim_hi = Fl[0], Fl[1], Fl[2]
+    info[0] = LIMITS
+    if not _within(x, lim_i, lim_lo, lim_hi):
+        return
+    n = V.shape[0]
+    psid, psiq, e, ref, B = _machines_and_tcsc(x, M[0], Fz[17], psi)
     z = np.zeros(n, np.complex128)
     st, it, pred = _solve(psi, B, V0, has_anchor, ca, Va, z, False, ref, N, tol, max_iter, V, c,
                           np.empty(n, np.complex128), np.empty(n, np.complex128), np.empty(n, np.bool_),
@@ -248,13 +254,7 @@ def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr,
         dims[10], dims[11])
     Y11, Y12 = N[2], N[3]
     n = V.shape[0]
-    psid = np.empty(ng)
-    psiq = np.empty(ng)
-    e = np.empty(ng, np.complex128)
-    ref = _rotor(x, k_dq, psid, psiq, e, psi)
-    B = np.empty(tcsc_x.shape[0])
-    for k in range(tcsc_x.shape[0]):
-        B[k] = x[tcsc_x[k]]
+    psid, psiq, e, ref, B = _machines_and_tcsc(x, k_dq, tcsc_x, psi)
     st, it, pred = _solve(psi, B, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter,
                           V, c, perr, work_F, work_lv, work_d)
     if st != OK:
