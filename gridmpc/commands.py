@@ -194,7 +194,7 @@ def cmd_launch(args) -> int:
     r.out = args.out
     r.estimator = args.estimator
     w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
-    for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed"):
+    for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed", "max_speed"):
         if getattr(args, name) is not None:
             setattr(r, name, getattr(args, name))
     r.update_models = not args.no_model_update
@@ -316,6 +316,8 @@ def register_processes(sub) -> None:
                     help="controllers keep the models of the initial grid after a line trip")
     la.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
                     help="once a generator trips the controllers stop, PSSs only (default), or keep going")
+    la.add_argument("--max-speed", dest="max_speed", type=float, default=None,
+                    help="lockstep: at most this many sim seconds per wall second (default 0: as fast as it goes)")
     la.add_argument("--silent-speed", dest="silent_speed", type=float, default=None,
                     help="lockstep: at most this many sim seconds per wall second while a controller is "
                          "silent, so that it has time to come back (default 5; 0 = no limit)")

@@ -19,7 +19,8 @@ it missed the control deadline (``timeout_s`` of wall time). The plant stops wai
 controller, holds its last command for ``hold_s`` of simulated time after the command's application,
 then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). In lockstep, while a
 controller is silent the run advances at most ``silent_speed`` simulated seconds per wall second, so
-that a hung or restarting controller has wall time to come back. A silent controller rejoins when
+that a hung or restarting controller has wall time to come back (and always at most ``max_speed``,
+if set). A silent controller rejoins when
 its liveliness token comes back or when it answers the current instant again (in lockstep any
 command answering an instant since it went silent counts as catching up, late or not: the plant
 waits for it from then on, so a controller resumed behind a plant that ran on without it catches
@@ -332,13 +333,15 @@ class PlantProcess:
                             self._silence(a, t, f"no command within the {cfg.run.timeout_s:g} s deadline")
                         break
                     self.drain(bus, timeout=min(left, 0.05))
-                if cfg.run.silent_speed > 0 and any(self.silent.values()):
-                    # nobody to wait for, or not everybody: pace the run so that a stopped or
-                    # restarting controller has wall time to come back before the run is over
-                    wait = t_pace + dt / cfg.run.silent_speed - time.monotonic()
+                # pace: while a controller is silent (so that a stopped or restarting one has wall
+                # time to come back before the run is over), and always with max_speed
+                speeds = [v for v in (cfg.run.silent_speed if any(self.silent.values()) else 0.0,
+                                      cfg.run.max_speed) if v > 0]
+                if speeds:
+                    wait = t_pace + dt / min(speeds) - time.monotonic()
                     while wait > 0:
                         self.drain(bus, timeout=min(wait, 0.05))
-                        wait = t_pace + dt / cfg.run.silent_speed - time.monotonic()
+                        wait = t_pace + dt / min(speeds) - time.monotonic()
                 t_pace = time.monotonic()
             else:
                 self.drain(bus)

@@ -6,7 +6,7 @@ passes them; the launcher uses the file.
 
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
              speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, silent_speed, supervised,
-             stale_margin_s, update_models, after_gen_trip
+             stale_margin_s, update_models, after_gen_trip, max_speed
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
@@ -52,6 +52,7 @@ class RunSection:
     stale_margin_s: float = 0.1    # data older than the expected WAMS delay + this are stale
     update_models: bool = True     # controllers rebuild their models when lines go out of service
     after_gen_trip: str = "stop"   # "stop": controllers stop (PSSs only) once a generator trips; "keep"
+    max_speed: float = 0.0         # lockstep: at most this many sim seconds per wall second (0: no limit)
 
 
 @dataclass
@@ -148,9 +149,9 @@ class RunConfig:
                             ("pmu_rate", w.pmu_rate, 0)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
                 raise SettingsError(f"{name} must be a positive number, got {v!r}")
-        if isinstance(r.silent_speed, bool) or not (isinstance(r.silent_speed, (int, float))
-                                                    and math.isfinite(r.silent_speed) and r.silent_speed >= 0):
-            raise SettingsError(f"silent_speed must be a number >= 0 (0: no limit), got {r.silent_speed!r}")
+        for name, v in (("silent_speed", r.silent_speed), ("max_speed", r.max_speed)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise SettingsError(f"{name} must be a number >= 0 (0: no limit), got {v!r}")
         for name, v in (("hold_s", r.hold_s), ("ramp_s", r.ramp_s), ("stale_margin_s", r.stale_margin_s)):
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 3600):
                 raise SettingsError(f"{name} must be a number of seconds in [0, 3600], got {v!r}")

@@ -72,12 +72,14 @@ def group_run(tmp_path_factory, ps70, name: str, inject: str, duration: float = 
 
 def start_background(tmp_path: Path, duration: float):
     """A quiet coord2 launch in a thread; returns (thread, result dict, the run's configuration).
-    A lockstep run goes at some 4x real time: ``duration`` must cover what the test does meanwhile."""
+    The lockstep run is held to at most 4x real time: ``duration`` must cover what the test does
+    meanwhile."""
     sc = scenario(tmp_path / "bg.toml", "bg", duration, "")
     cfg = RunConfig()
     cfg.run.out = str(tmp_path / "run")
     cfg.run.scenario = str(sc)
     cfg.run.duration = duration
+    cfg.run.max_speed = 4.0
     res = {}
     th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
     th.start()
@@ -463,7 +465,7 @@ def _cli(*args, timeout=60):
 
 
 def test_invalid_fault_commands_are_refused_on_the_console_and_on_the_bus(tmp_path):
-    th, res, run_toml = start_background(tmp_path, 90.0)     # outlasts the seven `gridmpc inject` calls
+    th, res, run_toml = start_background(tmp_path, 120.0)    # 30 s of wall: outlasts the seven inject calls
     conf = str(run_toml)
     try:
         p = _cli("inject", "--config", conf, "frobnicate")                 # refused locally

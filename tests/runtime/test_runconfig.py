@@ -16,6 +16,7 @@ def cfg_with(**run):
     ("silent_speed", -1.0, "silent_speed must be a number >= 0"),
     ("silent_speed", float("nan"), "silent_speed must be a number >= 0"),
     ("silent_speed", True, "silent_speed must be a number >= 0"),
+    ("max_speed", -2.0, "max_speed must be a number >= 0"),
     ("hold_s", -0.1, r"hold_s must be a number of seconds in \[0, 3600\]"),
     ("timeout_s", 0.0, "timeout_s must be a positive number"),
     ("clock", "fast", "clock must be 'lockstep' or 'realtime'"),
