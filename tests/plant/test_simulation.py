@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from plant.errors import ScenarioError, SettingsError
-from plant.scenario import Scenario, load_scenario, make_event, pst_time_grid
+from plant.scenario import SCENARIOS_DIR, Scenario, load_scenario, make_event, pst_time_grid
 from plant.simulator import Simulator
 from tests.conftest import read_table
 
@@ -170,3 +170,13 @@ def test_a_scenario_extends_another(tmp_path):
     c.write_text('extends = 3\n')
     with pytest.raises(ScenarioError, match="extends must be a scenario name"):
         load_scenario(c)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml")))
+def test_every_shipped_scenario_runs_on_paper70(ps70, name):
+    """Every scenario in scenarios/ loads, names only what paper70 has, and runs its first 0.3 s."""
+    sc = load_scenario(name)
+    assert sc.name == name and sc.duration > 0
+    sim = Simulator(ps70, sc)
+    sim.advance(0.3)
+    assert np.all(np.isfinite(sim.x))
