@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import threading
 import time
 
 import numpy as np
@@ -464,10 +465,21 @@ class StepKernel:
             sim.rec = saved
         n = sim.net.n
         z = np.zeros(n, complex)
-        heun_step(sim.x.copy(), sim.u.copy(), 0.0, sim.pst_stages, sim.pss_prev.copy(), False, self._empty_c,
-                  self._empty_c, sim.Vn.copy(), z, False, z, False, self.M, self.Fz, N, Fl, R, -1, sim.tol, 40,
-                  np.empty_like(sim.x), np.empty(n, complex), np.empty(n, complex), np.empty(self._npss),
-                  np.empty(n, complex), np.empty(n, complex), np.zeros(4, np.int64))
+        # a first use on a machine compiles for ~12 s: say so if it takes long (loading the cache is ~0.3 s)
+        notice = threading.Timer(2.0, log.warning, ("compiling the plant's step kernel (numba; once per "
+                                                    "machine, about 12 s; cached for later runs)",))
+        notice.daemon = True
+        notice.start()
+        try:
+            heun_step(sim.x.copy(), sim.u.copy(), 0.0, sim.pst_stages, sim.pss_prev.copy(), False, self._empty_c,
+                      self._empty_c, sim.Vn.copy(), z, False, z, False, self.M, self.Fz, N, Fl, R, -1, sim.tol, 40,
+                      np.empty_like(sim.x), np.empty(n, complex), np.empty(n, complex), np.empty(self._npss),
+                      np.empty(n, complex), np.empty(n, complex), np.zeros(4, np.int64))
+            solve_now(sim.x.copy(), self.M, self.Fz, N, Fl, sim.Vn.copy(), False, self._empty_c, self._empty_c,
+                      sim.tol, 40, np.empty(sim.ps.mac.n, complex), np.empty(n, complex), np.empty(n, complex),
+                      np.zeros(4, np.int64))
+        finally:
+            notice.cancel()
         dt = time.perf_counter() - t0
         if dt > 1.0:
             log.info("compiled the plant's step kernel in %.1f s (cached for later runs)", dt)
