@@ -67,7 +67,13 @@ class AreaProcess:
         run says keep (:func:`gridmpc.control.gen_trip_note`, as the in-process runner does)."""
         if self.stopped or not s.gens_out:
             return
-        self.stopped = gen_trip_note(PlantDriver.gen_numbers(s.gens_out), self.cfg.run.after_gen_trip)
+        gens = PlantDriver.gen_numbers(s.gens_out)
+        unknown = sorted(gens - {int(g) for g in self.ctx.ps.gen_numbers})
+        if unknown:       # a snapshot naming machines the case does not have is bad data, not a trip
+            self.counters["bad_gens_out"] += 1
+            self.log.warning("t=%.2f: state snapshot reports unknown generators %s tripped: ignored", t, unknown)
+            return
+        self.stopped = gen_trip_note(gens, self.cfg.run.after_gen_trip)
         if self.stopped:
             self.counters["stopped_gen_trip"] += 1
             self.log.warning("t=%.2f: %s", t, self.stopped)

@@ -55,6 +55,11 @@ def test_no_rebuild_while_a_fault_is_on_or_a_machine_is_out(ps70):
     new, note = rebuild_for_topology(ps70, Topology(gens_out=frozenset({3})), b, "implicit", "paper70-2areas",
                                      MPCSettings())
     assert new is None and "no steady state" in note
+    # islanding G1 (its bus 53 hangs on one line): no power flow, so no rebuild, and no crash
+    island = Topology(lines_out=frozenset(ps70.network.line_rows(53, 2)))
+    assert ps70.after(island) is None
+    new, note = rebuild_for_topology(ps70, island, b, "implicit", "paper70-2areas", MPCSettings())
+    assert new is None and "island" in note
     new, note = rebuild_for_topology(ps70, _topo_out(ps70, 8, 9), b, "implicit", "paper70-2areas", MPCSettings())
     assert new is not None and "8-9" in note
     assert [len(x.area.ties) for x in new] == [2, 2] and [len(x.area.ties) for x in b] == [3, 3]

@@ -96,3 +96,23 @@ def test_out_of_range_speed_is_treated_as_missing(setup):
     rt.step(driver.sim.t, x, y, frames, frames)
     info = rt.step(driver.sim.t + 0.1, x + 1e-3, y + 1.0, None, None)
     assert info.mode == "predicting" and rt.rejected["state_range"] == 1
+
+
+def test_a_snapshot_naming_unknown_generators_does_not_stop_the_controller(ps70):
+    """gens_out is obeyed for machines of the case (the controller stops, PSSs only) and refused,
+    counted, for machines it does not have (hostile or corrupt data must not disarm the control)."""
+    import logging
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from gridmpc.area_proc import AreaProcess
+
+    me = SimpleNamespace(stopped=None, counters=Counter(), log=logging.getLogger("test"),
+                         ctx=SimpleNamespace(ps=ps70), cfg=SimpleNamespace(run=SimpleNamespace(after_gen_trip="stop")))
+    AreaProcess.follow_gen_trips(me, None, SimpleNamespace(gens_out=("G99",)), 1.0)
+    assert me.stopped is None and me.counters["bad_gens_out"] == 1
+    AreaProcess.follow_gen_trips(me, None, SimpleNamespace(gens_out=("G12",)), 1.1)
+    assert me.stopped.startswith("G12 tripped") and me.counters["stopped_gen_trip"] == 1
+    keep = SimpleNamespace(**{**vars(me), "stopped": None, "cfg": SimpleNamespace(run=SimpleNamespace(after_gen_trip="keep"))})
+    AreaProcess.follow_gen_trips(keep, None, SimpleNamespace(gens_out=("G12",)), 1.1)
+    assert keep.stopped is None

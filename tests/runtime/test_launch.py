@@ -111,9 +111,9 @@ def test_hostile_messages_are_dropped_and_counted(tmp_path):
 
     from bus_schemas import ControlCommand, Keys
 
-    # long enough (in sim time: a lockstep run goes at some 4x real time) to outlast the observer's
+    # long enough (in sim time; the lockstep run held to 4x real time) to outlast the observer's
     # connection to every peer and its 2 s of hostile traffic
-    cfg = config(tmp_path, "hostile", scheme="implicit", duration=30.0)
+    cfg = config(tmp_path, "hostile", scheme="implicit", duration=30.0, max_speed=4.0)
     result = {}
     t = threading.Thread(target=lambda: result.setdefault("rc", launch(cfg, progress=False)))
     t.start()
