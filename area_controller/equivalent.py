@@ -220,7 +220,7 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
             r[btype] = 3
         brows.append(r)
     for k, (nbus, Vr, Sr) in enumerate(eq_pf):
-        r = np.zeros(12)
+        r = np.zeros(full.tables["bus"].shape[1])
         r[[0, 1, 2, 3, 4]] = [nbus, abs(Vr), np.degrees(np.angle(Vr)), Sr.real, Sr.imag]
         r[btype] = 1 if k == 0 else 2
         r[col_index("bus", "Qg_max")] = 999.0

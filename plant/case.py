@@ -52,6 +52,8 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("type", "-", "int", None),
         ("Qg_max", "pu", "real", 999.0),
         ("Qg_min", "pu", "real", -999.0),
+        ("Vmax", "pu", "nonneg", 0.0),     # load-flow voltage limits (PST bus cols 14-15; 0: 1.5 / 0.5)
+        ("Vmin", "pu", "nonneg", 0.0),
     ],
     "line": [
         ("from", "-", "bus", None),
@@ -62,6 +64,9 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("tap", "-", "nonneg", 0.0),
         ("phase", "deg", "real", 0.0),
         ("status", "-", "status", 1.0),    # 1 in service, 0 out (no admittance, no flow)
+        ("tap_max", "-", "nonneg", 0.0),   # tap changer (PST line cols 8-10; tap_max 0: fixed tap)
+        ("tap_min", "-", "nonneg", 0.0),
+        ("tap_step", "-", "nonneg", 0.0),
     ],
     "machine": [
         ("mac", "-", "id", None),
@@ -549,9 +554,11 @@ def insert_tcsc(case: Case, line, buses, compensation: float, K: float = 1.0, T:
         a, b = f, t
     R, X, B = row[2], row[3], row[4]
     st = row[col_index("line", "status")]
-    seg1 = np.array([a, p, R / 2, X / 2, B / 2, row[5], row[6], st])
-    cap = np.array([p, q, 0.0, -compensation * X, 0.0, 0.0, 0.0, st])
-    seg2 = np.array([q, b, R / 2, X / 2, B / 2, 0.0, 0.0, st])
+    seg1, cap, seg2 = np.zeros((3, row.size))
+    seg1[:8] = [a, p, R / 2, X / 2, B / 2, row[5], row[6], st]
+    seg1[8:] = row[8:]   # a tap changer stays with the segment that keeps the tap
+    cap[:8] = [p, q, 0.0, -compensation * X, 0.0, 0.0, 0.0, st]
+    seg2[:8] = [q, b, R / 2, X / 2, B / 2, 0.0, 0.0, st]
     case.tables["line"] = np.vstack([lines[:i], seg1, cap, seg2, lines[i + 1:]])
     bus = case.tables["bus"]
     ref = bus[case.bus_numbers == a][0]

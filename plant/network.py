@@ -270,10 +270,14 @@ class NetworkModel:
     case : the case; V0 : load-flow bus voltages (complex, case order)
     y_gen : Norton admittance of each machine (system base); gen_bus : bus index of each machine
     pst_compat : open lines as PST does (X = 1e7, the line charging stays connected at both ends)
+    Sg0 : load-flow generation Pg + jQg per bus [pu]; at buses without a machine it is kept, as PST's
+          red_ybus keeps it, as a negative constant-impedance load -conj(Sg0)/|V0|^2 (a swing bus
+          without a machine, a bus feeding scheduled power into the network), so that the dynamic
+          network carries the load flow's injections and a run starts at rest
     """
 
     def __init__(self, case: Case, V0: np.ndarray, y_gen: np.ndarray, gen_bus: np.ndarray,
-                 pst_compat: bool = False):
+                 pst_compat: bool = False, Sg0: np.ndarray | None = None):
         self.case = case
         self.pst_compat = pst_compat
         self.idx = bus_index_map(case)
@@ -285,6 +289,11 @@ class NetworkModel:
         self.Pl = bus[:, col_index("bus", "Pl")].copy()
         self.Ql = bus[:, col_index("bus", "Ql")].copy()
         self.shunt = bus[:, col_index("bus", "Gsh")] + 1j * bus[:, col_index("bus", "Bsh")]
+        self.netgen = np.zeros(self.nb, complex)   # generation kept as negative load (no machine)
+        if Sg0 is not None:
+            no_mac = np.ones(self.nb, bool)
+            no_mac[np.asarray(gen_bus, int)] = False
+            self.netgen[no_mac] = np.asarray(Sg0, complex)[no_mac]
         line = case.tables["line"]
         self.line = line
         self.lf, self.lt, self.yff, self.yft, self.ytf, self.ytt = branch_admittances(line, self.idx)
@@ -320,7 +329,7 @@ class NetworkModel:
             Pl[b] += dP
             Ql[b] += dQ
         fP, fQ, fIP, fIQ = self.frac.T
-        yL = (Pl * (1 - fP - fIP) - 1j * Ql * (1 - fQ - fIQ)) / V0m2
+        yL = (Pl * (1 - fP - fIP) - 1j * Ql * (1 - fQ - fIQ) - np.conj(self.netgen)) / V0m2
         # branches; extra nodes for open-ended lines (index nb, nb+1, ...)
         on = np.ones(self.line.shape[0], bool)
         on[list(topo.lines_out)] = False

@@ -606,6 +606,19 @@ def _exciters(f: _PstFile) -> tuple[np.ndarray, np.ndarray]:
     return static, dc
 
 
+def _bus(f: _PstFile) -> np.ndarray:
+    """PST bus columns 1-12 and the voltage limits of columns 14-15 (column 13, the rated kV, is not
+    used by the simulation)."""
+    a = _fit(_get(f, "bus", 10), [0.0] * 10 + [999.0, -999.0] + [0.0] * 3)
+    return np.hstack([a[:, :12], a[:, 13:15]])
+
+
+def _lines(f: _PstFile) -> np.ndarray:
+    """PST line columns 1-7, in service, then the tap changer of columns 8-10."""
+    a = _fit(_get(f, "line", 5), [0.0] * 10)
+    return np.hstack([a[:, :7], np.ones((a.shape[0], 1)), a[:, 7:10]])
+
+
 def _machines(f: _PstFile) -> np.ndarray:
     a = _get(f, "mac_con", 16)
     if a.shape[1] >= 22:  # p and q fractions of the bus generation (mac_indx: 0 0 means 1 1)
@@ -664,8 +677,8 @@ def read_pst_case(path: str | Path) -> Case:
     load = _get(f, "load_con", 5)
     tcsc = _get(f, "tcsc_con", 7)
     tables = {
-        "bus": _fit(_get(f, "bus", 10), [0.0] * 10 + [999.0, -999.0]),
-        "line": np.hstack([_fit(_get(f, "line", 5), [0.0] * 7), np.ones((_get(f, "line", 5).shape[0], 1))]),
+        "bus": _bus(f),
+        "line": _lines(f),
         "machine": _machines(f),
         "exciter_static": static,
         "exciter_dc": dc,

@@ -45,6 +45,9 @@ class Evaluation:
     c_net: np.ndarray | None = None   # Y21 psi of the network solution (its anchor for the next one)
 
 
+REST_TOL = 1e-6   # max |dx/dt| at the initial state [state units / s]; data16m: 1.4e-12
+
+
 class PowerSystem:
     """A case at its load-flow operating point, ready to simulate or linearize.
 
@@ -53,12 +56,18 @@ class PowerSystem:
     case : validated case
     pf : power-flow solution (solved here if omitted)
     pst_compat : reproduce PST's quirks (default: the case's ``pst_compat`` option)
+    check_rest : refuse (CaseError) an initial state that is not an equilibrium (:meth:`check_rest`)
     """
 
-    def __init__(self, case: Case, pf: PowerFlowResult | None = None, pst_compat: bool | None = None):
+    def __init__(self, case: Case, pf: PowerFlowResult | None = None, pst_compat: bool | None = None,
+                 check_rest: bool = True):
         self.case = case
         self._base: "PowerSystem | None" = None    # the system this one is a post-switching state of
         self.pf = pf if pf is not None else solve_power_flow(case)
+        if self.pf.taps is not None:   # the load flow moved tap changers: the dynamic network has its taps
+            case = case.copy()
+            case.tables["line"][:, case_col("line", "tap")] = self.pf.taps
+            self.case = case
         self.pst_compat = bool(case.option("pst_compat", False) if pst_compat is None else pst_compat)
         self.base_mva = case.base_mva
         self.omega_b = 2 * np.pi * case.freq_hz
@@ -84,10 +93,31 @@ class PowerSystem:
         self._initialise()
         fused = FusedDynamics(self)
         self._fused = fused if fused.ok else None   # None: the device modules one at a time
-        self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat)
+        self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat,
+                                    Sg0=self.pf.Pg + 1j * self.pf.Qg)
         self.topology0 = Topology()
         net0 = self.network.reduced(self.topology0)
         self.Vn0 = self.pf.V[net0.nc_bus].copy()
+        if check_rest:
+            self.check_rest()
+
+    def rest_residual(self) -> tuple[float, str]:
+        """max |dx/dt| over the active states at the initial state and zero inputs, and that state."""
+        net = self.network.reduced(self.topology0)
+        dx, _ = self.evaluate(self.x0.copy(), self.u0, net, self.Vn0, tol=1e-11)
+        net.reset_solver()
+        a = np.abs(np.where(self.active, dx, 0.0))
+        k = int(np.argmax(a))
+        return float(a[k]), self.state_names[k]
+
+    def check_rest(self, tol: float = REST_TOL) -> None:
+        """Raise CaseError unless the initial state is an equilibrium: max |dx/dt| <= ``tol``
+        (:data:`REST_TOL`, in the states' units per second). A start away from rest is a modelling
+        error (something the load flow carries that the dynamic model lacks), never a run."""
+        r, name = self.rest_residual()
+        if not r <= tol:
+            raise CaseError(f"{self.case.name}: the initial state is not at rest: max |dx/dt| = {r:.3g} at "
+                            f"{name} (tolerance {tol:g}); the dynamic model does not reproduce the load flow")
 
     # ------------------------------------------------------------------ layout
     def _layout(self):
@@ -161,7 +191,8 @@ class PowerSystem:
         xs, self.vref_s = exc.static_init(self.sexc, mi.vex[self.sexc.gen], mi.eterm[self.sexc.gen])
         self.view(x, "sexc")[:] = xs
         try:
-            xd, self.vref_d = exc.dc_init(self.dexc, mi.vex[self.dexc.gen], mi.eterm[self.dexc.gen])
+            xd, self.vref_d = exc.dc_init(self.dexc, mi.vex[self.dexc.gen], mi.eterm[self.dexc.gen],
+                                          names=[f"G{m.mac[g]}" for g in self.dexc.gen])
         except ValueError as e:
             raise CaseError(f"{self.case.name}: {e}") from None
         self.view(x, "dexc")[:] = xd
@@ -169,7 +200,8 @@ class PowerSystem:
         u0 = np.where(self.pss.power_input, pe_m[self.pss.gen], 1.0)
         self.view(x, "pss")[:] = pssm.pss_init(self.pss, u0)
         try:
-            xg, self.pref = gov.governor_init(self.gov, mi.pm[self.gov.gen])
+            xg, self.pref = gov.governor_init(self.gov, mi.pm[self.gov.gen],
+                                              names=[f"G{m.mac[g]}" for g in self.gov.gen])
         except ValueError as e:
             raise CaseError(f"{self.case.name}: {e}") from None
         self.view(x, "gov")[:] = xg

@@ -2,13 +2,15 @@
 simulators copy its initial state)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 DATA = Path(__file__).parent / "data"
-SHARED = Path(__file__).resolve().parents[2] / "shared"
+# the shared folder (../shared beside the repository; GRIDMPC_SHARED names another, e.g. from a worktree)
+SHARED = Path(os.environ.get("GRIDMPC_SHARED") or Path(__file__).resolve().parents[2] / "shared")
 
 
 def read_table(name: str) -> dict[str, np.ndarray]:

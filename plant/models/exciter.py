@@ -191,15 +191,29 @@ def static_step(p: StaticExciterParams, x: np.ndarray, vref, u, pss_out, pss_fie
 # ---------------------------------------------------------------------------------------- DC
 
 
-def dc_init(p: DCExciterParams, vex0: np.ndarray, eterm0: np.ndarray):
-    """States (5, n) and V_ref; raises ValueError if V_R0 violates its limits (as PST does)."""
+def dc_init(p: DCExciterParams, vex0: np.ndarray, eterm0: np.ndarray, names=None):
+    """States (5, n) and V_ref; raises ValueError naming the unit and the limit if V_R0 violates its
+    limits (PST's exc_dc12 stops there: 'V_R exceeds upper limit' / 'V_R under lower limit').
+    ``names``: unit names for the message (default: exciter rows)."""
     efd = vex0
     se = p.Asat * np.exp(p.Bsat * np.abs(efd)) * np.sign(efd)
     vr = np.where(p.has_TE, (p.KE + se) * efd, efd)
     mult = np.where(p.dc2, eterm0, 1.0)
-    bad = (vr > p.VRmax * mult + 1e-12) | (vr < p.VRmin * mult - 1e-12)
-    if np.any(bad):
-        raise ValueError(f"DC exciter initial V_R outside its limits at exciter rows {np.flatnonzero(bad) + 1}")
+    hi, lo = p.VRmax * mult, p.VRmin * mult
+    over, under = vr > hi + 1e-12, vr < lo - 1e-12
+    if np.any(over | under):
+        msgs = []
+        for k in np.flatnonzero(over | under):
+            who = names[k] if names is not None else f"DC exciter row {k + 1}"
+            kind = "DC2" if p.dc2[k] else "DC1"
+            if over[k]:
+                msgs.append(f"exciter of {who} (IEEE {kind}): initial V_R = {vr[k]:.4g} pu exceeds its upper limit "
+                            f"VRmax{' x Vt' if p.dc2[k] else ''} = {hi[k]:.4g} pu (E_fd0 = {efd[k]:.4g} pu)")
+            else:
+                msgs.append(f"exciter of {who} (IEEE {kind}): initial V_R = {vr[k]:.4g} pu is under its lower limit "
+                            f"VRmin{' x Vt' if p.dc2[k] else ''} = {lo[k]:.4g} pu (E_fd0 = {efd[k]:.4g} pu)")
+        raise ValueError("; ".join(msgs) + ": the operating point is outside what the exciter can hold "
+                         "(PST's exc_dc12 stops here too)")
     va = vr / p.KA
     x = np.vstack([eterm0, va, vr, efd, efd])
     vref = eterm0 + va

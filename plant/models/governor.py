@@ -47,12 +47,17 @@ def governor_params(case: Case, gen_idx: dict[int, int]) -> GovernorParams:
                           a3=c("T3") / c("Tc"), a4=c("T4") / c("T5"))
 
 
-def governor_init(p: GovernorParams, pm0: np.ndarray):
-    """States (3, n) and P_ref for mechanical power pm0; ValueError if pm0 is outside [0, Tmax]."""
+def governor_init(p: GovernorParams, pm0: np.ndarray, names=None):
+    """States (3, n) and P_ref for mechanical power pm0; ValueError naming the unit if pm0 is outside
+    [0, Tmax] (PST's tg stops: 'pmech > upper limit, check machine base' / 'pmech < 0')."""
     bad = (pm0 > p.Tmax) | (pm0 < 0)
     if np.any(bad):
-        raise ValueError(f"governor rows {np.flatnonzero(bad) + 1}: initial P_m outside [0, Tmax] "
-                         f"(P_m0 = {pm0[bad]}, Tmax = {p.Tmax[bad]}, pu on the machine base)")
+        msgs = []
+        for k in np.flatnonzero(bad):
+            who = names[k] if names is not None else f"governor row {k + 1}"
+            lim = f"above its upper limit Tmax = {p.Tmax[k]:.4g}" if pm0[k] > p.Tmax[k] else "below 0"
+            msgs.append(f"governor of {who}: initial P_m = {pm0[k]:.4g} pu (machine base) is {lim}")
+        raise ValueError("; ".join(msgs) + " (PST's tg stops here too; check the machine base)")
     x = np.vstack([pm0, (1 - p.a3) * pm0, (1 - p.a4) * pm0])
     pref = pm0 - p.K * (p.wref - 1.0)
     return x, pref

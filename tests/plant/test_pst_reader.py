@@ -142,8 +142,8 @@ def test_defaults_and_exciter_split(tmp_path):
     text = TINY + "exc_con = [0 1 0.01 200 0 0 0 5 -5;\n           ];\n"
     text += "pss_con = [1 1 20 10 0.2 0.1 0 0 0.1];\ntcsc_con = [];\n"
     c = read_pst_case(write(tmp_path, text))
-    np.testing.assert_array_equal(c.tables["bus"][:, 10:], [[999, -999], [999, -999]])
-    np.testing.assert_array_equal(c.tables["line"], [[1, 2, 0.01, 0.1, 0, 0, 0, 1]])   # status: in service
+    np.testing.assert_array_equal(c.tables["bus"][:, 10:], [[999, -999, 0, 0], [999, -999, 0, 0]])
+    np.testing.assert_array_equal(c.tables["line"], [[1, 2, 0.01, 0.1, 0, 0, 0, 1, 0, 0, 0]])   # in service, no tap changer
     assert c.tables["machine"].shape == (1, 21) and not c.tables["machine"][0, 16:].any()
     np.testing.assert_array_equal(c.tables["exciter_static"], [[1, 0.01, 200, 0, 0, 0, 5, -5]])
     assert c.tables["exciter_dc"].shape == (0, 17)
