@@ -1,0 +1,295 @@
+"""The project's PMU readings as C37.118.2 streams, and back.
+
+One stream holds PMU blocks of the project's PMUs (a PDC-style stream: one data frame per reporting
+instant, one block per PMU, each with its own IDCODE; the stream has its own IDCODE). A PMU's block
+(``station_for``):
+
+* station name = the PMU id (e.g. "B1", "G3"), IDCODE from the run's table (``default_idcodes``);
+* phasors: "V" the bus voltage (positive sequence, phase-to-neutral RMS volts), then one current
+  "I<b>-<k>" per measured line (amperes flowing from the bus into the line), I = conj(S / V);
+* FREQ = the PMU's frequency [Hz] (actual frequency in the float format, mHz deviation from FNOM
+  in the integer one), DFREQ = its ROCOF [Hz/s];
+* analogs (always 32-bit floats) "SPEED" [pu] and "ANGLE" [rad] where the reading carries a
+  generator speed and rotor angle;
+* STAT from the reading's flags (``c37118.flags_to_stat``); a PMU without a reading at an instant
+  gets a block of no-data values with data error 10 ("absent data inserted").
+
+Per unit <-> engineering units: 1 pu voltage = ``base_kv / sqrt(3)`` kV, 1 pu current =
+``s_base_mva / (sqrt(3) base_kv)`` kA, so S [pu] = V [pu] conj(I [pu]) (the case's 100 MVA). The
+integer format's PHUNIT factors give a range of 1.5 pu voltage and 30 pu current (16-bit words,
+9.1 V and 0.15 A per bit at 345 kV): use the float format (default) wherever the controllers read
+the values.
+
+Time stamps: SOC + FRACSEC / TIME_BASE = ``epoch`` + the reading's time [s] (``epoch``: the UNIX
+second of simulation time 0). The decoder maps them back (and onto the reporting grid when within
+two TIME_BASE ticks of it). Angles are those of the plant's network solution, relative to the
+synchronously rotating reference at f0: with an integer epoch and 50/60 Hz, the same as a PMU's
+reference cosine synchronised to the second.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import c37118 as c
+from .pmu import FLAG_INVALID, FLAG_TIME_UNLOCKED, PMUConfig, PMUReading
+
+SQRT3 = math.sqrt(3.0)
+IDCODE_BASE = 1001
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    """How the run's PMUs are written as a C37.118.2 stream (see the module docstring)."""
+
+    idcode: int = 1                # the stream's IDCODE
+    epoch: int = 0                 # UNIX seconds of simulation time 0
+    rate: int = 50                 # frames per second (DATA_RATE)
+    base_kv: float = 345.0         # line-to-line base voltage [kV] of every bus
+    s_base_mva: float = 100.0
+    floats: bool = True            # 32-bit floats (else 16-bit integers) for phasors and FREQ/DFREQ
+    polar: bool = True             # phasors as magnitude/angle (else real/imaginary)
+    time_base: int = 1_000_000
+    f0: float = 60.0
+    version: int = c.VERSION_2011
+
+    def __post_init__(self):
+        if not (isinstance(self.rate, int) or float(self.rate).is_integer()) or not 1 <= self.rate <= 32767:
+            raise ValueError(f"C37.118 DATA_RATE is a whole number of frames per second, got {self.rate!r}")
+        object.__setattr__(self, "rate", int(self.rate))
+        if self.f0 not in (50.0, 60.0):
+            raise ValueError(f"C37.118 FNOM is 50 or 60 Hz, got {self.f0!r}")
+        if not (math.isfinite(self.base_kv) and self.base_kv > 0 and self.s_base_mva > 0):
+            raise ValueError("base_kv and s_base_mva must be positive")
+        if not (isinstance(self.epoch, int) and 0 <= self.epoch < 2**32):
+            raise ValueError(f"epoch must be a UNIX second, got {self.epoch!r}")
+        if not 1 <= self.idcode <= 65534:
+            raise ValueError(f"stream IDCODE must be in 1..65534, got {self.idcode!r}")
+
+    @property
+    def v_base(self) -> float:
+        """1 pu voltage [V], phase to neutral."""
+        return self.base_kv * 1e3 / SQRT3
+
+    @property
+    def i_base(self) -> float:
+        """1 pu current [A]."""
+        return self.s_base_mva * 1e6 / (SQRT3 * self.base_kv * 1e3)
+
+
+def default_idcodes(pmus: Iterable[PMUConfig]) -> dict[str, int]:
+    """IDCODEs 1001, 1002, ... in placement order."""
+    return {p.pmu_id: IDCODE_BASE + i for i, p in enumerate(pmus)}
+
+
+def _phunit(full_scale: float) -> int:
+    """PHUNIT factor (1e-5 units per bit) for a 16-bit range of ``full_scale``."""
+    return max(1, min(0xFFFFFF, round(full_scale / 32767 / 1e-5)))
+
+
+def station_for(p: PMUConfig, idcode: int, st: StreamSettings, cfgcnt: int = 0) -> c.StationConfig:
+    lines = p.line_ids
+    names = ("V",) + tuple(f"I{lid}" for lid in lines)
+    units = ((False, _phunit(1.5 * st.v_base)),) + ((True, _phunit(30.0 * st.i_base)),) * len(lines)
+    an = ("SPEED", "ANGLE") if p.gen is not None else ()
+    return c.StationConfig(name=p.pmu_id[:16], idcode=idcode, phasor_names=names, phasor_units=units,
+                           analog_names=an, analog_units=((1, 1),) * len(an), polar=st.polar,
+                           phasor_float=st.floats, analog_float=True, freq_float=st.floats,
+                           fnom=int(st.f0), cfgcnt=cfgcnt)
+
+
+class StreamEncoder:
+    """Data and configuration frames of one stream of the given PMUs."""
+
+    def __init__(self, pmus: Iterable[PMUConfig], idcodes: Mapping[str, int], settings: StreamSettings):
+        self.pmus = list(pmus)
+        self.st = settings
+        missing = [p.pmu_id for p in self.pmus if p.pmu_id not in idcodes]
+        if missing:
+            raise ValueError(f"no IDCODE for PMUs {missing}")
+        codes = [idcodes[p.pmu_id] for p in self.pmus]
+        if len(set(codes)) != len(codes):
+            raise ValueError("PMU IDCODEs must be distinct")
+        self.idcodes = {p.pmu_id: idcodes[p.pmu_id] for p in self.pmus}
+        stations = tuple(station_for(p, idcodes[p.pmu_id], settings) for p in self.pmus)
+        self.cfg = c.ConfigFrame(settings.idcode, stations, settings.time_base, settings.rate, c.CFG2,
+                                 version=settings.version)
+        self._absent = {}
+        nan = complex(math.nan, math.nan)
+        for s in stations:
+            self._absent[s.name] = (c.flags_to_stat(0, absent=True), (nan,) * len(s.phasor_names), math.nan,
+                                    math.nan, (math.nan,) * len(s.analog_names), ())
+        self._stat = [c.flags_to_stat(f, version=settings.version) for f in range(8)]
+        self._ib = 1.0 / settings.i_base
+
+    def config_frame(self, kind: int = c.CFG2, t: float | None = None) -> bytes:
+        soc, frac = self.split(t) if t is not None else (self.st.epoch, 0)
+        return self.cfg.with_kind(kind, soc, frac).pack()
+
+    def header_frame(self, text: str, t: float | None = None) -> bytes:
+        soc, frac = self.split(t) if t is not None else (self.st.epoch, 0)
+        return c.pack_header(self.st.idcode, text, soc, frac, version=self.st.version)
+
+    def split(self, t: float) -> tuple[int, int]:
+        """(SOC, FRACSEC) of simulation time t."""
+        k = math.floor(t)
+        soc, frac = c.split_time(t - k, self.st.time_base)
+        return self.st.epoch + k + soc, frac
+
+    def block(self, r) -> tuple:
+        """One PMU block from a reading (``PMUReading`` or ``PMUFrame``)."""
+        vb = self.st.v_base
+        flags = int(r.flags)
+        vm, va = r.vm, r.va
+        V = complex(vm * math.cos(va), vm * math.sin(va))
+        ph = [V * vb]
+        n = len(r.line_ids)
+        if n:
+            S = np.asarray(r.p) + 1j * np.asarray(r.q)
+            with np.errstate(all="ignore"):
+                I = np.conj(S / V) * self.st.i_base if V != 0 else np.full(n, complex(math.nan, math.nan))
+            ph += I.tolist()
+        if flags & FLAG_INVALID:
+            ph = [complex(math.nan, math.nan)] * len(ph)
+        gs = getattr(r, "gen_speed", None)
+        an = () if gs is None else (float(gs), float(r.gen_angle))
+        return (self._stat[flags & 7], ph, float(r.freq), float(r.rocof), an, ())
+
+    def data_frame(self, t: float, readings: Iterable, time_unlocked: bool = False) -> bytes:
+        """The data frame of instant ``t`` [s]: one block per PMU of the stream, absent ones
+        marked so. ``readings``: those of instant t (others are ignored)."""
+        by_id = {r.pmu_id: r for r in readings}
+        blocks = [self.block(by_id[p.pmu_id]) if p.pmu_id in by_id else self._absent[p.pmu_id] for p in self.pmus]
+        soc, frac = self.split(t)
+        return self.cfg.pack_data(soc, frac, blocks, c.MSG_TQ_FAULT if time_unlocked else c.MSG_TQ_LOCKED)
+
+
+@dataclass
+class _Slot:
+    pmu: PMUConfig
+    v: int                 # index of the voltage phasor
+    cur: list[int]         # index of the current phasor of each configured line
+    speed: int | None
+    angle: int | None
+
+
+class StreamDecoder:
+    """Readings of the run's PMUs from the data frames of one received configuration.
+
+    A station maps to a PMU by its IDCODE (the run's table), else by its station name equal to a
+    PMU id; unmapped stations are ignored (``unmapped``). Within a station, the voltage is the
+    phasor named "V" (else the first voltage phasor), a line's current the one named "I<b>-<k>"
+    (else the current phasors in the order of the PMU's lines). A station that cannot supply what
+    its PMU measures raises ValueError (a configuration error, reported once)."""
+
+    def __init__(self, cfg: c.ConfigFrame, pmus: Iterable[PMUConfig], idcodes: Mapping[str, int],
+                 settings: StreamSettings):
+        self.cfg = cfg
+        self.st = settings
+        by_id = {p.pmu_id: p for p in pmus}
+        by_code = {code: by_id[pid] for pid, code in idcodes.items() if pid in by_id}
+        self.slots: list[_Slot | None] = []
+        self.unmapped: list[str] = []
+        for s in cfg.stations:
+            p = by_code.get(s.idcode) or by_id.get(s.name)
+            if p is None:
+                self.slots.append(None)
+                self.unmapped.append(f"{s.name}/{s.idcode}")
+                continue
+            self.slots.append(self._slot(s, p))
+        mapped = [s.pmu.pmu_id for s in self.slots if s is not None]
+        if len(set(mapped)) != len(mapped):
+            raise ValueError(f"stream {cfg.idcode}: two stations map to the same PMU ({sorted(mapped)})")
+        self.pmu_ids = frozenset(mapped)
+        self.last_t: dict[str, float] = {}
+        self.counters = Counter()
+        self._tb = cfg.time_base
+        self._grid = cfg.data_rate if cfg.data_rate > 0 else None
+
+    @staticmethod
+    def _slot(s: c.StationConfig, p: PMUConfig) -> _Slot:
+        names = list(s.phasor_names)
+        volts = [i for i, (cur, _f) in enumerate(s.phasor_units) if not cur]
+        currents = [i for i, (cur, _f) in enumerate(s.phasor_units) if cur]
+        v = names.index("V") if "V" in names else (volts[0] if volts else None)
+        if v is None:
+            raise ValueError(f"station {s.name!r} (IDCODE {s.idcode}) has no voltage phasor for PMU {p.pmu_id}")
+        cur = []
+        for k, lid in enumerate(p.line_ids):
+            nm = f"I{lid}"
+            if nm in names:
+                cur.append(names.index(nm))
+            elif k < len(currents):
+                cur.append(currents[k])
+            else:
+                raise ValueError(f"station {s.name!r} (IDCODE {s.idcode}) has no current phasor for line {lid} "
+                                 f"of PMU {p.pmu_id}")
+        an = list(s.analog_names)
+        return _Slot(p, v, cur, an.index("SPEED") if "SPEED" in an else None,
+                     an.index("ANGLE") if "ANGLE" in an else None)
+
+    def time_of(self, head: c.FrameHead) -> float:
+        """Simulation time [s] of a frame's time stamp (snapped to the reporting grid)."""
+        t = (head.soc - self.st.epoch) + head.fracsec / self._tb
+        if self._grid:
+            k = round(t * self._grid)
+            if abs(t - k / self._grid) <= 2.0 / self._tb:
+                t = k / self._grid
+        return t
+
+    def decode(self, frame: bytes, head: c.FrameHead | None = None) -> tuple[float, list[PMUReading]]:
+        """(time, readings) of one data frame; absent blocks (data error 10) give no reading, a
+        reading not newer than the PMU's last one is dropped (``out_of_order``). Raises C37Error."""
+        df = self.cfg.unpack_data(frame, head)
+        t = self.time_of(df.head)
+        msg_unlocked = df.head.message_time_quality == c.MSG_TQ_FAULT
+        vb, ib = 1.0 / self.st.v_base, 1.0 / self.st.i_base
+        out = []
+        for slot, b in zip(self.slots, df.blocks):
+            if slot is None:
+                continue
+            p = slot.pmu
+            if b.stat & c.STAT_DATA_ERROR == c.STAT_ERR_ABSENT:
+                self.counters["absent"] += 1
+                continue
+            last = self.last_t.get(p.pmu_id)
+            if last is not None and t <= last:
+                self.counters["out_of_order"] += 1
+                continue
+            self.last_t[p.pmu_id] = t
+            flags = b.flags | (FLAG_TIME_UNLOCKED if msg_unlocked else 0)
+            V = b.phasors[slot.v] * vb
+            vm, va = abs(V), math.atan2(V.imag, V.real)
+            n = len(slot.cur)
+            if n:
+                I = np.array([b.phasors[i] for i in slot.cur]) * ib
+                S = V * np.conj(I)
+                pp, qq = S.real.copy(), S.imag.copy()
+            else:
+                pp = qq = np.zeros(0)
+            gs = None if slot.speed is None else float(b.analogs[slot.speed])
+            ga = None if slot.angle is None else float(b.analogs[slot.angle])
+            if (gs is None) != (ga is None):
+                gs = ga = None
+            freq, rocof = b.freq, b.dfreq
+            finite = (math.isfinite(vm) and math.isfinite(va) and math.isfinite(freq) and freq > 0
+                      and math.isfinite(rocof) and np.isfinite(pp).all() and np.isfinite(qq).all())
+            if gs is not None and not (math.isfinite(gs) and gs >= 0 and math.isfinite(ga)):
+                gs = ga = None
+            if not finite or flags & FLAG_INVALID:
+                flags |= FLAG_INVALID           # placeholders, as the project sends an invalid reading
+                vm = va = 0.0
+                pp, qq = np.zeros(n), np.zeros(n)
+                freq, rocof = self.st.f0, 0.0
+                self.counters["invalid"] += 1
+            pp.setflags(write=False)
+            qq.setflags(write=False)
+            out.append(PMUReading(pmu_id=p.pmu_id, area=p.area, bus=p.bus, t=t, vm=vm, va=va, freq=freq,
+                                  rocof=rocof, line_ids=p.line_ids, p=pp, q=qq, gen_speed=gs, gen_angle=ga,
+                                  flags=flags))
+        self.counters["frames"] += 1
+        return t, out
