@@ -199,6 +199,14 @@ def cmd_launch(args) -> int:
             setattr(r, name, getattr(args, name))
     r.update_models = not args.no_model_update
     r.after_gen_trip = args.after_gen_trip
+    if args.c37118_serve:
+        w.c37118_serve = args.c37118_serve
+    if args.c37118_source:
+        w.source, w.c37118_source = "c37118", [e for e in args.c37118_source.split(",") if e.strip()]
+    if args.c37118_format:
+        w.c37118_format = args.c37118_format
+    if args.pmu_rate is not None:
+        w.pmu_rate = args.pmu_rate
     for name in ("r_tie", "r_input", "feedback", "offset_decay"):
         v = getattr(args, name, None)
         if v is not None:
@@ -325,6 +333,14 @@ def register_processes(sub) -> None:
     la.add_argument("--r-input", dest="r_input", type=float, default=None)
     la.add_argument("--feedback", choices=("innovation", "paper"), default=None)
     la.add_argument("--offset-decay", dest="offset_decay", type=float, default=None)
+    la.add_argument("--c37118-serve", dest="c37118_serve", metavar="HOST:PORT", default=None,
+                    help="the plant serves the run's PMUs as an IEEE C37.118.2 stream (TCP and UDP) there")
+    la.add_argument("--c37118-source", dest="c37118_source", metavar="HOST:PORT[,HOST:PORT...]", default=None,
+                    help="realtime: the WAMS ingests these C37.118.2 streams instead of the plant's bus frames")
+    la.add_argument("--c37118-format", dest="c37118_format", default=None,
+                    choices=("float-polar", "float-rect", "int-polar", "int-rect"),
+                    help="phasor and frequency format of the served stream (default float-polar)")
+    la.add_argument("--pmu-rate", dest="pmu_rate", type=float, default=None, help="PMU frames per second")
     la.add_argument("--out", required=True)
     la.add_argument("-q", "--quiet", action="store_true")
     la.set_defaults(func=cmd_launch)

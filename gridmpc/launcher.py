@@ -53,6 +53,9 @@ def prepare(cfg: RunConfig) -> Path:
     if cfg.bus.mode == "peer" and not cfg.bus.endpoints:
         cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
     cfg.validate()
+    from .c37118_io import prepare_config
+
+    prepare_config(cfg)          # C37.118 streams: epoch and PMU IDCODEs into run.toml
     out = Path(cfg.run.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     path = out / "run.toml"

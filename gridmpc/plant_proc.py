@@ -96,6 +96,12 @@ class PlantProcess:
         self.grace = {a: -1.0 for a in self.answered}         # no waiting for a rejoined one until then
         self.answering: set[str] = set()                      # rejoined by answering, token or not
         self.pending_notes: list[str] = []
+        self.c37 = None                                       # C37.118 server of the PMUs (c37118_serve)
+
+    def _frames(self, bus: Bus, readings, t_send: float) -> None:
+        if self.c37 is not None and readings:
+            self.c37.publish_readings(readings)
+        publish_frames(bus, readings, t_send)
 
     # ------------------------------------------------------------------ messages
     def on_delivery(self, d: Delivery) -> None:
@@ -255,7 +261,7 @@ class PlantProcess:
     def publish_instant(self, bus: Bus, t: float, k: int, readings, stop: bool) -> None:
         keys = bus.keys
         t_send = t if self.cfg.run.clock == "lockstep" else time.time()
-        publish_frames(bus, readings, t_send)
+        self._frames(bus, readings, t_send)
         if not stop:
             lines_out = self.driver.line_ids(self.driver.model_lines_out())
             gens_out = self.driver.gen_ids(self.driver.gens_out())
@@ -290,6 +296,8 @@ class PlantProcess:
         c = dict(self.counters)
         c.update(bus.counters())
         c["applied_inputs"] = self.driver.applied
+        if self.c37 is not None:
+            c.update({f"c37serve_{k}": v for k, v in self.c37.counters.items()})
         bus.publish(bus.keys.status("plant"), Status(sender="plant", seq=bus.next_seq(), t_meas=self.driver.sim.t,
                                                      t_send=time.time(), process="plant", state=state,
                                                      counters={k: int(v) for k, v in c.items()}, note=note))
@@ -364,7 +372,7 @@ class PlantProcess:
             t_next = d.next_reading_time
             if t_next >= t_end - TOL:
                 return d.advance(t_end)
-            publish_frames(bus, d.advance(t_next), t_send)
+            self._frames(bus, d.advance(t_next), t_send)
 
     def _advance_realtime(self, bus: Bus, t_end: float, wall0: float):
         """Advance to t_end in PMU intervals paced by the wall clock, applying commands as they come."""
@@ -375,7 +383,7 @@ class PlantProcess:
             t_next = min(t_end, d.sim.t + d.pmu_dt)
             readings.extend(d.advance(t_next))
             # frames go out as they are measured
-            publish_frames(bus, readings, time.time())
+            self._frames(bus, readings, time.time())
             readings = []
             lag = wall0 + t_next / speed - time.monotonic()
             if lag > 0:
@@ -388,6 +396,22 @@ class PlantProcess:
 
 def main(ctx: RunContext, log) -> int:
     proc = PlantProcess(ctx, log)
+    cfg = ctx.cfg
+    if cfg.wams.c37118_serve:
+        from .c37118_io import server_for
+        try:
+            proc.c37 = server_for(ctx).start()
+        except (OSError, ValueError) as exc:
+            log.error("cannot serve C37.118 on %s: %s", cfg.wams.c37118_serve, exc)
+            return 2
+    try:
+        return _main(proc, ctx, log)
+    finally:
+        if proc.c37 is not None:
+            proc.c37.close()
+
+
+def _main(proc: PlantProcess, ctx: RunContext, log) -> int:
     cfg = ctx.cfg
     with Bus(cfg, "plant", ctx.registry()) as bus:
         bus.subscribe(bus.keys.act_all())

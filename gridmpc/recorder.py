@@ -119,6 +119,9 @@ class RecorderProcess:
              "clock": self.ctx.cfg.run.clock, "complete": final,
              "wams": {"latency_ms": self.ctx.cfg.wams.latency_ms, "jitter_ms": self.ctx.cfg.wams.jitter_ms,
                       "loss": self.ctx.cfg.wams.loss}}
+        from .c37118_io import summary_of
+        if summary_of(self.ctx.cfg):
+            s["c37118"] = summary_of(self.ctx.cfg)
         if self.rows:
             data = np.vstack(self.rows)
             col = {c: data[:, i] for i, c in enumerate(self.cols)}

@@ -8,7 +8,8 @@ passes them; the launcher uses the file.
              speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, silent_speed, supervised,
              stale_margin_s, update_models, after_gen_trip, max_speed
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
-             pmu_rate, pdc_wait_ms
+             pmu_rate, pdc_wait_ms, source, c37118_source, c37118_serve, c37118_udp, c37118_idcode,
+             c37118_idcodes (a table), c37118_epoch, c37118_format, c37118_base_kv
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
     [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra),
              user, password_file (client mode: Zenoh user/password login at the router)
@@ -66,6 +67,16 @@ class WamsSection:
     reorder: bool = False
     pmu_rate: float = 50.0         # frames per second per PMU
     pdc_wait_ms: float | None = None  # PDC wait window (default: 3 jitter + 20 ms)
+    # IEEE C37.118.2 streams (gridmpc.c37118_io): the WAMS's measurement source, and a PMU server
+    source: str = "bus"            # "bus": the plant's frames; "c37118": the streams of c37118_source
+    c37118_source: list = field(default_factory=list)   # ["[udp:]HOST:PORT[/IDCODE]", ...]
+    c37118_serve: str = ""         # "HOST:PORT": the plant serves the run's PMUs there (TCP and UDP)
+    c37118_udp: bool = True        # serve on UDP too (same port)
+    c37118_idcode: int = 1         # IDCODE of the served stream (and of sources without /IDCODE)
+    c37118_idcodes: dict = field(default_factory=dict)  # PMU id -> IDCODE of its block
+    c37118_epoch: int = 0          # UNIX second of simulation time 0 in SOC/FRACSEC
+    c37118_format: str = "float-polar"   # float-polar, float-rect, int-polar, int-rect
+    c37118_base_kv: float = 345.0  # line-to-line base voltage of the phasors [kV]
 
     @property
     def cmd(self):
@@ -170,11 +181,48 @@ class RunConfig:
         for name, v in (("loss", w.loss), ("cmd_loss", w.cmd[2])):
             if not (0.0 <= v < 1.0):
                 raise SettingsError(f"wams {name} must lie in [0, 1), got {v!r}")
+        self._validate_c37118()
         if self.bus.mode not in ("peer", "client"):
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
         self._validate_login()
         self.mpc_settings()
         return self
+
+    def _validate_c37118(self) -> None:
+        from .c37118_io import FORMATS, parse_endpoint
+
+        w = self.wams
+        if isinstance(w.c37118_source, str):          # from the environment: comma-separated
+            w.c37118_source = [e for e in w.c37118_source.split(",") if e.strip()]
+        if w.source not in ("bus", "c37118"):
+            raise SettingsError(f"wams source must be 'bus' or 'c37118', got {w.source!r}")
+        try:
+            for e in list(w.c37118_source) + ([w.c37118_serve] if w.c37118_serve else []):
+                parse_endpoint(e)
+        except ValueError as exc:
+            raise SettingsError(str(exc)) from None
+        used = w.source == "c37118" or bool(w.c37118_serve)
+        if w.source == "c37118":
+            if not w.c37118_source:
+                raise SettingsError("wams source 'c37118' needs c37118_source (HOST:PORT of the streams)")
+            if self.run.clock != "realtime":
+                raise SettingsError("C37.118 ingest (wams source 'c37118') needs the realtime clock")
+        if w.c37118_format not in FORMATS:
+            raise SettingsError(f"c37118_format must be one of {sorted(FORMATS)}, got {w.c37118_format!r}")
+        if isinstance(w.c37118_idcode, bool) or not (isinstance(w.c37118_idcode, int) and 1 <= w.c37118_idcode <= 65534):
+            raise SettingsError(f"c37118_idcode must be an integer in 1..65534, got {w.c37118_idcode!r}")
+        codes = w.c37118_idcodes
+        if not isinstance(codes, dict) or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 65534
+                                                  for v in codes.values()):
+            raise SettingsError("c37118_idcodes must map PMU ids to integers in 1..65534")
+        if len(set(codes.values())) != len(codes):
+            raise SettingsError("c37118_idcodes must be distinct")
+        if isinstance(w.c37118_epoch, bool) or not (isinstance(w.c37118_epoch, int) and 0 <= w.c37118_epoch < 2**32):
+            raise SettingsError(f"c37118_epoch must be a UNIX second, got {w.c37118_epoch!r}")
+        if not (isinstance(w.c37118_base_kv, (int, float)) and math.isfinite(w.c37118_base_kv) and w.c37118_base_kv > 0):
+            raise SettingsError(f"c37118_base_kv must be a positive number, got {w.c37118_base_kv!r}")
+        if used and not (float(w.pmu_rate).is_integer() and 1 <= w.pmu_rate <= 32767):
+            raise SettingsError(f"C37.118 streams need a whole number of frames per second, pmu_rate is {w.pmu_rate!r}")
 
     def _validate_login(self) -> None:
         b = self.bus
@@ -206,6 +254,10 @@ class RunConfig:
                 if v is None or isinstance(v, dict):
                     continue
                 lines.append(f"{k} = {_toml_value(v)}")
+            if sec == "wams" and self.wams.c37118_idcodes:
+                lines.append("[wams.c37118_idcodes]")
+                for k, v in self.wams.c37118_idcodes.items():
+                    lines.append(f"{k} = {_toml_value(v)}")
             if sec == "bus":
                 lines.append("[bus.endpoints]")
                 for k, v in self.bus.endpoints.items():

@@ -93,6 +93,7 @@ class WamsProcess:
         self.targets = Targets.of(ctx)
         self.t_sim = 0.0                                       # latest measurement time seen [s]
         self.faults: list[dict] = []
+        self.ingest = None                                     # C37.118 streams as the source (gridmpc.c37118_io)
 
     # ------------------------------------------------------------------ faults
     def on_fault(self, bus: Bus, cmd) -> None:
@@ -378,6 +379,9 @@ class WamsProcess:
                 nxt = self.pump(bus)
                 if nxt is not None:
                     timeout = max(0.0, min(timeout, nxt - time.time()))
+            if self.ingest is not None:
+                timeout = min(timeout, 0.002)                # the streams' readings are polled
+                self.pump_ingest(bus)
             got = self.later_ticks.pop(0) if self.later_ticks else bus.recv(timeout=timeout)
             if got is None and bus.gone_for("plant") > 5.0:
                 self.log.warning("the plant is gone: stopping")
@@ -391,8 +395,18 @@ class WamsProcess:
                 self.status(bus, "running")
                 last_status = time.monotonic()
 
+    def pump_ingest(self, bus: Bus) -> None:
+        """Readings decoded from the C37.118 streams, each forwarded as a frame from the plant."""
+        from .plant_proc import frame_of
+
+        for wall, readings in self.ingest.drain():
+            for r in readings:
+                self.on_frame(bus, frame_of(r, "wams", bus.next_seq(), wall))
+
     def dispatch(self, bus: Bus, got) -> str | None:
         kind, _key, msg, _tw = got
+        if kind in ("pmub", "pmu") and self.ingest is not None:
+            return None                                      # measurements come from the streams
         if kind == "pmub":
             self.on_batch(bus, msg)
         elif kind == "pmu":
@@ -417,6 +431,8 @@ class WamsProcess:
             st = link.stats()
             c[f"link_{kind}_{name}_sent"] = int(st.get("sent", 0))
             c[f"link_{kind}_{name}_dropped"] = int(st.get("dropped", 0))
+        if self.ingest is not None:
+            c.update(self.ingest.stats())
         for k, v in self.tamper.applied.items():
             c[f"tampered_{k}"] = v
         for area, pdc in self.pdc.items():
@@ -430,10 +446,19 @@ class WamsProcess:
 
 def main(ctx: RunContext, log) -> int:
     proc = WamsProcess(ctx, log)
-    with Bus(ctx.cfg, "wams", ctx.registry()) as bus:
-        k = bus.keys
-        for key in (k.pmub_all(), k.pmu_tree(), k.state_all(), k.ctrl_all(), k.clock(), k.fault()):
-            bus.subscribe(key)
-        bus.declare_alive()
-        bus.watch_alive()
-        return proc.run(bus)
+    c37 = ctx.cfg.wams.source == "c37118"
+    if c37:
+        from .c37118_io import ingest_for
+        proc.ingest = ingest_for(ctx).start()
+    try:
+        with Bus(ctx.cfg, "wams", ctx.registry()) as bus:
+            k = bus.keys
+            keys = (k.state_all(), k.ctrl_all(), k.clock(), k.fault())
+            for key in keys if c37 else (k.pmub_all(), k.pmu_tree()) + keys:
+                bus.subscribe(key)
+            bus.declare_alive()
+            bus.watch_alive()
+            return proc.run(bus)
+    finally:
+        if proc.ingest is not None:
+            proc.ingest.stop()

@@ -620,7 +620,15 @@ class FrameSplitter:
                 i += 1
                 continue
             if n - i < size:
-                break
+                # incomplete: wait, unless a whole valid frame starts later in the buffer (then the
+                # candidate was a false SYNC: a corrupt FRAMESIZE must not stall the stream)
+                j = self._later_frame(buf, i + 1, n)
+                if j is None:
+                    break
+                self.skipped += j - i
+                self.oversize += 1
+                i = j
+                continue
             end = i + size
             if binascii.crc_hqx(memoryview(buf)[i:end - 2], 0xFFFF) != (buf[end - 2] << 8 | buf[end - 1]):
                 self.crc += 1
@@ -633,3 +641,18 @@ class FrameSplitter:
         if i:
             del buf[:i]
         return out
+
+    def _later_frame(self, buf: bytearray, i: int, n: int) -> int | None:
+        """Start of the first whole CRC-valid frame in buf[i:n], or None."""
+        mv = memoryview(buf)
+        while True:
+            j = buf.find(b"\xaa", i, n)
+            if j < 0 or n - j < MIN_FRAME:
+                return None
+            tv = buf[j + 1]
+            size = buf[j + 2] << 8 | buf[j + 3]
+            if (not tv & 0x80 and (tv >> 4) in FRAME_NAMES and (tv & 0x0F) in (1, 2, 3)
+                    and MIN_FRAME <= size <= min(self.max_size, n - j)
+                    and binascii.crc_hqx(mv[j:j + size - 2], 0xFFFF) == (buf[j + size - 2] << 8 | buf[j + size - 1])):
+                return j
+            i = j + 1

@@ -196,6 +196,12 @@ def test_splitter_corrupt_crc_and_oversize_resync():
     assert sp.crc == 1 and sp.oversize >= 1
 
 
+def test_splitter_false_sync_with_a_huge_size_does_not_stall():
+    sp = c.FrameSplitter()
+    assert sp.feed(b"\xaa\x01\xff\xff" + bytes(20) + ANNEX_DATA) == [ANNEX_DATA]
+    assert sp.feed(ANNEX_CMD_ON) == [ANNEX_CMD_ON]
+
+
 def test_splitter_holds_a_partial_frame_and_reset_counts_it():
     sp = c.FrameSplitter()
     assert sp.feed(ANNEX_DATA[:30]) == []
