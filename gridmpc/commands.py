@@ -52,8 +52,12 @@ def cmd_run(args) -> int:
     for u in res.summary.get("model_updates", []):
         print(f"t = {u['t']:.2f} s: {u['note']}")
     s = write_run(Path(args.out), res)
+    from .measured_modes import first_damping
+
+    zeta, f, sig = first_damping(s.get("modes_measured", []))
     print(f"{args.scheme}: J_omega = {s['J_omega']:.4e} pu^2 s, J_tie = {s['J_tie']:.4f} pu^2 s, "
-          f"damping of P_1_2 = {100 * s['damping_tie']:.1f} %, wall {res.wall_s:.2f} s; results in {args.out}")
+          f"inter-area mode on {sig}: {f:.3f} Hz, damping {100 * zeta:.1f} %, wall {res.wall_s:.2f} s; "
+          f"results in {args.out}")
     return 0
 
 

@@ -8,9 +8,12 @@ to the last Trace received; ``summary.json`` (the same figures as
 written when the plant stops the run, and refreshed every few seconds before that.
 
 Faults: every FaultCommand seen on the bus is listed with its acknowledgements and with J_omega and
-J_tie over the ``FAULT_WINDOW`` seconds before and after its application time; the Status notes of
-every process (fallback entered or left, a controller silent or rejoined, inputs ramped, processes
-killed or restarted) are listed in time order as ``events``.
+J_tie over the ``FAULT_WINDOW`` seconds before and after its application time (``t_apply``: the
+time asked for, or, for a fault sent for "now", the time its owner applied it); ``events`` are the
+plant events of the run as ``gridmpc run`` lists them (the scenario's and those of the injected
+grid faults); the Status notes of every process (fallback entered or left, a controller silent or
+rejoined, inputs ramped, processes killed or restarted) are listed in time order as
+``process_events``. ``modes_measured``: see :mod:`gridmpc.measured_modes`.
 """
 from __future__ import annotations
 
@@ -23,7 +26,8 @@ import numpy as np
 
 from .bus import Bus
 from .context import RunContext
-from .metrics import dominant_damping, integral, j_omega, j_osc, j_tie
+from .measured_modes import measured_modes
+from .metrics import integral, j_omega, j_osc, j_tie
 from .results import write_json
 
 FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this window
@@ -102,8 +106,10 @@ class RecorderProcess:
         for e in sorted(self.faults.values(), key=lambda e: (e.get("t_apply") is None, e.get("t_apply") or 0.0)):
             e = dict(e)
             ta = e.get("t_apply")
-            if ta is None:
+            e["t_requested"] = ta
+            if ta is None:     # sent for "now": its owner applied it at the time of its answer
                 ta = min((a["t"] for a in e["acks"] if a["accepted"]), default=None)
+                e["t_apply"] = ta
             e["accepted"] = any(a["accepted"] for a in e["acks"])
             if ta is not None and t.size:
                 for label, lo, hi in (("before", ta - FAULT_WINDOW, ta), ("after", ta, ta + FAULT_WINDOW)):
@@ -113,6 +119,32 @@ class RecorderProcess:
                         e[f"J_tie_{label}"] = integral(t[m], (p12[m] - p12[0]) ** 2, float(t[m][0]))
             out.append(e)
         return out
+
+    def plant_events(self, faults: list[dict], t_end: float) -> list[dict]:
+        """The plant events up to t_end: the scenario's and the injected grid faults' (with their id)."""
+        from .faults import FaultError, grid_events, parse
+
+        out = [{"t": e.t, "event": e.describe()} for e in self.ctx.scenario.events if e.t <= t_end]
+        for f in faults:
+            if f.get("t_apply") is None or not f.get("accepted") or f.get("kind") is None:
+                continue
+            try:
+                spec = parse(f["kind"], dict(f.get("params") or {}), f["t_apply"], f["id"])
+                if spec.owner != "plant":
+                    continue
+                out += [{"t": e.t, "event": e.describe(), "fault_id": f["id"]}
+                        for e in grid_events(spec, f["t_apply"]) if e.t <= t_end]
+            except FaultError:
+                continue
+        return sorted(out, key=lambda e: e["t"])
+
+    def _areas(self):
+        from area_controller.areas import load_areas
+
+        try:
+            return load_areas(self.ctx.cfg.run.areas, self.ctx.ps)
+        except Exception:  # noqa: BLE001 - no angle differences then, the tie flows still count
+            return None
 
     def summary(self, final: bool) -> dict:
         s = {"case": self.ctx.cfg.run.case, "scenario": self.ctx.scenario.name, "scheme": self.ctx.cfg.run.scheme,
@@ -129,17 +161,21 @@ class RecorderProcess:
             t0 = max((e.t for e in self.ctx.scenario.events), default=0.0)
             om = np.column_stack([col[c] for c in self.cols if c.startswith("omega_G")])
             p12 = col["P_1_2"]
-            zeta, f = dominant_damping(t, p12, t0 + 0.5)
             u = np.column_stack([col[c] for c in self.cols if c.startswith("u_")])
             M = self.ctx.ps.mac.H / self.ctx.ps.mac.s if om.shape[1] == self.ctx.ps.mac.n else None
             s.update({"duration_s": float(t[-1]), "clearing_time_s": t0, "J_omega": j_omega(t, om, t0),
                       "J_osc": j_osc(t, om, t0, M),
-                      "J_tie": j_tie(t, p12, t0), "damping_tie": zeta, "freq_tie_Hz": f,
+                      "J_tie": j_tie(t, p12, t0),
                       "u_max_abs": float(np.max(np.abs(u))), "samples": int(t.size)})
             s["faults"] = self.fault_report(t, om, p12)
+            s["events"] = self.plant_events(s["faults"], float(t[-1]))
+            if final:     # the mode meter runs once, on the whole record
+                s["modes_measured"] = measured_modes(col, [e["t"] for e in s["events"]], self.ctx.ps,
+                                                     self._areas())
         else:
             s["faults"] = self.fault_report(np.zeros(0), None, None)
-        s["events"] = sorted(self.events, key=lambda e: e["t"])
+            s["events"] = []
+        s["process_events"] = sorted(self.events, key=lambda e: e["t"])
         ctrl = {k: v for k, v in self.status.items() if k not in ("plant", "wams", "recorder", "launcher")}
         med = [v.get("qp_us_median") for v in ctrl.values() if "qp_us_median" in v]
         p99 = [v.get("qp_us_p99") for v in ctrl.values() if "qp_us_p99" in v]

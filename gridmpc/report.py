@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .measured_modes import first_damping
 from .results import write_csv
 
 FIGURES = (
@@ -28,15 +29,17 @@ def write_comparison(out: Path, results: dict) -> str:
     s = {k: r.summary for k, r in results.items()}
     Jn, Jc = s["none"]["J_omega"], s["central"]["J_omega"]
     rows = []
+    sig = first_damping(s["none"].get("modes_measured", []))[2]     # the monitored tie of the table
     for k in results:
         e = s[k]
-        rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc), e["damping_tie"],
+        rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc),
+                     first_damping(e.get("modes_measured", []), sig)[0],
                      e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan"), e.get("J_osc", float("nan"))))
     with open(out / "comparison.csv", "w") as fh:
-        fh.write("scheme,J_omega,J_tie,improvement_pct,damping_tie,qp_ms_p99,J_osc\n")
+        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},qp_ms_p99,J_osc\n")
         for r in rows:
             fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.6e}\n")
-    lines = ["| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | damping of P_1_2 [%] | QP p99 [ms] "
+    lines = [f"| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | damping of {sig} [%] | QP p99 [ms] "
              "| J_osc [pu²s] |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -46,7 +49,8 @@ def write_comparison(out: Path, results: dict) -> str:
     head = (f"Case {sc.ps.case.name}, scenario {s['none']['scenario']}, {s['none']['duration_s']:.0f} s. "
             f"J from the fault clearing ({s['none']['clearing_time_s']:g} s) to the end; improvement = "
             f"100 (J_none - J)/(J_none - J_central) on J_omega. J_osc: J_omega without the common "
-            f"frequency (speeds against the centre of inertia).\n\n")
+            f"frequency (speeds against the centre of inertia). Damping: the mode meter's inter-area mode\n"
+            f"(0.1-1 Hz, largest on the signal) in the ringdown after the disturbance (modes_measured).\n\n")
     table = "\n".join(lines)
     (out / "comparison.md").write_text(head + table + "\n")
     for fname, pair, title in FIGURES:

@@ -24,7 +24,8 @@ from plant.system import PowerSystem
 from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
 from .driver import AreaSpec, PlantDriver
 
-from .metrics import dominant_damping, j_omega, j_osc, j_tie
+from .measured_modes import measured_modes
+from .metrics import j_omega, j_osc, j_tie
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +112,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     sim.finish()
     wall = time.perf_counter() - w0
     res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall)
-    res.summary = summarize(res, scenario, settings)
+    res.summary = summarize(res, scenario, settings, areas)
     res.summary["model_updates"] = model_updates
     return res
 
@@ -140,11 +141,17 @@ def clearing_time(scenario: Scenario) -> float:
     return max((e.t for e in scenario.events), default=0.0)
 
 
-def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings) -> dict:
+def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings, areas="paper70-2areas") -> dict:
+    from area_controller.areas import load_areas
+
+    from .results import timeseries_table
+
     rec = res.rec
     t0 = clearing_time(scenario)
     p12 = rec.line("1-2").real
-    zeta, f = dominant_damping(rec.t, p12, t0 + 0.5)
+    cols, data = timeseries_table(res.ps, rec)
+    modes = measured_modes({c: data[:, i] for i, c in enumerate(cols)}, [t for t, _ in res.sim.applied],
+                           res.ps, load_areas(areas, res.ps) if isinstance(areas, str) else areas)
     times = np.concatenate([np.asarray(b.mpc.solve_times) for b in res.bundles]) if res.bundles else np.zeros(0)
     fails = sum(b.mpc.stats["failures"] + b.mpc.stats["late"] + b.mpc.stats["nonfinite"] for b in res.bundles)
     u_all = rec.u
@@ -153,7 +160,7 @@ def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings) -> dict
         "duration_s": float(rec.t[-1]), "clearing_time_s": t0,
         "J_omega": j_omega(rec.t, rec.omega(), t0), "J_tie": j_tie(rec.t, p12, t0),
         "J_osc": j_osc(rec.t, rec.omega(), t0, res.ps.mac.H / res.ps.mac.s),
-        "damping_tie": zeta, "freq_tie_Hz": f,
+        "modes_measured": modes,
         "u_max_abs": float(np.max(np.abs(u_all))) if u_all.size else 0.0,
         "qp_ms_median": float(np.median(times) * 1e3) if times.size else None,
         "qp_ms_p99": float(np.percentile(times, 99) * 1e3) if times.size else None,

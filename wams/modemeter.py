@@ -28,10 +28,28 @@ A mode with validity below 0.5 should not be reported as a measurement.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+try:     # the pencils' matrices are small: a multi-threaded BLAS on busy cores costs 5-50x more
+    from threadpoolctl import threadpool_limits
+except ImportError:  # pragma: no cover - optional
+    threadpool_limits = None
+
+
+def _one_thread(fn):
+    """Run fn with the BLAS/LAPACK thread pools held to one thread (when threadpoolctl is there)."""
+    if threadpool_limits is None:  # pragma: no cover
+        return fn
+
+    @functools.wraps(fn)
+    def wrapper(*a, **kw):
+        with threadpool_limits(limits=1):
+            return fn(*a, **kw)
+    return wrapper
 
 __all__ = ["Mode", "ModeEstimate", "ringdown", "ambient", "sliding", "resample", "matrix_pencil",
            "VALID"]
@@ -157,8 +175,12 @@ def matrix_pencil(Y: np.ndarray, dt: float, order: int | None = None, L: int | N
     V = Vh[:M].conj().T
     z = np.linalg.eigvals(np.linalg.pinv(V[:-1]) @ V[1:]).astype(complex)
     z = z[np.abs(z) > 1e-8]
-    Z = np.power.outer(z, np.arange(N)).T            # N x M Vandermonde
-    R = np.linalg.lstsq(Z, Y.astype(complex), rcond=None)[0]
+    # residues: least squares on the Vandermonde matrix with its columns scaled to unit norm, so
+    # that a spurious fast-growing pole cannot swamp the others
+    Z = np.power.outer(z, np.arange(N)).T            # N x M
+    cn = np.linalg.norm(Z, axis=0)
+    cn[~np.isfinite(cn) | (cn == 0)] = np.inf
+    R = np.linalg.lstsq(Z / cn, Y.astype(complex), rcond=None)[0] / cn[:, None]
     return np.log(z) / dt, R, M
 
 
@@ -172,7 +194,9 @@ def _modes(lam: np.ndarray, R: np.ndarray, lam2: np.ndarray, scale: np.ndarray, 
            fmin: float, fmax: float, T: float, amplitude_of=None) -> tuple[list[Mode], float]:
     """Modes in the band from a pencil's poles and residues (on the scaled channels Ys)."""
     N = Ys.shape[0]
-    Z = np.power.outer(np.exp(lam * dt), np.arange(N)).T
+    with np.errstate(over="ignore", invalid="ignore"):
+        Z = np.power.outer(np.exp(lam * dt), np.arange(N)).T
+        Z[~np.isfinite(Z)] = 0.0      # a pole that overflows has a zero residue (see matrix_pencil)
     fitted = (Z @ R).real
     resid = Ys - fitted
     e_sig = float(np.sum(Ys ** 2))
@@ -217,6 +241,7 @@ def _prepare(t, Y, fs, t_start, t_end, channels):
     return t[ok], Y[ok], list(channels)
 
 
+@_one_thread
 def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | None = None, fs: float = 10.0,
              fmin: float = 0.1, fmax: float = 2.0, order: int | None = None, max_order: int = 40,
              detrend: str = "mean") -> ModeEstimate:
@@ -275,6 +300,7 @@ def _widen(m: Mode, live: np.ndarray) -> Mode:
                 consistency=m.consistency, validity=m.validity)
 
 
+@_one_thread
 def ambient(t, Y, channels=None, t_start: float | None = None, t_end: float | None = None, fs: float = 10.0,
             fmin: float = 0.1, fmax: float = 2.0, lags_s: float = 5.0, ref: int | None = None,
             order: int | None = None, max_order: int = 30) -> ModeEstimate:

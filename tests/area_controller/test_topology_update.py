@@ -3,6 +3,8 @@ flow), the tie lines it leaves, and the closed loop with and without rebuilt mod
 import numpy as np
 import pytest
 
+from gridmpc.measured_modes import first_damping
+
 from area_controller.areas import load_areas
 from gridmpc.control import rebuild_for_topology
 from gridmpc.runner import run_closed_loop
@@ -78,7 +80,7 @@ def test_rebuilt_models_damp_the_swing_after_a_tie_trip(ps70, scheme):
     assert s["model_updates"] == [{"t": pytest.approx(0.1), "note": "models rebuilt for lines out: 8-9",
                                    "rebuilt": True}]
     assert s["J_omega"] < 0.5 * none["J_omega"]
-    assert s["damping_tie"] > 0.3 > none["damping_tie"]
+    assert first_damping(s["modes_measured"], "P_1_2")[0] > 0.3 > first_damping(none["modes_measured"], "P_1_2")[0]
     assert s["qp_failures"] == 0
 
 

@@ -99,7 +99,7 @@ def none_J(ps70, sc: Path, duration: float) -> float:
 
 
 def notes(s, process=None):
-    return [(e["t"], e["note"]) for e in s["events"] if process is None or e["process"] == process]
+    return [(e["t"], e["note"]) for e in s["process_events"] if process is None or e["process"] == process]
 
 
 def window(ts, lo, hi):

@@ -63,7 +63,7 @@ def test_controllers_rebuild_after_a_tie_trip_as_in_process(tmp_path, ps70):
     for i, c in enumerate(cols):
         np.testing.assert_allclose(dist[c], data[:, i], rtol=0, atol=1e-9, err_msg=c)
     s = _summary(tmp_path / "trip")
-    notes = [(e["process"], e["note"]) for e in s["events"]]
+    notes = [(e["process"], e["note"]) for e in s["process_events"]]
     for area in ("A1", "A2"):
         assert (area, "t=0.10: models rebuilt for lines out: 8-9") in notes
         assert s["processes"][area]["model_rebuilds"] == 1

@@ -1,8 +1,8 @@
-"""The performance figures against known integrals and a synthetic damped oscillation."""
+"""The performance figures against known integrals (the mode meter: tests/wams/test_modemeter.py)."""
 import numpy as np
 import pytest
 
-from gridmpc.metrics import dominant_damping, integral, j_omega, j_osc, j_tie
+from gridmpc.metrics import integral, j_omega, j_osc, j_tie
 
 
 def test_integrals_have_their_closed_forms():
@@ -34,11 +34,29 @@ def test_j_osc_removes_the_common_frequency_only():
     assert j_osc(t, heavy, 0.0, [3.0, 1.0]) == pytest.approx(integral(t, (1 - coi3) ** 2 + (1 + osc - coi3) ** 2, 0.0))
 
 
-def test_damping_of_a_synthetic_swing():
-    zeta, f = 0.05, 0.7
-    wn = 2 * np.pi * f / np.sqrt(1 - zeta ** 2)
-    t = np.arange(0.0, 20.0, 0.005)
-    y = 3.0 + np.exp(-zeta * wn * t) * np.cos(2 * np.pi * f * t) + 0.2 * np.exp(-3.0 * t)
-    z, fr = dominant_damping(t, y, 0.5)
-    assert z == pytest.approx(zeta, abs=2e-3) and fr == pytest.approx(f, rel=1e-3)
-    assert np.isnan(dominant_damping(t, np.full_like(t, 2.0), 0.5)[0])
+
+def test_modes_measured_per_disturbance_and_windowed():
+    """Synthetic tie flows with a 0.5 Hz, 5 % mode after a disturbance at 1 s and a 0.5 Hz, 15 %
+    one after a second at 12 s: the disturbance windows measure each; a flat (tripped) line is left out."""
+    from gridmpc.measured_modes import disturbances, first_damping, measured_modes
+
+    assert disturbances([0.1, 0.15, 5.0, 5.3, 12.0]) == [(0.1, 0.15), (5.0, 5.3), (12.0, 12.0)]
+    t = np.arange(0.0, 25.0, 0.01)
+
+    def ring(t0, zeta):
+        wn = 2 * np.pi * 0.5 / np.sqrt(1 - zeta ** 2)
+        tau = np.clip(t - t0, 0, None)
+        return np.where(t >= t0, np.exp(-zeta * wn * tau) * np.sin(2 * np.pi * 0.5 * tau), 0.0)
+    p = 5.0 + 0.3 * ring(1.0, 0.05) * (t < 12) + 0.2 * ring(12.0, 0.15)
+    cols = {"t": t, "P_1_2": np.zeros_like(t), "P_9_8": p, "P_1_27": 0.2 * p}
+    mm = measured_modes(cols, [1.0, 12.0])
+    dis = [m for m in mm if m["window"] == "disturbance"]
+    assert {m["signal"] for m in mm} == {"P_9_8", "P_1_27"}
+    assert [m["disturbance_t"] for m in dis if m["signal"] == "P_9_8"] == [1.0, 12.0]
+    first, second = [m for m in dis if m["signal"] == "P_9_8"]
+    assert first["t_start"] == pytest.approx(1.5) and first["t_end"] == pytest.approx(12.0)
+    assert first["damping"] == pytest.approx(0.05, abs=0.005) and second["damping"] == pytest.approx(0.15, abs=0.005)
+    assert first["freq_hz"] == pytest.approx(0.5, rel=0.01) and first["validity"] >= 0.5
+    assert first_damping(mm)[2] == "P_9_8" and first_damping(mm)[0] == pytest.approx(0.05, abs=0.005)
+    sl = [m for m in mm if m["window"] == "sliding"]
+    assert sl and all(set(m) >= {"signal", "t_start", "t_end", "freq_hz", "damping", "amplitude", "validity"} for m in sl)
