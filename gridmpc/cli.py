@@ -72,7 +72,8 @@ def cmd_simulate(args) -> int:
     from plant.errors import SimulationError
     from plant.simulator import Simulator
 
-    from .results import plot_response, timeseries_table, write_csv, write_json
+    from .figures import plot_response
+    from .results import columns, timeseries_table, write_csv, write_json
 
     t0 = time.perf_counter()
     ps = _system(args)
@@ -108,7 +109,7 @@ def cmd_simulate(args) -> int:
     }
     write_json(out / "summary.json", summary)
     if not args.no_plot:
-        plot_response(out / "response.png", cols, data, title=f"{ps.case.name} / {sc.name}")
+        plot_response(out / "response.png", columns(cols, data), title=f"{ps.case.name} / {sc.name}", ps=ps)
     print(f"simulated {duration:g} s of {ps.case.name}/{sc.name} in {sim.wall:.2f} s "
           f"({sim.n_steps} steps); results in {out}")
     return 0

@@ -30,15 +30,27 @@ def _setup(args):
     return ps, sc
 
 
-def write_run(out: Path, res, title: str = "") -> dict:
-    from .results import plot_response, timeseries_table, write_csv, write_json
+def write_run(out: Path, res, title: str = "", areas=None) -> dict:
+    """timeseries.csv, summary.json and the run's figures (response, inputs, modes)."""
+    from .figures import plot_inputs, plot_modes, plot_response
+    from .results import columns, timeseries_table, write_csv, write_json
 
     out.mkdir(parents=True, exist_ok=True)
     cols, data = timeseries_table(res.ps, res.rec, with_inputs=True)
     write_csv(out / "timeseries.csv", cols, data)
     write_json(out / "summary.json", res.summary)
-    plot_response(out / "response.png", cols, data, title=title or f"{res.ps.case.name} / {res.scheme}")
+    c = columns(cols, data)
+    title = title or f"{res.ps.case.name} / {res.summary.get('scenario', '')} / {res.scheme}"
+    plot_response(out / "response.png", c, title=title, areas=areas, ps=res.ps)
+    plot_inputs(out / "inputs.png", c, title=f"{title}: control inputs", areas=areas)
+    plot_modes(out / "modes.png", [(res.scheme, c, res.summary)], title=f"{title}: measured inter-area modes")
     return res.summary
+
+
+def _areas(args, ps):
+    from area_controller.areas import load_areas
+
+    return load_areas(args.areas, ps)
 
 
 def cmd_run(args) -> int:
@@ -51,7 +63,7 @@ def cmd_run(args) -> int:
                           update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip)
     for u in res.summary.get("model_updates", []):
         print(f"t = {u['t']:.2f} s: {u['note']}")
-    s = write_run(Path(args.out), res)
+    s = write_run(Path(args.out), res, areas=_areas(args, ps))
     from .measured_modes import first_damping
 
     zeta, f, sig = first_damping(s.get("modes_measured", []))
@@ -94,10 +106,10 @@ def cmd_compare(args) -> int:
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
                                   estimator=args.estimator, update_models=not args.no_model_update,
                                   after_gen_trip=args.after_gen_trip)
-            write_run(out / scheme, res)
+            write_run(out / scheme, res, areas=_areas(args, ps))
             results[scheme] = res
             bar.update(1)
-    table = write_comparison(out, results)
+    table = write_comparison(out, results, areas=_areas(args, ps))
     print(table)
     return 0
 

@@ -1,4 +1,5 @@
-"""Comparison table and the paper-style figures (line 1-2 power and G1 speed, scheme vs scheme)."""
+"""Comparison table and the paper-style figures (the monitored tie flow and the speeds, scheme vs scheme,
+with their difference; the measured modes of none, central and coord2)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -23,7 +24,7 @@ def improvement(J: float, J_none: float, J_central: float) -> float:
     return float(100.0 * (J_none - J) / den) if abs(den) > 0 else float("nan")
 
 
-def write_comparison(out: Path, results: dict) -> str:
+def write_comparison(out: Path, results: dict, areas=None) -> str:
     """comparison.csv, comparison.md and the figures; returns the markdown table."""
     out = Path(out)
     s = {k: r.summary for k, r in results.items()}
@@ -53,34 +54,17 @@ def write_comparison(out: Path, results: dict) -> str:
             f"(0.1-1 Hz, largest on the signal) in the ringdown after the disturbance (modes_measured).\n\n")
     table = "\n".join(lines)
     (out / "comparison.md").write_text(head + table + "\n")
+    from .figures import plot_comparison, plot_modes
+    from .results import columns, timeseries_table
+
+    cols = {k: columns(*timeseries_table(r.ps, r.rec, with_inputs=True)) for k, r in results.items()}
     for fname, pair, title in FIGURES:
         if all(p in results for p in pair):
-            figure(out / fname, [results[p] for p in pair], title)
+            plot_comparison(out / fname, [(p, cols[p]) for p in pair], title, areas=areas, ps=sc.ps)
+    shown = [k for k in ("none", "central", "coord2") if k in results]
+    plot_modes(out / "fig_modes.png", [(k, cols[k], s[k]) for k in shown],
+               title=f"Inter-area modes measured after the disturbance: {', '.join(shown)}")
     return table
 
 
-def figure(path: Path, runs: list, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    styles = ["-", "--"]
-    for r, ls in zip(runs, styles):
-        rec = r.rec
-        ax[0].plot(rec.t, rec.line("1-2").real, ls, lw=1.2, label=r.scheme)
-        ax[1].plot(rec.t, rec.omega()[:, r.ps.gen_idx[1]], ls, lw=1.2, label=r.scheme)
-    ax[0].set_ylabel("P 1-2 [pu]")
-    ax[1].set_ylabel("speed G1 [pu]")
-    ax[1].set_xlabel("t [s]")
-    for a in ax:
-        a.grid(alpha=0.3)
-        a.legend(loc="upper right")
-    ax[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-__all__ = ["write_comparison", "improvement", "figure", "write_csv"]
+__all__ = ["write_comparison", "improvement", "write_csv"]

@@ -1,5 +1,5 @@
 """Result files shared by every way of running the system (simulate, run, launch):
-``timeseries.csv``, ``summary.json`` and the response figure.
+``timeseries.csv`` and ``summary.json`` (the figures: :mod:`gridmpc.figures`).
 
 timeseries.csv columns: t [s]; omega_G<i> [pu]; delta_G<i> [rad, synchronous frame]; Pe_G<i> [pu on
 100 MVA]; P_1_2, Q_1_2 (at bus 1 toward bus 2), P_9_8 (at bus 9), P_1_27 (at bus 1) [pu]; V_1, V_2
@@ -85,28 +85,7 @@ def write_json(path: Path, obj: dict) -> None:
     os.replace(tmp, path)
 
 
-def plot_response(path: Path, cols: list[str], data: np.ndarray, title: str = "") -> None:
-    """Tie-line power P_1_2 and generator speeds against time (PNG)."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    d = {c: data[:, i] for i, c in enumerate(cols)}
-    t = d["t"]
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    ax[0].plot(t, d["P_1_2"], lw=1.2)
-    ax[0].set_ylabel("P 1-2 [pu]")
-    ax[0].grid(alpha=0.3)
-    for c in cols:
-        if c.startswith("omega_G"):
-            ax[1].plot(t, d[c], lw=0.8, label=c[6:])
-    ax[1].set_ylabel("speed [pu]")
-    ax[1].set_xlabel("t [s]")
-    ax[1].grid(alpha=0.3)
-    ax[1].legend(ncol=8, fontsize=6, loc="upper right")
-    if title:
-        ax[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def columns(cols: list[str], data: np.ndarray) -> dict[str, np.ndarray]:
+    """Column name -> data column."""
+    return {c: data[:, i] for i, c in enumerate(cols)}
