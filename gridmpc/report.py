@@ -33,19 +33,20 @@ def write_comparison(out: Path, results: dict, areas=None) -> str:
     sig = first_damping(s["none"].get("modes_measured", []))[2]     # the monitored tie of the table
     for k in results:
         e = s[k]
-        rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc),
-                     first_damping(e.get("modes_measured", []), sig)[0],
+        z, f, _ = first_damping(e.get("modes_measured", []), sig)
+        rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc), z, f,
                      e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan"), e.get("J_osc", float("nan"))))
     with open(out / "comparison.csv", "w") as fh:
-        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},qp_ms_p99,J_osc\n")
+        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},freq_Hz_{sig},qp_ms_p99,J_osc\n")
         for r in rows:
-            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.6e}\n")
-    lines = [f"| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | damping of {sig} [%] | QP p99 [ms] "
+            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.4f},{r[7]:.6e}\n")
+    lines = [f"| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | inter-area mode on {sig} | QP p99 [ms] "
              "| J_osc [pu²s] |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r[0]} | {r[1]:.4e} | {r[2]:.4f} | {r[3]:.1f} | {100 * r[4]:.1f} | "
-                     f"{'' if np.isnan(r[5]) else f'{r[5]:.3f}'} | {r[6]:.4e} |")
+        mode = "no valid mode" if np.isnan(r[4]) else f"{r[5]:.2f} Hz, {100 * r[4]:.1f} %"
+        lines.append(f"| {r[0]} | {r[1]:.4e} | {r[2]:.4f} | {r[3]:.1f} | {mode} | "
+                     f"{'' if np.isnan(r[6]) else f'{r[6]:.3f}'} | {r[7]:.4e} |")
     sc = next(iter(results.values()))
     head = (f"Case {sc.ps.case.name}, scenario {s['none']['scenario']}, {s['none']['duration_s']:.0f} s. "
             f"J from the fault clearing ({s['none']['clearing_time_s']:g} s) to the end; improvement = "
