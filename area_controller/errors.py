@@ -1,7 +1,8 @@
 """Exceptions of the area controller, and the array check used before anything reaches the QP solver.
 
-Every error raised for bad input derives from :class:`MPCError`. PIQP does not check sizes (a wrong-sized
-vector gives a wrong answer or a segfault, see STACK_NOTES.md §3), so :func:`as_array` is applied to every
+Every error raised for bad input derives from :class:`MPCError`, itself a
+:class:`plant.errors.GridMPCError` (so the CLI prints it as one ``error: ...`` line). PIQP does not check
+sizes (a wrong-sized vector gives a wrong answer or a segfault), so :func:`as_array` is applied to every
 array on its way in.
 """
 from __future__ import annotations
@@ -10,10 +11,12 @@ from typing import Any
 
 import numpy as np
 
+from plant.errors import GridMPCError
+
 __all__ = ["MPCError", "ShapeError", "QPSolveError", "as_array"]
 
 
-class MPCError(Exception):
+class MPCError(GridMPCError):
     """Base class of area-controller errors (bad model, weights, values, or a failed solve)."""
 
 

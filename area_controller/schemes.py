@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from plant.checks import check_number
 from plant.errors import SettingsError
 
 from .area_model import AreaModel
@@ -57,20 +58,29 @@ class MPCSettings:
     delay: float = 0.0           # expected measurement + command delay [s]: the MPC predicts across it
 
     def validate(self) -> "MPCSettings":
-        if not (0.001 <= self.dt <= 10):
-            raise SettingsError(f"control period dt = {self.dt} s out of range")
-        if not (isinstance(self.Hp, int) and isinstance(self.Hu, int) and 1 <= self.Hu <= self.Hp <= 500):
+        """Check every field's type and range; SettingsError names the field and the range."""
+        check_number("dt", self.dt, 0.001, 10, unit=" s")
+        for name in ("Hp", "Hu"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise SettingsError(f"{name} must be a whole number of steps, got {v!r}")
+        if not 1 <= self.Hu <= self.Hp <= 500:
             raise SettingsError(f"horizons must satisfy 1 <= Hu <= Hp <= 500, got Hp={self.Hp}, Hu={self.Hu}")
-        if not (self.u_max > 0 and np.isfinite(self.u_max)):
-            raise SettingsError(f"u_max must be positive, got {self.u_max}")
-        if not (self.r_tie >= 0 and np.isfinite(self.r_tie)):
-            raise SettingsError(f"r_tie must be >= 0, got {self.r_tie}")
+        check_number("u_max", self.u_max, 0, 10, lo_open=True, unit=" pu")
+        check_number("q_speed", self.q_speed, 0, 1e12, lo_open=True)
+        check_number("r_tie", self.r_tie, 0, 1e12)
+        check_number("r_input", self.r_input, 0, 1e12)
         if self.feedback not in ("innovation", "paper"):
             raise SettingsError(f"feedback must be 'innovation' or 'paper', got {self.feedback!r}")
-        if not (0.0 <= self.offset_decay <= 1.0):
-            raise SettingsError(f"offset_decay must be in [0, 1], got {self.offset_decay}")
+        check_number("offset_decay", self.offset_decay, 0, 1)
+        if not isinstance(self.demean, bool):
+            raise SettingsError(f"demean must be true or false, got {self.demean!r}")
         if self.discretization not in ("zoh", "euler"):
             raise SettingsError(f"discretization must be 'zoh' or 'euler', got {self.discretization!r}")
+        check_number("euler_delta", self.euler_delta, 0, self.dt, lo_open=True, unit=" s")
+        if self.deadline is not None:
+            check_number("deadline", self.deadline, 0, 3600, lo_open=True, unit=" s")
+        check_number("delay", self.delay, 0, 3600, unit=" s")
         return self
 
 

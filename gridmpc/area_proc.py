@@ -20,6 +20,7 @@ from collections import Counter
 import numpy as np
 
 from bus_schemas import ControlCommand, Status, layout_hash
+from plant.errors import SettingsError
 
 from .bus import Bus
 from .context import RunContext
@@ -38,7 +39,8 @@ class AreaProcess:
         self.log = log
         match = [b for b in ctx.bundles if b.name == name]
         if not match:
-            raise SystemExit(f"no controller named {name!r} in scheme {ctx.cfg.run.scheme}")
+            raise SettingsError(f"no controller named {name!r} in scheme {ctx.cfg.run.scheme} "
+                                f"(controllers: {', '.join(b.name for b in ctx.bundles) or 'none'})")
         self.bundle = match[0]
         self.rt = ControllerRuntime(self.bundle)
         spec = [s for s in ctx.specs if s.name == name][0]

@@ -5,7 +5,10 @@
     gridmpc run      --case paper70 --scenario fault-bus1 --scheme coord2 --out out/run
     gridmpc compare  --case paper70 --scenario fault-bus1 --out out/cmp
 
-Every error caused by input (case, scenario, settings) prints one line ``error: ...`` and exits 2.
+Every error caused by input (case, scenario, settings, options) prints one line ``error: ...`` and
+exits 2: argparse's own errors included (:class:`Parser`), and before any work for an ``--out`` that
+cannot be a folder. ``--help`` shows every option's default (:class:`HelpFormatter`); a test checks
+that every option of every user command has a help text.
 """
 from __future__ import annotations
 
@@ -17,9 +20,38 @@ from pathlib import Path
 
 import numpy as np
 
+from bus_schemas import SchemaError
 from plant.errors import GridMPCError
 
 log = logging.getLogger("gridmpc")
+
+#: commands the launcher starts (one process of a distributed run), not meant to be typed
+INTERNAL = ("plant", "wams", "area", "recorder")
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Adds ``(default: X)`` to an option's help unless it has no default worth showing (None, a
+    flag's False) or the help already says it."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        d = action.default
+        if (not action.option_strings or d is None or d is False or d is argparse.SUPPRESS
+                or "default" in h.lower() or action.nargs == 0):
+            return h
+        return f"{h} (default: %(default)s)"
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one ``error: ...`` line (exit 2), like every other
+    input error, and whose help shows the defaults."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _load_case(spec: str):
@@ -70,12 +102,15 @@ def _step_diagnosis(ps, sc, args) -> str:
 
 def cmd_simulate(args) -> int:
     from plant.errors import SimulationError
+    from plant.checks import check_duration
     from plant.simulator import Simulator
 
     from .figures import plot_response
     from .results import columns, timeseries_table, write_csv, write_json
 
     t0 = time.perf_counter()
+    if args.duration is not None:
+        check_duration(args.duration)
     ps = _system(args)
     sc = _load_scenario(args.scenario, args.case)
     sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps)
@@ -139,9 +174,12 @@ def cmd_modes(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gridmpc", description=__doc__.split("\n\n")[0])
+    from .commands import register
+
+    p = Parser(prog="gridmpc", description=__doc__.split("\n\n")[0],
+               epilog=f"{', '.join(INTERNAL)}: internal, started by 'gridmpc launch' (one process each).")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = p.add_subparsers(dest="cmd", required=True)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     def compat_flags(sp):
         g = sp.add_mutually_exclusive_group()
@@ -163,17 +201,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
 
     m = sub.add_parser("modes", help="small-signal modes of a case")
-    m.add_argument("--case", default="data16m")
-    m.add_argument("--out", required=True)
+    m.add_argument("--case", default="data16m", help="case name (data16m, paper70) or .toml/.m path")
+    m.add_argument("--out", required=True, help="output directory (modes.csv)")
     compat_flags(m)
     m.set_defaults(func=cmd_modes)
 
-    try:
-        from .commands import register
-
-        register(sub)
-    except ImportError:  # pragma: no cover - optional commands not installed yet
-        pass
+    register(sub)
     return p
 
 
@@ -183,8 +216,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
+        if getattr(args, "out", None) is not None:
+            from .results import check_out_dir
+
+            check_out_dir(args.out)
         return args.func(args)
-    except GridMPCError as exc:
+    except (GridMPCError, SchemaError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

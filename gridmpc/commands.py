@@ -6,18 +6,20 @@ import sys
 import time
 from pathlib import Path
 
-SCHEME_ORDER = ("none", "central", "implicit", "coord1", "coord2")
+from area_controller.schemes import SCHEMES
+
+#: the MPC options every closed-loop command passes on to MPCSettings (None: the settings' default)
+MPC_OPTIONS = ("r_tie", "r_input", "feedback", "discretization", "offset_decay")
 
 
 def _settings(args):
     from area_controller.schemes import MPCSettings
 
-    kw = {}
-    for name in ("r_tie", "r_input", "feedback", "discretization", "offset_decay"):
-        v = getattr(args, name, None)
-        if v is not None:
-            kw[name] = v
-    return MPCSettings(**kw).validate()
+    return MPCSettings(**_mpc_kw(args)).validate()
+
+
+def _mpc_kw(args) -> dict:
+    return {n: getattr(args, n) for n in MPC_OPTIONS if getattr(args, n, None) is not None}
 
 
 def _setup(args):
@@ -54,10 +56,13 @@ def _areas(args, ps):
 
 
 def cmd_run(args) -> int:
+    from plant.checks import check_duration
+
     from .runner import run_closed_loop
 
-    ps, sc = _setup(args)
+    check_duration(args.duration)
     settings = _settings(args)
+    ps, sc = _setup(args)
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
                           step=args.step, estimator=args.estimator, progress=_bar(f"{args.scheme}", enabled=not args.quiet),
                           update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip)
@@ -90,18 +95,21 @@ def _bar(desc: str, enabled: bool = True):
 
 
 def cmd_compare(args) -> int:
+    from plant.checks import check_duration
+
     from .report import write_comparison
     from .runner import run_closed_loop
 
-    ps, sc = _setup(args)
+    check_duration(args.duration)
     settings = _settings(args)
+    ps, sc = _setup(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
     from tqdm import tqdm
 
-    with tqdm(total=len(SCHEME_ORDER), desc="schemes", unit="scheme", disable=args.quiet) as bar:
-        for scheme in SCHEME_ORDER:
+    with tqdm(total=len(SCHEMES), desc="schemes", unit="scheme", disable=args.quiet) as bar:
+        for scheme in SCHEMES:
             bar.set_postfix_str(scheme)
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
                                   estimator=args.estimator, update_models=not args.no_model_update,
@@ -114,38 +122,48 @@ def cmd_compare(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    def common(sp):
-        sp.add_argument("--case", default="paper70")
-        sp.add_argument("--scenario", default="fault-bus1", help="scenario name or .toml path")
-        sp.add_argument("--duration", type=float, default=20.0, help="run length [s]")
-        sp.add_argument("--areas", default="paper70-2areas", help="area configuration name or .toml path")
-        sp.add_argument("--step", type=float, default=0.005, help="plant integration step [s]")
-        sp.add_argument("--r-tie", dest="r_tie", type=float, default=None, help="coord2 tie-line weight")
-        sp.add_argument("--r-input", dest="r_input", type=float, default=None, help="input weight")
-        sp.add_argument("--feedback", choices=("innovation", "paper"), default=None,
-                        help="coord1/coord2 output-error term")
-        sp.add_argument("--discretization", choices=("zoh", "euler"), default=None)
-        sp.add_argument("--offset-decay", dest="offset_decay", type=float, default=None,
-                        help="coord1/coord2: output-error term decays by this factor per control step "
-                             "over the horizon (default 1: held constant, as in the paper)")
-        sp.add_argument("--estimator", choices=("boundary", "coi"), default="boundary",
-                        help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia")
-        sp.add_argument("--no-model-update", dest="no_model_update", action="store_true",
-                        help="keep the controllers' models of the initial grid after a line trip (the paper's "
-                             "setting; by default they are rebuilt for the new topology)")
-        sp.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
-                        help="once a generator trips the controllers stop, PSSs only (default), or keep "
-                             "going with their old models")
-        sp.add_argument("--out", required=True)
-        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+def closed_loop_options(sp) -> None:
+    """The options of every closed-loop command (run, compare, launch): case, scenario, areas,
+    plant step, the MPC settings, what happens after a topology change, and the output."""
+    from area_controller.schemes import MPCSettings
 
+    d = MPCSettings()
+    sp.add_argument("--case", default="paper70", help="case name (data16m, paper70) or .toml/.m path")
+    sp.add_argument("--scenario", default="fault-bus1", help="scenario name or .toml path")
+    sp.add_argument("--duration", type=float, default=20.0, help="run length [s]")
+    sp.add_argument("--areas", default="paper70-2areas", help="area configuration name or .toml path")
+    sp.add_argument("--step", type=float, default=0.005, help="plant integration step [s]")
+    sp.add_argument("--r-tie", dest="r_tie", type=float, default=None,
+                    help=f"coord2 tie-line power weight, relative to Q (default {d.r_tie:g})")
+    sp.add_argument("--r-input", dest="r_input", type=float, default=None,
+                    help=f"input weight, relative to Q (default {d.r_input:g})")
+    sp.add_argument("--feedback", choices=("innovation", "paper"), default=None,
+                    help="coord1/coord2 output-error term: the model's one-step prediction error, or "
+                         f"y_r - y as the paper prints it (default {d.feedback})")
+    sp.add_argument("--discretization", choices=("zoh", "euler"), default=None,
+                    help=f"discretization of the area models (default {d.discretization})")
+    sp.add_argument("--offset-decay", dest="offset_decay", type=float, default=None,
+                    help="coord1/coord2: output-error term decays by this factor per control step "
+                         f"over the horizon (default {d.offset_decay:g}: held constant, as in the paper)")
+    sp.add_argument("--estimator", choices=("boundary", "coi"), default="boundary",
+                    help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia")
+    sp.add_argument("--no-model-update", dest="no_model_update", action="store_true",
+                    help="keep the controllers' models of the initial grid after a line trip (the paper's "
+                         "setting; by default they are rebuilt for the new topology)")
+    sp.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
+                    help="once a generator trips the controllers stop, PSSs only (stop), or keep "
+                         "going with their old models (keep)")
+    sp.add_argument("--out", required=True, help="output directory (made if missing; must not be a file)")
+    sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+
+def register(sub) -> None:
     r = sub.add_parser("run", help="closed-loop run of one scheme")
-    common(r)
-    r.add_argument("--scheme", required=True, choices=SCHEME_ORDER)
+    closed_loop_options(r)
+    r.add_argument("--scheme", required=True, choices=SCHEMES, help="control scheme")
     r.set_defaults(func=cmd_run)
     c = sub.add_parser("compare", help="run all five schemes, write the comparison and the figures")
-    common(c)
+    closed_loop_options(c)
     c.set_defaults(func=cmd_compare)
     register_processes(sub)
 
@@ -223,10 +241,7 @@ def cmd_launch(args) -> int:
         w.c37118_format = args.c37118_format
     if args.pmu_rate is not None:
         w.pmu_rate = args.pmu_rate
-    for name in ("r_tie", "r_input", "feedback", "offset_decay"):
-        v = getattr(args, name, None)
-        if v is not None:
-            cfg.mpc[name] = v
+    cfg.mpc.update(_mpc_kw(args))
     cfg.validate()
     rc = launch(cfg, progress=not args.quiet)
     if rc == 0:
@@ -309,46 +324,41 @@ def cmd_inject(args) -> int:
 
 def register_processes(sub) -> None:
     for name in ("plant", "wams", "recorder"):
-        p = sub.add_parser(name, help=f"the {name} process of a distributed run")
+        p = sub.add_parser(name, help=f"internal: the {name} process of a distributed run (started by launch)")
         p.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
         p.set_defaults(func=cmd_process, area=None)
-    a = sub.add_parser("area", help="an area-controller process (or --area central)")
-    a.add_argument("--area", required=True)
+    a = sub.add_parser("area", help="internal: an area-controller process (or --area central; started by launch)")
+    a.add_argument("--area", required=True, help="the area's name in the area configuration, or central")
     a.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
     a.set_defaults(func=cmd_process)
+    from .runconfig import RunSection, WamsSection
+
+    d = RunSection()
     la = sub.add_parser("launch", help="run the distributed system: plant, WAMS, controllers, recorder")
-    la.add_argument("--case", default="paper70")
-    la.add_argument("--scenario", default="fault-bus1")
-    la.add_argument("--scheme", default="coord2", choices=SCHEME_ORDER)
-    la.add_argument("--areas", default="paper70-2areas")
-    la.add_argument("--estimator", default="boundary", choices=("boundary", "coi"))
-    la.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"))
+    closed_loop_options(la)
+    la.add_argument("--scheme", default="coord2", choices=SCHEMES, help="control scheme")
+    la.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"),
+                    help="lockstep: simulated time, the plant waits for every controller (reproducible); "
+                         "realtime: paced to the wall clock")
     la.add_argument("--speed", type=float, default=1.0, help="realtime: simulated seconds per wall second")
-    la.add_argument("--latency-ms", dest="latency_ms", type=float, default=0.0)
-    la.add_argument("--jitter-ms", dest="jitter_ms", type=float, default=0.0)
-    la.add_argument("--loss", type=float, default=0.0)
-    la.add_argument("--duration", type=float, default=20.0)
-    la.add_argument("--step", type=float, default=0.005)
-    la.add_argument("--seed", type=int, default=1)
+    la.add_argument("--latency-ms", dest="latency_ms", type=float, default=0.0,
+                    help="WAMS latency of every link [ms] (measurements and commands)")
+    la.add_argument("--jitter-ms", dest="jitter_ms", type=float, default=0.0,
+                    help="standard deviation of the random part of the latency [ms]")
+    la.add_argument("--loss", type=float, default=0.0, help="probability that a message is lost, in [0, 1)")
+    la.add_argument("--seed", type=int, default=1, help="seed of the WAMS's random latency and loss")
     la.add_argument("--timeout-s", dest="timeout_s", type=float, default=None,
-                    help="lockstep: wall seconds the plant waits for a command before calling its controller silent")
+                    help="lockstep: wall seconds the plant waits for a command before calling its controller "
+                         f"silent (default {d.timeout_s:g})")
     la.add_argument("--hold-s", dest="hold_s", type=float, default=None,
-                    help="sim seconds the plant holds a silent controller's last command (default 0.5)")
+                    help=f"sim seconds the plant holds a silent controller's last command (default {d.hold_s:g})")
     la.add_argument("--ramp-s", dest="ramp_s", type=float, default=None,
-                    help="then ramps its inputs to zero over this time (default 0.5)")
-    la.add_argument("--no-model-update", dest="no_model_update", action="store_true",
-                    help="controllers keep the models of the initial grid after a line trip")
-    la.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
-                    help="once a generator trips the controllers stop, PSSs only (default), or keep going")
+                    help=f"then ramps its inputs to zero over this time (default {d.ramp_s:g})")
     la.add_argument("--max-speed", dest="max_speed", type=float, default=None,
-                    help="lockstep: at most this many sim seconds per wall second (default 0: as fast as it goes)")
+                    help=f"lockstep: at most this many sim seconds per wall second (default {d.max_speed:g}: as fast as it goes)")
     la.add_argument("--silent-speed", dest="silent_speed", type=float, default=None,
                     help="lockstep: at most this many sim seconds per wall second while a controller is "
-                         "silent, so that it has time to come back (default 5; 0 = no limit)")
-    la.add_argument("--r-tie", dest="r_tie", type=float, default=None)
-    la.add_argument("--r-input", dest="r_input", type=float, default=None)
-    la.add_argument("--feedback", choices=("innovation", "paper"), default=None)
-    la.add_argument("--offset-decay", dest="offset_decay", type=float, default=None)
+                         f"silent, so that it has time to come back (default {d.silent_speed:g}; 0 = no limit)")
     la.add_argument("--c37118-serve", dest="c37118_serve", metavar="HOST:PORT", default=None,
                     help="the plant serves the run's PMUs as an IEEE C37.118.2 stream (TCP and UDP) there")
     la.add_argument("--c37118-source", dest="c37118_source", metavar="HOST:PORT[,HOST:PORT...]", default=None,
@@ -356,15 +366,16 @@ def register_processes(sub) -> None:
     la.add_argument("--c37118-format", dest="c37118_format", default=None,
                     choices=("float-polar", "float-rect", "int-polar", "int-rect"),
                     help="phasor and frequency format of the served stream (default float-polar)")
-    la.add_argument("--pmu-rate", dest="pmu_rate", type=float, default=None, help="PMU frames per second")
-    la.add_argument("--out", required=True)
-    la.add_argument("-q", "--quiet", action="store_true")
+    la.add_argument("--pmu-rate", dest="pmu_rate", type=float, default=None,
+                    help=f"PMU frames per second (default {WamsSection().pmu_rate:g})")
     la.set_defaults(func=cmd_launch)
+    from .faults import kinds_help
+
     inj = sub.add_parser("inject", help="inject a fault into a running distributed run",
-                         description="Publish a fault command (kinds: see gridmpc.faults) on the run's fault "
-                                     "key, e.g.  gridmpc inject --config out/launch/run.toml bus_fault bus=1 "
-                                     "duration=0.05 --at 5")
-    inj.add_argument("kind", help="fault kind, e.g. bus_fault, pmu_dropout, net_partition, proc_kill")
+                         description="Publish a fault command on the run's fault key, e.g.\n"
+                                     "  gridmpc inject --config out/launch/run.toml bus_fault bus=1 duration=0.05 --at 5",
+                         epilog=kinds_help())
+    inj.add_argument("kind", help="fault kind (see the list below)")
     inj.add_argument("params", nargs="*", help="parameters as name=value (bus=1 duration=0.05 line=1-2 ...)")
     inj.add_argument("--at", type=float, default=None, help="simulation time to apply it [s] (default: now)")
     inj.add_argument("--id", default=None, help="fault id (default: random)")

@@ -6,10 +6,12 @@ import signal
 import sys
 from dataclasses import dataclass
 
+from area_controller.areas import load_areas
 from area_controller.build import ControllerBundle, build_controllers
 from bus_schemas import Registry
 from plant.case import load_case
-from plant.scenario import Scenario, load_scenario
+from plant.errors import ScenarioError
+from plant.scenario import Scenario, check_event, load_scenario
 from plant.system import PowerSystem
 
 from .driver import AreaSpec
@@ -45,6 +47,23 @@ def build_context(cfg: RunConfig, only: str | None = None) -> RunContext:
                                 only=only if only not in (None, "central") else None)
     specs = [AreaSpec.from_bundle(ps, b, settings.u_max) for b in bundles]
     return RunContext(cfg=cfg, ps=ps, scenario=sc, settings=settings, bundles=bundles, specs=specs)
+
+
+def check_run(cfg: RunConfig) -> None:
+    """Refuse (GridMPCError) what every process would refuse at its start, before any is started: the
+    settings, the case and its power flow, the scenario and its events against the case, the area
+    configuration. About 0.5 s; what only building the controllers finds (an estimator that cannot
+    observe a neighbour) reaches the console through the controller's early exit."""
+    cfg.validate()
+    ps = PowerSystem(load_case(cfg.run.case))
+    sc = load_scenario(cfg.run.scenario)
+    for ev in sc.events:
+        try:
+            check_event(ps.network, ev, ps.gen_numbers)
+        except ScenarioError as exc:
+            raise ScenarioError(f"scenario {cfg.run.scenario}: {exc}") from None
+    if cfg.run.scheme not in ("none", "central"):
+        load_areas(cfg.run.areas, ps)
 
 
 def setup_process(name: str, verbose: bool = False) -> logging.Logger:

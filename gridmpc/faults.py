@@ -145,6 +145,18 @@ KINDS: dict[str, Kind] = {
     "proc_restart": Kind("supervisor", {"process": _name}, {}, "restart a controller"),
 }
 
+
+
+def kinds_help() -> str:
+    """Every kind with its owner and parameters ([optional] ones bracketed), for ``inject --help``."""
+    rows = ["fault kinds (times in s, powers in pu on 100 MVA; pmu: a PMU id, '*' = every PMU of the",
+            "area, STATE = its state snapshot; line: 'a-b'; path: meas, cmd or all):"]
+    for name, k in KINDS.items():
+        params = " ".join([f"{p}=" for p in k.required] + [f"[{p}=]" for p in k.optional])
+        rows.append(f"  {name:<14} {params:<34} {k.doc} ({k.owner})")
+    return "\n".join(rows)
+
+
 STATE = "STATE"
 #: measurement kinds that make sense for the state snapshot
 STATE_KINDS = ("pmu_dropout", "pmu_freeze", "pmu_noise", "pmu_nan")

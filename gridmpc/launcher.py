@@ -93,6 +93,21 @@ class Supervisor:
         self.starts[name] = self.starts.get(name, 0) + 1
         return p
 
+    def exited(self) -> dict[str, int]:
+        """Children whose last start has ended, with their exit codes."""
+        return {n: p.poll() for n, p in self.children.items() if p.poll() is not None}
+
+    def error_line(self, name: str) -> str:
+        """The reason a child gave for exiting: its last ``error: ...`` line, else the last line of
+        its log (a traceback's exception), else ''."""
+        try:
+            lines = (Path(self.cfg.run.out) / "logs" / f"{name}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        lines = [ln.strip() for ln in lines if ln.strip()]
+        errs = [ln for ln in lines if ln.startswith("error: ")]
+        return (errs or lines or [""])[-1]
+
     def start_all(self) -> None:
         for name in self.cfg.processes():
             self.start(name)
@@ -142,6 +157,16 @@ class Supervisor:
         return self.start(name)
 
 
+class ChildExit(Exception):
+    """A child ended while the run was starting, or with exit code 2 (its input was refused)."""
+
+    def __init__(self, sup: Supervisor, names=None):
+        codes = sup.exited()
+        self.names = sorted(names if names is not None else codes)
+        self.lines = [f"{n} exited with code {codes[n]}: {sup.error_line(n) or 'no output'}" for n in self.names]
+        super().__init__("; ".join(self.lines))
+
+
 class Supervision:
     """The launcher's own bus participant: progress bar, the scenario's fault schedule, and the
     process faults (kill, hang, restart), applied at the simulation times of the plant's ticks."""
@@ -176,8 +201,13 @@ class Supervision:
         problems = []
         bus = self.bus
         owners = {"plant", "wams", "recorder"}   # the recorder lists every fault it sees
-        if not bus.wait_for(owners, self.cfg.run.startup_s):
-            return [f"{sorted(owners - bus.alive)} did not join within {self.cfg.run.startup_s:g} s"]
+        end = time.monotonic() + self.cfg.run.startup_s
+        while not owners <= bus.alive:
+            if self.sup.exited():
+                raise ChildExit(self.sup)
+            if time.monotonic() > end:
+                return [f"{sorted(owners - bus.alive)} did not join within {self.cfg.run.startup_s:g} s"]
+            time.sleep(0.02)
         time.sleep(0.3)   # let their subscriptions propagate
         sent = []
         for spec in specs:
@@ -312,10 +342,15 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
     failed, 4: the scenario's fault schedule was refused)."""
     from plant.scenario import load_scenario
 
+    from .context import check_run
     from .faults import schedule_from
+    from .results import check_out_dir
 
+    # everything a child would refuse at its start is refused here, before anything is written
+    check_out_dir(cfg.run.out)
+    check_run(cfg)
     sc = load_scenario(cfg.run.scenario)
-    specs = schedule_from(sc.inject, f"{sc.name} inject")   # FaultError before anything starts
+    specs = schedule_from(sc.inject, f"{sc.name} inject")
     cfg.run.supervised = True
     cfg_path = prepare(cfg)
     sup = Supervisor(cfg, cfg_path)
@@ -338,11 +373,12 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
             sv.poll(0.1)
             plant = sup.children["plant"].poll()
             rec = sup.children["recorder"].poll()
-            core = [n for n in ("plant", "wams", "recorder") if sup.children[n].poll() not in (None, 0)]
-            if core:
-                print(f"launch: {', '.join(core)} exited with an error (see {cfg.run.out}/logs)", file=sys.stderr)
-                rc = 2
-                break
+            exited = sup.exited()
+            # a core process that fails ends the run; any process whose input was refused (exit 2) too
+            bad = [n for n, c in exited.items() if c != 0 and (n in ("plant", "wams", "recorder")
+                                                              or (c == 2 and n not in sv.expected_exit))]
+            if bad:
+                raise ChildExit(sup, bad)
             for n in cfg.controllers():
                 code = sup.children[n].poll()
                 if code not in (None, 0) and n not in sv.expected_exit and (n, sup.starts[n]) not in reported:
@@ -362,6 +398,12 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                 print(f"launch: timed out after {limit:.0f} s", file=sys.stderr)
                 rc = 3
                 break
+    except ChildExit as exc:
+        if sv is not None and sv.bar is not None:
+            sv.bar.close()
+        for line in exc.lines:
+            print(f"launch: {line} (log: {cfg.run.out}/logs)", file=sys.stderr)
+        rc = 2
     except KeyboardInterrupt:
         print("launch: interrupted, stopping every process", file=sys.stderr)
         rc = 130

@@ -15,6 +15,24 @@ from pathlib import Path
 import numpy as np
 
 MONITOR = ("1-2", "9-8", "1-27")
+
+
+def check_out_dir(out) -> Path:
+    """Refuse an output folder that cannot be one (an existing file, or under one) before any work.
+
+    Raises :class:`plant.errors.SettingsError`; the folder itself is made later, by the writer."""
+    from plant.errors import SettingsError
+
+    p = Path(out)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                what = "is a file" if q == p else f"is under {q}, which is a file"
+                raise SettingsError(f"--out {out}: {what}, not a folder")
+            if not os.access(q, os.W_OK | os.X_OK):
+                raise SettingsError(f"--out {out}: {q} is not writable")
+            break
+    return p
 BUSES = (1, 2)
 
 

@@ -23,6 +23,8 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+from area_controller.schemes import SCHEMES
+from plant.checks import check_duration, check_number, check_step
 from plant.errors import SettingsError
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -148,39 +150,52 @@ class RunConfig:
 
     # ------------------------------------------------------------------ io
     def validate(self) -> "RunConfig":
+        """Check every field of [run], [wams], [bus] (type and range) and the [mpc] settings."""
         r, w = self.run, self.wams
-        if not NAME_RE.fullmatch(r.id):
+        if not NAME_RE.fullmatch(str(r.id)) or not isinstance(r.id, str):
             raise SettingsError(f"run id {r.id!r} must be 1-64 characters of [A-Za-z0-9_-]")
-        if r.scheme not in ("none", "central", "implicit", "coord1", "coord2"):
-            raise SettingsError(f"unknown scheme {r.scheme!r}")
-        if r.clock not in ("lockstep", "realtime"):
-            raise SettingsError(f"clock must be 'lockstep' or 'realtime', got {r.clock!r}")
-        for name, v, lo in (("duration", r.duration, 0), ("step", r.step, 0), ("control_period", r.control_period, 0),
-                            ("speed", r.speed, 0), ("timeout_s", r.timeout_s, 0), ("startup_s", r.startup_s, 0),
-                            ("pmu_rate", w.pmu_rate, 0)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
-                raise SettingsError(f"{name} must be a positive number, got {v!r}")
-        for name, v in (("silent_speed", r.silent_speed), ("max_speed", r.max_speed)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise SettingsError(f"{name} must be a number >= 0 (0: no limit), got {v!r}")
-        for name, v in (("hold_s", r.hold_s), ("ramp_s", r.ramp_s), ("stale_margin_s", r.stale_margin_s)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 3600):
-                raise SettingsError(f"{name} must be a number of seconds in [0, 3600], got {v!r}")
-        if not isinstance(r.supervised, bool):
-            raise SettingsError(f"supervised must be true or false, got {r.supervised!r}")
-        if r.after_gen_trip not in ("stop", "keep"):
-            raise SettingsError(f"after_gen_trip must be 'stop' or 'keep', got {r.after_gen_trip!r}")
-        if not isinstance(r.update_models, bool):
-            raise SettingsError(f"update_models must be true or false, got {r.update_models!r}")
+        for name, choices in (("scheme", SCHEMES), ("clock", ("lockstep", "realtime")),
+                              ("estimator", ("boundary", "coi")), ("after_gen_trip", ("stop", "keep"))):
+            v = getattr(r, name)
+            if v not in choices:
+                raise SettingsError(f"{name} must be one of {', '.join(map(repr, choices))}, got {v!r}")
+        for name in ("case", "scenario", "areas", "out"):
+            v = getattr(r, name)
+            if not isinstance(v, str) or not v:
+                raise SettingsError(f"{name} must be a name or a path, got {v!r}")
+        check_duration(r.duration)
+        check_step(r.step)
+        check_number("control_period", r.control_period, 0.001, 10, unit=" s")
+        check_number("speed", r.speed, 0, 1e6, lo_open=True)
+        if isinstance(r.seed, bool) or not isinstance(r.seed, int) or not 0 <= r.seed < 2**32:
+            raise SettingsError(f"seed must be a whole number in [0, 2^32), got {r.seed!r}")
+        for name in ("timeout_s", "startup_s"):
+            check_number(name, getattr(r, name), 0, 3600, lo_open=True, unit=" s")
+        for name in ("silent_speed", "max_speed"):   # 0: no limit
+            check_number(name, getattr(r, name), 0, 1e6)
+        for name in ("hold_s", "ramp_s", "stale_margin_s"):
+            check_number(name, getattr(r, name), 0, 3600, unit=" s")
+        for name in ("supervised", "update_models"):
+            if not isinstance(getattr(r, name), bool):
+                raise SettingsError(f"{name} must be true or false, got {getattr(r, name)!r}")
         n = r.control_period / r.step
-        if abs(n - round(n)) > 1e-9:
+        if abs(n - round(n)) > 1e-9:   # a whole number of plant steps per control period
             raise SettingsError("control_period must be a multiple of the plant step")
-        for name, v in (("latency_ms", w.latency_ms), ("jitter_ms", w.jitter_ms)):
-            if not (math.isfinite(v) and v >= 0):
-                raise SettingsError(f"wams {name} must be >= 0, got {v!r}")
-        for name, v in (("loss", w.loss), ("cmd_loss", w.cmd[2])):
-            if not (0.0 <= v < 1.0):
-                raise SettingsError(f"wams {name} must lie in [0, 1), got {v!r}")
+        for name in ("latency_ms", "jitter_ms", "cmd_latency_ms", "cmd_jitter_ms", "pdc_wait_ms"):
+            v = getattr(w, name)
+            if v is not None or name in ("latency_ms", "jitter_ms"):
+                check_number(f"wams {name}", v, 0, 60_000, unit=" ms")
+        for name in ("loss", "cmd_loss"):
+            v = getattr(w, name)
+            if v is not None or name == "loss":
+                check_number(f"wams {name}", v, 0, 1)
+                if v == 1:
+                    raise SettingsError(f"wams {name} must lie in [0, 1), got {v!r}")
+        for name in ("reorder", "c37118_udp"):
+            if not isinstance(getattr(w, name), bool):
+                raise SettingsError(f"wams {name} must be true or false, got {getattr(w, name)!r}")
+        # a frame at least every control period, and at most one per plant step
+        check_number("wams pmu_rate", w.pmu_rate, 1 / r.control_period, 1 / r.step, unit=" frames/s")
         self._validate_c37118()
         if self.bus.mode not in ("peer", "client"):
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
@@ -200,7 +215,7 @@ class RunConfig:
             for e in list(w.c37118_source) + ([w.c37118_serve] if w.c37118_serve else []):
                 parse_endpoint(e)
         except ValueError as exc:
-            raise SettingsError(str(exc)) from None
+            raise SettingsError(f"wams c37118_source / c37118_serve: {exc}") from None
         used = w.source == "c37118" or bool(w.c37118_serve)
         if w.source == "c37118":
             if not w.c37118_source:

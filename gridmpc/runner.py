@@ -17,6 +17,7 @@ import numpy as np
 
 from area_controller.build import ControllerBundle, build_controllers
 from area_controller.schemes import MPCSettings
+from plant.checks import check_duration
 from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
@@ -61,7 +62,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     initial grid (the paper's setting). ``after_gen_trip``: "stop" (the controllers stop once a
     generator trips, the PSSs go on alone) or "keep" (see :func:`gridmpc.control.gen_trip_note`)."""
     settings = (settings or MPCSettings()).validate()
-    T = scenario.duration if duration is None else float(duration)
+    T = scenario.duration if duration is None else check_duration(duration)
     if bundles is None:
         bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator)
     for b in bundles:

@@ -44,6 +44,7 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from .checks import check_duration
 from .errors import ScenarioError
 from .network import NetworkModel, Topology
 
@@ -163,9 +164,7 @@ def load_scenario(name_or_path: str | Path, _seen: tuple = ()) -> Scenario:
         if not isinstance(ext, str):
             raise ScenarioError(f"{org}: extends must be a scenario name or path, got {ext!r}")
         base = load_scenario(ext, _seen + (path.resolve(),))
-    dur = doc.get("duration", base.duration if base else 20.0)
-    if isinstance(dur, bool) or not isinstance(dur, (int, float)) or not (0 < dur < 1e6):
-        raise ScenarioError(f"{org}: duration must be a positive number of seconds, got {dur!r}")
+    dur = check_duration(doc.get("duration", base.duration if base else 20.0), f"{org}: duration", ScenarioError)
     if not isinstance(doc.get("events", []), list):
         raise ScenarioError(f"{org}: events must be an array of tables ([[events]])")
     events = [make_event(e, f"{org} event {i + 1}") for i, e in enumerate(doc.get("events", []))]

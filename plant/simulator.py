@@ -27,6 +27,7 @@ import numpy as np
 
 from .errors import ScenarioError, SettingsError, SimulationError
 from .network import Topology
+from .checks import check_duration, check_step
 from .scenario import Event, Scenario, apply_event, check_event, pst_time_grid
 from .system import Evaluation, PowerSystem
 
@@ -186,8 +187,7 @@ class Simulator:
     def __init__(self, ps: PowerSystem, scenario: Scenario | None = None, step: float = 0.005,
                  pst_steps: bool = False, monitor=None, tol: float = 1e-7, record: bool = True,
                  jit: bool | None = None):
-        if not (isinstance(step, (int, float)) and math.isfinite(step) and 1e-5 <= step <= 0.05):
-            raise SettingsError(f"step {step!r} s out of range [1e-5, 0.05]")
+        check_step(step)
         self.ps = ps
         self.scenario = scenario or Scenario(name="flat")
         self.h = float(step)
@@ -460,9 +460,7 @@ class Simulator:
 
     def run(self, duration: float | None = None) -> Recorder:
         """Run the scenario to ``duration`` (default: the scenario's) and return the recorder."""
-        T = self.scenario.duration if duration is None else float(duration)
-        if not (math.isfinite(T) and T > 0):
-            raise SettingsError(f"duration {duration!r} must be a positive number of seconds")
+        T = self.scenario.duration if duration is None else check_duration(duration)
         self.advance(T)
         self.finish()
         return self.rec
