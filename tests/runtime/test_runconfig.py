@@ -1,6 +1,9 @@
 """The run configuration: the file round trip and environment overrides (every field's range:
 test_settings_ranges.py)."""
+import pytest
+
 from gridmpc.runconfig import RunConfig, load_run_config
+from plant.errors import SettingsError
 
 
 def cfg_with(**run):

@@ -94,7 +94,8 @@ WITH = {
 
 def _cfg(section: str, name: str, value) -> RunConfig:
     c = RunConfig()
-    for key, v in {f"{section}.{name}": value, **WITH.get((section, name, value), {})}.items():
+    extra = WITH.get((section, name, value), {}) if isinstance(value, (str, int, float)) else {}
+    for key, v in {f"{section}.{name}": value, **extra}.items():
         sec, field = key.split(".")
         if sec == "mpc":
             c.mpc[field] = v
