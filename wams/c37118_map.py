@@ -53,6 +53,7 @@ class StreamSettings:
     s_base_mva: float = 100.0
     floats: bool = True            # 32-bit floats (else 16-bit integers) for phasors and FREQ/DFREQ
     polar: bool = True             # phasors as magnitude/angle (else real/imaginary)
+    int_freq: bool = False         # FREQ/DFREQ as 16-bit integers even with float phasors
     time_base: int = 1_000_000
     f0: float = 60.0
     version: int = c.VERSION_2011
@@ -98,7 +99,7 @@ def station_for(p: PMUConfig, idcode: int, st: StreamSettings, cfgcnt: int = 0) 
     an = ("SPEED", "ANGLE") if p.gen is not None else ()
     return c.StationConfig(name=p.pmu_id[:16], idcode=idcode, phasor_names=names, phasor_units=units,
                            analog_names=an, analog_units=((1, 1),) * len(an), polar=st.polar,
-                           phasor_float=st.floats, analog_float=True, freq_float=st.floats,
+                           phasor_float=st.floats, analog_float=True, freq_float=st.floats and not st.int_freq,
                            fnom=int(st.f0), cfgcnt=cfgcnt)
 
 
