@@ -181,10 +181,12 @@ def test_tshark_reads_a_capture_of_the_server(tmp_path, fmt):
 
 
 # ---------------------------------------------------------------------------------------------- pyc37
-pyc37 = pytest.importorskip("pyc37.pdc", reason="pyc37 is not installed (the test extra: pip install -e '.[test]')")
+def _need_pyc37():
+    pytest.importorskip("pyc37.pdc", reason="pyc37 is not installed (the test extra: pip install -e '.[test]')")
 
 
 def test_pyc37_pdc_reads_the_server():
+    _need_pyc37()
     from pyc37.frame import ConfigFrame2, DataFrame, HeaderFrame
     from pyc37.pdc import Pdc
 
@@ -228,6 +230,7 @@ def test_pyc37_pdc_reads_the_server():
 
 
 def test_ingest_reads_a_pyc37_pmu_server():
+    _need_pyc37()
     from pyc37.frame import ConfigFrame2
     from pyc37.pmu import Pmu
 
