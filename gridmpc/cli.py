@@ -80,7 +80,7 @@ def _system(args):
     compat = None
     if getattr(args, "pst_compat", None) is not None:
         compat = args.pst_compat
-    return PowerSystem(case, pst_compat=compat)
+    return PowerSystem(case, pst_compat=compat, lv_load=getattr(args, "lv_load", None))
 
 
 def _step_diagnosis(ps, sc, args) -> str:
@@ -101,7 +101,7 @@ def _step_diagnosis(ps, sc, args) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from plant.errors import SimulationError
+    from plant.errors import RunStopped, SimulationError
     from plant.checks import check_duration
     from plant.simulator import Simulator
 
@@ -113,13 +113,22 @@ def cmd_simulate(args) -> int:
         check_duration(args.duration)
     ps = _system(args)
     sc = _load_scenario(args.scenario, args.case)
-    sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps)
+    if args.overspeed_trip is not None and not (args.overspeed_trip > 1.0):
+        raise GridMPCError(f"--overspeed-trip must be a speed above 1 pu, got {args.overspeed_trip:g}")
+    sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps, out_of_step=args.out_of_step,
+                    overspeed_trip=args.overspeed_trip)
     if not args.pst_steps and sim.max_step is not None and args.step > sim.max_step:
         log.warning("step %g s is above case %s's max_step %g s (its stability limit with margin)",
                     args.step, ps.case.name, sim.max_step)
     duration = sc.duration if args.duration is None else args.duration
+    stop = None
     try:
         rec = sim.run(duration)
+    except RunStopped as exc:
+        diag = _step_diagnosis(ps, sc, args)
+        if diag:     # a numerical divergence, whatever it looked like: a settings error
+            raise SimulationError(f"{exc}{diag}") from None
+        stop, rec = exc, sim.rec
     except SimulationError as exc:
         raise SimulationError(f"{exc}{_step_diagnosis(ps, sc, args)}") from None
     out = Path(args.out)
@@ -131,8 +140,11 @@ def cmd_simulate(args) -> int:
         "case": ps.case.name, "scenario": sc.name, "duration_s": duration,
         "settings": {"step_s": None if args.pst_steps else args.step, "pst_steps": args.pst_steps,
                      "pst_compat": ps.pst_compat, "network_tol_pu": sim.tol,
-                     "case_max_step_s": sim.max_step},
+                     "case_max_step_s": sim.max_step, "lv_load": ps.lv_load, "out_of_step": sim.out_of_step,
+                     "overspeed_trip_pu": sim.overspeed_trip},
         "events": [{"t": t, "event": d} for t, d in sim.applied],
+        "stopped": (None if stop is None else {"kind": stop.kind, "t": stop.t, "message": str(stop), **stop.info}),
+        "reports": sim.reports, "islands": sim.islands(),
         "steps": sim.n_steps, "samples": rec.n,
         "wall_time_s": sim.wall, "wall_per_sim_s": sim.wall / duration,
         "total_wall_time_s": time.perf_counter() - t0,
@@ -145,6 +157,14 @@ def cmd_simulate(args) -> int:
     write_json(out / "summary.json", summary)
     if not args.no_plot:
         plot_response(out / "response.png", columns(cols, data), title=f"{ps.case.name} / {sc.name}", ps=ps)
+    for r in sim.reports:
+        if r["kind"] not in ("loss_of_synchronism",) and (stop is None or r["message"] != str(stop)):
+            print(r["message"])
+    if stop is not None:
+        print(f"stopped: {stop}", file=sys.stderr)
+        print(f"simulated {sim.t:g} of {duration:g} s of {ps.case.name}/{sc.name} in {sim.wall:.2f} s "
+              f"({sim.n_steps} steps); results in {out}")
+        return 0 if stop.kind == "loss_of_synchronism" else 1
     print(f"simulated {duration:g} s of {ps.case.name}/{sc.name} in {sim.wall:.2f} s "
           f"({sim.n_steps} steps); results in {out}")
     return 0
@@ -197,6 +217,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pst-steps", action="store_true", help="use the scenario's PST step schedule")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--no-plot", action="store_true", help="skip response.png")
+    s.add_argument("--lv-load", choices=("pst", "continuous"), default=None,
+                   help="non-conforming loads below 0.5 pu: PST's switch or a continuous characteristic "
+                        "(default: the case's lv_load option; pst with pst_compat, else continuous)")
+    s.add_argument("--out-of-step", choices=("stop", "trip"), default="stop",
+                   help="at a loss of synchronism stop the run (default) or trip the units that lost it")
+    s.add_argument("--overspeed-trip", type=float, default=None, metavar="PU",
+                   help="trip a unit whose speed exceeds PU (e.g. 1.1; default: no overspeed trip)")
     compat_flags(s)
     s.set_defaults(func=cmd_simulate)
 

@@ -253,7 +253,12 @@ OPTIONS = {
     "pst_compat": "reproduce PST's numerical quirks (true/false)",
     "max_step": "largest integration step [s] the case is stable with; PST step schedules are capped "
                 "to it (0 < max_step <= 0.05)",
+    "lv_load": "non-conforming loads at or below 0.5 pu: 'pst' (PST's switch to the impedance of the "
+               "pre-fault load) or 'continuous' (the impedance of the load at 0.5 pu); default 'pst' "
+               "with pst_compat, else 'continuous'",
 }
+
+LV_LOAD_MODELS = ("pst", "continuous")
 
 
 def _check_options(case: Case, org: str) -> None:
@@ -263,6 +268,9 @@ def _check_options(case: Case, org: str) -> None:
     pc = case.options.get("pst_compat", False)
     if not isinstance(pc, bool):
         raise CaseError(f"{org}: [options] pst_compat must be true or false, got {pc!r}")
+    lv = case.options.get("lv_load", "pst")
+    if lv not in LV_LOAD_MODELS:
+        raise CaseError(f"{org}: [options] lv_load must be one of {', '.join(LV_LOAD_MODELS)}, got {lv!r}")
     if "max_step" in case.options:
         h = case.options["max_step"]
         if isinstance(h, bool) or not isinstance(h, (int, float)) or not (0 < h <= 0.05):

@@ -10,8 +10,8 @@ Jacobian) and the same formulas, so the two agree to rounding (tests/plant/test_
 Whenever the step leaves that common case the kernel gives the step back, untouched, to the numpy
 path, which then does it from the start: a limited state outside its limits (anti-windup), a chord
 Jacobian that is missing or stale (the low-voltage pattern changed, the TCSC moved, slow
-convergence), a non-finite value, tripped machines, or a corrector stage on another network (PST
-mode at a switching instant). The device modules thus keep the one definition of limits, events and
+convergence), a non-finite value, tripped machines, a network split into islands, or a corrector
+stage on another network (PST mode at a switching instant). The device modules thus keep the one definition of limits, events and
 errors.
 
 Without numba, or with ``GRIDMPC_JIT=0`` in the environment, the numpy path does every step (about
@@ -537,7 +537,7 @@ class StepKernel:
         """Try the step of length h on the simulator's current network; True when it was done."""
         sim = self.sim
         net = sim.net
-        if sim.frozen is not None:
+        if sim.frozen is not None or net.ref_w is not None:   # tripped units, several islands
             return False
         N, Fl = self._net(net, sim._flow_plan(net), sim._mon_sum)
         R, row = self._recorder_rows(net)
@@ -613,7 +613,7 @@ def solution_now(kernel: "StepKernel"):
     numpy path must do it (see :meth:`plant.simulator.Simulator.network_solution`)."""
     sim = kernel.sim
     net = sim.net
-    if sim.frozen is not None:
+    if sim.frozen is not None or net.ref_w is not None:
         return None
     N, Fl = kernel._net(net, sim._flow_plan(net), sim._mon_sum)
     n = net.n

@@ -20,10 +20,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .case import Case, col_index
-from .errors import ConvergenceError, SimulationError
-from .models.load import nc_current, nc_jacobian_blocks
-
-LV_THRESHOLD = 0.5  # pu: at or below this a non-conforming load becomes constant admittance (PST)
+from .errors import ConvergenceError, NetworkSolutionError, SimulationError
+from .models.load import LV_LOAD_MODELS, low_voltage_admittance, nc_current, nc_jacobian_blocks
+from .models.load import LV_SWITCH as LV_THRESHOLD  # pu: at or below it a load is an admittance
 _max, _min = np.maximum.reduce, np.minimum.reduce   # the ufunc reductions, without ndarray.max's wrapper
 
 
@@ -95,6 +94,11 @@ class ReducedNetwork:
     line_f: np.ndarray      # node of each line row's from / to end in this topology (stub if open)
     line_t: np.ndarray
     line_on: np.ndarray     # line row in service (at least one end closed)
+    bus_numbers: np.ndarray | None = None   # external number of each bus (messages)
+    lv_load: str = "pst"    # low-voltage load rule of Ylv (see plant.models.load)
+    islands: tuple = ()     # energised islands: (bus indices, machine indices) each, largest first
+    deenergised: np.ndarray | None = None   # buses of islands without generation (voltage 0)
+    ref_w: np.ndarray | None = None   # weights of the machine angles in the solver's frame (None: mean)
     _Jinv: np.ndarray | None = field(default=None, repr=False)
     _J_lv: np.ndarray | None = field(default=None, repr=False)
     _J_B: np.ndarray | None = field(default=None, repr=False)
@@ -208,6 +212,7 @@ class ReducedNetwork:
             raise SimulationError("non-finite network mismatch (internal voltages contain NaN/inf)")
         it = 0
         b_moved = None
+        lv0, flipped = lv, None
         while err > tol:
             if b_moved is None:   # the TCSC moved far from where the Jacobian was taken (once per solve)
                 b_moved = bool(B.size) and self._J_B is not None and float(_max(np.abs(B - self._J_B))) > 0.05
@@ -218,15 +223,20 @@ class ReducedNetwork:
             V = V - (self._Jinv @ F.view(np.float64)).view(np.complex128)
             it += 1
             F, lv = self._mismatch(V, c_psi, Y)
+            if lv is not None or lv0 is not None:     # which loads crossed the 0.5 pu switch
+                a = np.zeros(n, bool) if lv0 is None else lv0
+                b = np.zeros(n, bool) if lv is None else lv
+                flipped = (a != b) if flipped is None else (flipped | (a != b))
+                lv0 = lv
             new_err = float(_max(np.abs(F)))
             if not math.isfinite(new_err):
-                raise ConvergenceError("network solution diverged (non-finite voltages)")
+                raise self._failure("diverged (non-finite voltages)", F, flipped)
             if new_err > self.chord_rate * err:
                 self._Jinv = None  # slow: rebuild the Jacobian at the current iterate
             err = new_err
             if it >= max_iter:
-                raise ConvergenceError(f"network solution did not converge in {max_iter} iterations "
-                                       f"(max current mismatch {err:.3e} pu)")
+                raise self._failure(f"did not converge in {max_iter} iterations (max current mismatch "
+                                    f"{err:.3e} pu)", F, flipped)
         self.stats["iterations"] += it
         V = V * rot.conjugate()
         if slot is not None:
@@ -235,6 +245,20 @@ class ReducedNetwork:
             else:
                 self._pred_err[slot] = V - V_pred * rot.conjugate()
         return V
+
+    def _failure(self, what: str, F, flipped) -> NetworkSolutionError:
+        """The error of a failed solve: the worst bus (of those whose load crossed the 0.5 pu switch,
+        if any did), by current mismatch."""
+        aF = np.abs(F)
+        aF = np.where(np.isfinite(aF), aF, np.inf)
+        switch = flipped is not None and bool(np.any(flipped))
+        k = int(np.argmax(np.where(flipped, aF, -1.0))) if switch else int(np.argmax(aF))
+        b = int(self.nc_bus[k])
+        bus = int(self.bus_numbers[b]) if self.bus_numbers is not None else b + 1
+        msg = f"network solution {what}; worst bus {bus}"
+        if switch:
+            msg += " (its non-conforming load switches model at 0.5 pu during the iterations)"
+        return NetworkSolutionError(msg, bus=bus, mismatch=float(aF[k]), load_switch=switch)
 
     def reset_solver(self) -> None:
         """Forget the chord Jacobian and the prediction errors (a run starting on this network then
@@ -274,12 +298,17 @@ class NetworkModel:
           red_ybus keeps it, as a negative constant-impedance load -conj(Sg0)/|V0|^2 (a swing bus
           without a machine, a bus feeding scheduled power into the network), so that the dynamic
           network carries the load flow's injections and a run starts at rest
+    lv_load : non-conforming loads at or below 0.5 pu, ``"pst"`` or ``"continuous"``
+        (:mod:`plant.models.load`)
     """
 
     def __init__(self, case: Case, V0: np.ndarray, y_gen: np.ndarray, gen_bus: np.ndarray,
-                 pst_compat: bool = False, Sg0: np.ndarray | None = None):
+                 pst_compat: bool = False, Sg0: np.ndarray | None = None, lv_load: str = "pst"):
+        if lv_load not in LV_LOAD_MODELS:
+            raise SimulationError(f"lv_load must be one of {', '.join(LV_LOAD_MODELS)}, got {lv_load!r}")
         self.case = case
         self.pst_compat = pst_compat
+        self.lv_load = lv_load
         self.idx = bus_index_map(case)
         self.nb = case.n("bus")
         self.V0 = V0
@@ -413,6 +442,9 @@ class NetworkModel:
         offdiag = np.abs(M).sum(axis=1) - np.abs(np.diag(M))
         dead = (offdiag < 1e-12) & (np.abs(np.diag(M)) < 1e-12)
         dead |= (offdiag < 1e-12) & ~np.isin(np.arange(N), self.gen_bus)
+        # islands: connected by lines in service at both ends; one without generation is de-energised
+        comp, islands, no_source, ref_w = self._islands(N, f, t, on, stub_of, topo.gens_out)
+        dead |= no_source
         ret = np.array([b for b in self.retained if not dead[b]], dtype=int)
         is_ret = np.zeros(N, bool)
         is_ret[ret] = True
@@ -442,7 +474,7 @@ class NetworkModel:
         Scc = Pr * fIP[ret] + 1j * Qr * fIQ[ret]
         V0r = np.abs(self.V0[ret])
         SI = Scc / V0r
-        Ylv = (SP + Scc) / V0r ** 2
+        Ylv = low_voltage_admittance(SP, SI, V0r, self.lv_load)
         pos = {int(b): k for k, b in enumerate(ret)}
         tf = np.array([pos.get(int(b), -1) for b in self.tcsc_f], dtype=int)
         tt = np.array([pos.get(int(b), -1) for b in self.tcsc_t], dtype=int)
@@ -450,7 +482,47 @@ class NetworkModel:
             raise SimulationError("a TCSC bus is isolated in this topology")
         return ReducedNetwork(Y11=Y11, Y12=Y12, Y21=Y21, Y22=Y22, R1=R1, R2=R2, nc_bus=ret,
                               SP=SP, SI=SI, Ylv=Ylv, tcsc_f=tf, tcsc_t=tt, dead_bus=dead[:nb], nb=nb,
-                              line_f=f, line_t=t, line_on=on)
+                              line_f=f, line_t=t, line_on=on, bus_numbers=self.case.bus_numbers,
+                              lv_load=self.lv_load, islands=islands,
+                              deenergised=np.flatnonzero(no_source[:nb]), ref_w=ref_w)
+
+    def _islands(self, N, f, t, on, stub_of, gens_out):
+        """Connected components of the nodes (buses, then open-line stubs) over the lines in service
+        (an open-ended line joins its closed end to its stub) and the equivalent branches.
+        Returns (component of each node, energised islands as (bus indices, machine indices) largest
+        first, mask of the nodes of components without an in-service machine, the machine-angle
+        weights of the solver frame: None for one island, else the mean over the island with the most
+        retained nodes)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        sel = np.flatnonzero(on)
+        a, b = [f[sel]], [t[sel]]
+        eq = self.case.tables.get("eqbranch")
+        if eq is not None and eq.shape[0]:
+            a.append(np.array([self.idx[int(x)] for x in eq[:, 0]], int))
+            b.append(np.array([self.idx[int(x)] for x in eq[:, 1]], int))
+        a, b = np.concatenate(a), np.concatenate(b)
+        G = coo_matrix((np.ones(a.size), (a, b)), shape=(N, N))
+        _, comp = connected_components(G, directed=False)
+        ng = self.gen_bus.size
+        live = np.setdiff1d(np.arange(ng), np.fromiter(gens_out, int, len(gens_out)))
+        src = np.zeros(comp.max() + 1, bool)
+        src[comp[self.gen_bus[live]]] = True
+        no_source = ~src[comp]
+        islands = []
+        for c in np.flatnonzero(src):
+            buses = np.flatnonzero(comp[: self.nb] == c)
+            gens = live[comp[self.gen_bus[live]] == c]
+            islands.append((buses, gens))
+        islands.sort(key=lambda isl: -isl[0].size)
+        ref_w = None
+        if len(islands) > 1:
+            n_ret = [np.isin(self.retained, isl[0]).sum() for isl in islands]
+            gens = islands[int(np.argmax(n_ret))][1]
+            ref_w = np.zeros(ng)
+            ref_w[gens] = 1.0 / gens.size
+        return comp, islands, no_source, ref_w
 
     def flow_plan(self, net: ReducedNetwork, rows: np.ndarray, at_from: np.ndarray):
         """What :meth:`flows_by_plan` needs for ``rows`` measured at their from (or to) ends in ``net``:

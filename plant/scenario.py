@@ -290,3 +290,48 @@ def apply_event(topo: Topology, ev: Event, net: NetworkModel, gen_idx: dict[int,
         b = net.idx[ev.get("bus")]
         return replace(topo, load_delta=topo.load_delta + ((b, float(ev.get("dP", 0.0)), float(ev.get("dQ", 0.0))),))
     raise ScenarioError(f"unknown event kind {k!r}")  # pragma: no cover - make_event rejects it
+
+
+# ---------------------------------------------------------------------------------------------- N-1
+
+# data16m's own sw_con step schedule (start time [s], nominal step [s])
+PST_STANDARD_STEPS = [(0.0, 0.01), (0.10, 0.005), (0.15, 0.005), (0.20, 0.005), (0.50, 0.01), (1.0, 0.02)]
+
+
+def corridors(case) -> list[tuple[int, int]]:
+    """The line corridors of a case: distinct bus pairs (from, to) in line-table order, parallel
+    circuits once. A line split for a TCSC (``case.line_alias``) counts as its original corridor
+    (1-2 for 1-69, 69-70, 70-2 in paper70)."""
+    tc = case.tables.get("tcsc")
+    tcsc_bus = set() if tc is None else {int(b) for b in tc[:, 1:3].ravel()}
+    first_seg = {seg: key for key, seg in case.line_alias.items()}
+    out, seen = [], set()
+    for a, b in case.tables["line"][:, :2].astype(int).tolist():
+        if (a, b) in first_seg:
+            a, b = first_seg[(a, b)]
+        elif a in tcsc_bus or b in tcsc_bus:
+            continue
+        if frozenset((a, b)) not in seen:
+            seen.add(frozenset((a, b)))
+            out.append((a, b))
+    return out
+
+
+def line_fault_scenario(net: NetworkModel, a: int, b: int, duration: float = 10.0, t_fault: float = 0.10,
+                        t_near: float = 0.15, t_far: float = 0.20) -> Scenario:
+    """PST's standard disturbance (sw_con type 0) on corridor a-b: three-phase fault at bus a at
+    t_fault, the bus-a end of the line opened at t_near (the fault stays on the line, fed from b), the
+    line tripped at t_far; on data16m's step schedule. Of parallel circuits only the first is
+    switched, as PST does."""
+    line = {"line": [a, b]}
+    ev = make_event({"t": t_fault, "kind": "fault", "bus": a}, f"corridor {a}-{b}")
+    if len(line_rows_for(net, Event(t_near, "trip_line", (("line", (a, b)),)))) > 1:
+        line["circuit"] = 1
+    events = [ev, make_event({"t": t_near, "kind": "open_line_end", "bus": a, **line}, f"corridor {a}-{b}"),
+              make_event({"t": t_far, "kind": "trip_line", **line}, f"corridor {a}-{b}")]
+    for e in events:
+        check_event(net, e, ())
+    return Scenario(name=f"n1-{a}-{b}", events=events, duration=float(duration),
+                    pst_steps=list(PST_STANDARD_STEPS),
+                    description=f"three-phase fault at bus {a} on line {a}-{b} at {t_fault:g} s, bus {a} end "
+                                f"opened at {t_near:g} s, line tripped at {t_far:g} s (PST's standard disturbance)")

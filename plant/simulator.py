@@ -25,13 +25,23 @@ import time
 
 import numpy as np
 
-from .errors import ScenarioError, SettingsError, SimulationError
+from .errors import NetworkSolutionError, RunStopped, ScenarioError, SettingsError, SimulationError
 from .network import Topology
 from .checks import check_duration, check_step
-from .scenario import Event, Scenario, apply_event, check_event, pst_time_grid
+from .scenario import Event, Scenario, apply_event, check_event, make_event, pst_time_grid
 from .system import Evaluation, PowerSystem
 
 TIME_TOL = 1e-9
+OUT_OF_STEP = ("stop", "trip")
+_max, _min = np.maximum.reduce, np.minimum.reduce
+
+
+def _bus_list(buses: list[int], every: list[int]) -> str:
+    """'bus 53', 'buses 1, 2, 25' or, for most of the system, 'every bus but 53'."""
+    if len(buses) > 8 and len(buses) > len(every) / 2:
+        rest = sorted(set(every) - set(buses))
+        return "every bus" + (" but " + ", ".join(map(str, rest)) if rest else "")
+    return ("buses " if len(buses) > 1 else "bus ") + ", ".join(map(str, buses))
 
 
 class Recorder:
@@ -180,14 +190,41 @@ class Simulator:
     tol : network mismatch tolerance [pu current]
     jit : use the compiled step of :mod:`plant.jit` where it applies (None: when numba is there and
         ``GRIDMPC_JIT`` is not 0); the numpy path does every other step
+    out_of_step : what a loss of synchronism does (a unit's rotor angle more than ``sync_limit``
+        from its island's centre of inertia, inertia-weighted): ``"stop"`` ends the run with
+        :class:`RunStopped` (kind ``loss_of_synchronism``), ``"trip"`` trips the units beyond the
+        limit (an out-of-step relay) and goes on
+    overspeed_trip : speed [pu] above which a unit is tripped (None: no overspeed protection)
+    sync_limit : the loss-of-synchronism criterion [rad] (default pi: 180 degrees)
+
+    What happens along the way is in :attr:`reports` (islands formed, buses de-energised, units
+    left without load, losses of synchronism, protection trips; each a dict with t, kind, message)
+    and :meth:`islands` (every island with its buses, machines, the time it formed and, if it
+    did not last, the time it ended). A run
+    that cannot go on raises :class:`plant.errors.RunStopped` (also kept in :attr:`stopped`); the
+    recorder keeps the samples up to then.
     """
 
     DEFAULT_MONITOR = ("1-2", "9-8", "1-27")
 
     def __init__(self, ps: PowerSystem, scenario: Scenario | None = None, step: float = 0.005,
                  pst_steps: bool = False, monitor=None, tol: float = 1e-7, record: bool = True,
-                 jit: bool | None = None):
+                 jit: bool | None = None, out_of_step: str = "stop", overspeed_trip: float | None = None,
+                 sync_limit: float = math.pi):
         check_step(step)
+        if out_of_step not in OUT_OF_STEP:
+            raise SettingsError(f"out_of_step must be one of {', '.join(OUT_OF_STEP)}, got {out_of_step!r}")
+        if overspeed_trip is not None and not (isinstance(overspeed_trip, (int, float))
+                                               and math.isfinite(overspeed_trip) and overspeed_trip > 1.0):
+            raise SettingsError(f"overspeed_trip must be a speed above 1 pu, got {overspeed_trip!r}")
+        if not (isinstance(sync_limit, (int, float)) and 0 < sync_limit < 100):
+            raise SettingsError(f"sync_limit must be a positive angle in rad, got {sync_limit!r}")
+        self.out_of_step = out_of_step
+        self.overspeed_trip = None if overspeed_trip is None else float(overspeed_trip)
+        self.sync_limit = float(sync_limit)
+        self.reports: list[dict] = []
+        self.island_log: list[dict] = []
+        self.stopped: RunStopped | None = None
         self.ps = ps
         self.scenario = scenario or Scenario(name="flat")
         self.h = float(step)
@@ -222,6 +259,12 @@ class Simulator:
         self.rec = Recorder(self) if record else None
         self.n_steps = 0
         self.wall = 0.0
+        m = ps.mac
+        self._delta = slice(ps.slices["mac"].start, ps.slices["mac"].start + m.n)
+        self._omega = slice(ps.slices["mac"].start + m.n, ps.slices["mac"].start + 2 * m.n)
+        self._Hsys = m.H / m.s                      # inertia constants on the system base [s]
+        self._islands_seen: dict = {}
+        self._note_islands(0.0, initial=True)
         self._apply_events_upto(0.0)
         from . import jit as _jit
 
@@ -283,16 +326,170 @@ class Simulator:
             self._ev_i += 1
             changed = True
         if changed:
-            self.net = self._network(self.topo)
+            self.net = self._network(self.topo, t)
             self.frozen = self.ps.frozen_mask(self.topo.gens_out)
             self._anchor = None
             if self.Vn.size != self.net.n:
                 self.Vn = np.ones(self.net.n, complex)
+            self._note_islands(ev.t)
         return changed
 
-    def _network(self, topo: Topology):
+    # ---------------------------------------------------------------- islands, synchronism, protection
+    def _report(self, t: float, kind: str, message: str, **info) -> None:
+        self.reports.append({"t": float(t), "kind": kind, "message": message, **info})
+
+    def _names(self, gens) -> list[str]:
+        return [f"G{int(self.ps.mac.mac[g])}" for g in gens]
+
+    def _note_islands(self, t: float, initial: bool = False) -> None:
+        """Log the islands of the current network that are new, the buses newly de-energised and
+        the units left without load (and trip those above the overspeed limit later)."""
+        net = self.net
+        bn = self.ps.bus_numbers
+        dead = set(int(b) for b in bn[net.deenergised]) if net.deenergised is not None else set()
+        now = {tuple(buses.tolist()): gens for buses, gens in net.islands}
+        for entry in self.island_log:        # islands that ended at this switching; units lost
+            key = entry["_key"]
+            if "to_t" in entry:
+                continue
+            if key not in now:
+                entry["to_t"] = float(t)
+                self._islands_seen.pop(key, None)
+            else:
+                entry["machines"] = self._names(now[key])
+        for buses, gens in net.islands:
+            key = tuple(buses.tolist())
+            if key in self._islands_seen:
+                continue
+            self._islands_seen[key] = t
+            entry = {"from_t": float(t), "buses": [int(b) for b in bn[buses]], "machines": self._names(gens)}
+            self.island_log.append(entry)
+            entry["_key"] = key
+            if initial and len(net.islands) == 1:
+                continue
+            load = float(np.sum(np.abs(self.ps.network.Pl[buses]) + np.abs(self.ps.network.Ql[buses])))
+            for b, dP, dQ in self.topo.load_delta:
+                if b in set(buses.tolist()):
+                    load += abs(dP) + abs(dQ)
+            where = _bus_list(entry["buses"], [int(v) for v in bn])
+            units = ", ".join(entry["machines"])
+            self._report(t, "island", f"t = {t:g} s: island of {where} with {units} runs on its own "
+                                      f"(own frequency and angle reference)", buses=entry["buses"],
+                         machines=entry["machines"])
+            if load < 1e-9:
+                self._report(t, "unit_without_load",
+                             f"t = {t:g} s: {units} left without load (island of {where}); "
+                             + ("it accelerates until its governor holds it or the overspeed trip acts"
+                                if self.overspeed_trip else "it accelerates until its governor holds it "
+                                "(no overspeed trip set)"), machines=entry["machines"], buses=entry["buses"])
+        gone = dead - self._dead_reported if hasattr(self, "_dead_reported") else dead
+        self._dead_reported = dead
+        if gone:
+            lst = sorted(gone)
+            self._report(t, "de-energised", f"t = {t:g} s: {_bus_list(lst, [int(v) for v in bn])} "
+                                            f"{'are' if len(lst) > 1 else 'is'} left without generation and "
+                                            f"de-energised (loads lost)", buses=lst)
+
+    def islands(self) -> list[dict]:
+        """Every island of the run: buses, machines, from_t and (when it ended) to_t [s]."""
+        return [{k: v for k, v in e.items() if k != "_key"} for e in self.island_log]
+
+    def _check_after_step(self) -> None:
+        """Loss of synchronism (rotor angle from the island's centre of inertia beyond sync_limit)
+        and overspeed, after every step (cheap unless the angles spread over sync_limit)."""
+        x = self.x
+        d = x[self._delta]
+        if self.overspeed_trip is not None and _max(x[self._omega]) > self.overspeed_trip:
+            w = x[self._omega]
+            live = np.ones(w.size, bool)
+            live[list(self.topo.gens_out)] = False
+            fast = np.flatnonzero(live & (w > self.overspeed_trip))
+            if fast.size:
+                self._trip(fast, "overspeed_trip", f"speed above {self.overspeed_trip:g} pu "
+                           f"({', '.join(f'{n} {w[g]:.3f} pu' for n, g in zip(self._names(fast), fast))})")
+                return
+        if _max(d) - _min(d) <= self.sync_limit:
+            return
+        lost, detail = [], []
+        for buses, gens in self.net.islands:
+            if gens.size < 2:
+                continue
+            H = self._Hsys[gens]
+            dg = d[gens]
+            dev = dg - float(H @ dg) / float(H.sum())
+            k = np.flatnonzero(np.abs(dev) > self.sync_limit)
+            if k.size:
+                lost.extend(gens[k].tolist())
+                detail.extend(f"{n} {math.degrees(v):+.0f} deg" for n, v in zip(self._names(gens[k]), dev[k]))
+        if not lost:
+            return
+        units = ", ".join(self._names(lost))
+        crit = (f"rotor angle more than {math.degrees(self.sync_limit):.0f} degrees from its island's centre "
+                f"of inertia ({'; '.join(detail)})")
+        if self.out_of_step == "trip":
+            self._trip(np.array(lost), "out_of_step_trip", crit, los=True)
+            return
+        msg = f"loss of synchronism at t = {self.t:.3f} s: {units} ({crit})"
+        self._report(self.t, "loss_of_synchronism", msg, machines=self._names(lost), criterion=crit)
+        raise RunStopped("loss_of_synchronism", self.t, msg, {"machines": self._names(lost), "criterion": crit})
+
+    def _trip(self, gens, kind: str, why: str, los: bool = False) -> None:
+        """Trip units now (a protection's decision): reported, then applied as trip_gen events."""
+        names = self._names(gens)
+        if los:
+            self._report(self.t, "loss_of_synchronism", f"loss of synchronism at t = {self.t:.3f} s: "
+                         f"{', '.join(names)} ({why})", machines=names, criterion=why)
+        self._report(self.t, kind, f"t = {self.t:.3f} s: {', '.join(names)} tripped: {why}", machines=names)
+        for g in gens:
+            self.add_event(make_event({"t": self.t, "kind": "trip_gen", "gen": int(self.ps.mac.mac[g])}))
+        self._apply_events_upto(self.t)
+
+    def _stop(self, exc: Exception) -> RunStopped:
+        """The RunStopped for an error raised while integrating from self.t: what was being done
+        (time, the last event), the bus, the island."""
+        if isinstance(exc, RunStopped):
+            self.stopped = exc
+            return exc
+        last = f"after {self.applied[-1][1]}" if self.applied else "before any event"
+        ctx = f"t = {self.t:.4f} s, {last}"
+        info = {}
+        if isinstance(exc, NetworkSolutionError):
+            info = {"bus": exc.bus, "mismatch_pu": exc.mismatch}
+            island = None
+            if len(self.net.islands) > 1 and exc.bus is not None:
+                bi = self.ps.bus_idx.get(exc.bus)
+                for k, (buses, gens) in enumerate(self.net.islands):
+                    if bi in set(buses.tolist()):
+                        island = (k, buses, gens)
+            if exc.load_switch and self.net.lv_load == "pst":
+                kind = "pst_load_switch"
+                msg = (f"bus {exc.bus}: non-conforming load switches model at 0.5 pu and the network solution "
+                       f"does not converge; PST stops here too ({ctx})")
+            elif island is not None and island[0] > 0:
+                kind = "island"
+                bn = self.ps.bus_numbers[island[1]]
+                msg = (f"the island of buses {', '.join(map(str, bn.tolist()))} with {', '.join(self._names(island[2]))} "
+                       f"cannot be simulated: its {exc} ({ctx})")
+                info["island_buses"] = [int(b) for b in bn]
+            else:
+                kind = "network"
+                msg = f"{exc} ({ctx})"
+        else:
+            kind = "state" if "non-finite" in str(exc) else "network"
+            msg = f"{exc} ({ctx})"
+        stop = RunStopped(kind, self.t, msg, info)
+        self._report(self.t, kind, msg, **info)
+        self.stopped = stop
+        return stop
+
+    def _network(self, topo: Topology, t: float | None = None):
         """The reduced network of ``topo``, its solver state reset on this run's first use."""
-        net = self.ps.network.reduced(topo)
+        try:
+            net = self.ps.network.reduced(topo)
+        except SimulationError as exc:
+            if t is None:
+                raise
+            raise self._stop(SimulationError(f"the network after the switching cannot be solved: {exc}")) from None
         if id(net) not in self._used_nets:
             self._used_nets.add(id(net))
             net.reset_solver()
@@ -381,12 +578,18 @@ class Simulator:
         """Integrate from the current time to t_end with the current inputs held."""
         if t_end < self.t - TIME_TOL:
             raise SettingsError(f"cannot advance backwards to {t_end} from {self.t}")
+        if self.stopped is not None:
+            raise self.stopped
         w0 = time.perf_counter()
-        if self.pst_steps:
-            self._advance_pst(t_end)
-        else:
-            self._advance_uniform(t_end)
-        self.wall += time.perf_counter() - w0
+        try:
+            if self.pst_steps:
+                self._advance_pst(t_end)
+            else:
+                self._advance_uniform(t_end)
+        except SimulationError as exc:
+            raise self._stop(exc) from None
+        finally:
+            self.wall += time.perf_counter() - w0
 
     def _advance_uniform(self, t_end: float) -> None:
         while self.t < t_end - TIME_TOL:
@@ -398,6 +601,7 @@ class Simulator:
             # avoid a sliver step before t_end or an event
             self._step(t_next - self.t, t_next)
             self._apply_events_upto(self.t)
+            self._check_after_step()
 
     def _advance_pst(self, t_end: float) -> None:
         if self._grid is None:
@@ -422,6 +626,7 @@ class Simulator:
             self._step(t_next - self.t, t_next, t_stage2=float(self._tau[self._gi]))
             self._gi += 1
             self._apply_events_upto(self.t)
+            self._check_after_step()
 
     def _nominal_h(self, t0: float) -> float:
         h = self.scenario.pst_steps[0][1]

@@ -57,10 +57,13 @@ class PowerSystem:
     pf : power-flow solution (solved here if omitted)
     pst_compat : reproduce PST's quirks (default: the case's ``pst_compat`` option)
     check_rest : refuse (CaseError) an initial state that is not an equilibrium (:meth:`check_rest`)
+    lv_load : non-conforming loads below 0.5 pu, ``"pst"`` or ``"continuous"``
+        (:mod:`plant.models.load`; default: the case's ``lv_load`` option, else ``"pst"`` with
+        pst_compat and ``"continuous"`` without)
     """
 
     def __init__(self, case: Case, pf: PowerFlowResult | None = None, pst_compat: bool | None = None,
-                 check_rest: bool = True):
+                 check_rest: bool = True, lv_load: str | None = None):
         self.case = case
         self._base: "PowerSystem | None" = None    # the system this one is a post-switching state of
         self.pf = pf if pf is not None else solve_power_flow(case)
@@ -69,6 +72,8 @@ class PowerSystem:
             case.tables["line"][:, case_col("line", "tap")] = self.pf.taps
             self.case = case
         self.pst_compat = bool(case.option("pst_compat", False) if pst_compat is None else pst_compat)
+        self.lv_load = (lv_load if lv_load is not None
+                        else case.option("lv_load", "pst" if self.pst_compat else "continuous"))
         self.base_mva = case.base_mva
         self.omega_b = 2 * np.pi * case.freq_hz
         self.bus_idx = bus_index_map(case)
@@ -94,7 +99,7 @@ class PowerSystem:
         fused = FusedDynamics(self)
         self._fused = fused if fused.ok else None   # None: the device modules one at a time
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat,
-                                    Sg0=self.pf.Pg + 1j * self.pf.Qg)
+                                    Sg0=self.pf.Pg + 1j * self.pf.Qg, lv_load=self.lv_load)
         self.topology0 = Topology()
         net0 = self.network.reduced(self.topology0)
         self.Vn0 = self.pf.V[net0.nc_bus].copy()
@@ -227,7 +232,8 @@ class PowerSystem:
         psid, psiq, e, psi = mac.rotor_phasors(m, xm)
         xt = self.view(x, "tcsc")
         B = np.minimum(np.maximum(xt[0], self.tcsc.Bmin), self.tcsc.Bmax) if self.tcsc.n else xt[0]
-        Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=float(np.add.reduce(xm[0])) * self._inv_ng,
+        ref = float(np.add.reduce(xm[0])) * self._inv_ng if net.ref_w is None else float(net.ref_w @ xm[0])
+        Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=ref,
                        anchor=None if anchor is None else (anchor.c_net, anchor.Vn), slot=slot)
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
@@ -323,7 +329,7 @@ class PowerSystem:
             case.name = f"{self.case.name} without " + ", ".join(
                 f"{int(line[r, 0])}-{int(line[r, 1])}" for r in sorted(rows))
             try:
-                ps = PowerSystem(case, pst_compat=self.pst_compat)
+                ps = PowerSystem(case, pst_compat=self.pst_compat, lv_load=self.lv_load)
             except (GridMPCError, np.linalg.LinAlgError, FloatingPointError):
                 ps = None
             if ps is not None:

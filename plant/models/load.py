@@ -5,13 +5,37 @@ table: S_P = P fP + j Q fQ (constant power), S_cc = P fIP + j Q fIQ (constant cu
 constant admittance folded into the network. The current injected into the network is
 
     I_nc(V) = -conj((S_P + SI |V|) / V),     SI = S_cc / |V0|       for |V| >  0.5 pu
-    I_nc(V) = -conj(Ylv) V,                  Ylv = (S_P + S_cc)/|V0|^2  for |V| <= 0.5 pu (PST rule)
+    I_nc(V) = -conj(Ylv) V                                          for |V| <= 0.5 pu
 
-so the constant-current part keeps its magnitude and power factor. Per unit, system base.
+so the constant-current part keeps its magnitude and power factor. Below 0.5 pu the load is a
+constant admittance, by one of two rules (``lv_load``):
+
+* ``"pst"`` (PST's nc_load): Ylv = (S_P + S_cc)/|V0|^2, the impedance of the load at its pre-fault
+  voltage. At the switch the current jumps: a constant-current load's drops from |SI| to |SI|/(2|V0|)
+  (about half), which can make the network solution flip a bus between the two models and fail
+  (PST's own run stops there with "NC_LOAD: Newton algorithm not converged").
+* ``"continuous"``: Ylv = (S_P + SI Vs)/Vs^2 with Vs = 0.5 pu, the impedance that draws at 0.5 pu
+  exactly what the normal characteristic draws there; the load current is continuous in V (only its
+  slope changes at the switch).
+
+Per unit, system base.
 """
 from __future__ import annotations
 
 import numpy as np
+
+LV_LOAD_MODELS = ("pst", "continuous")
+LV_SWITCH = 0.5   # pu: at or below this a non-conforming load is a constant admittance
+
+
+def low_voltage_admittance(SP: np.ndarray, SI: np.ndarray, V0: np.ndarray, rule: str) -> np.ndarray:
+    """Ylv [pu] of each load by ``rule`` (see the module docstring); SP, SI as in :func:`nc_current`,
+    V0 the load-flow voltage magnitudes [pu]."""
+    if rule == "pst":
+        return (SP + SI * V0) / V0 ** 2
+    if rule == "continuous":
+        return (SP + SI * LV_SWITCH) / LV_SWITCH ** 2
+    raise ValueError(f"unknown low-voltage load rule {rule!r} (known: {', '.join(LV_LOAD_MODELS)})")
 
 
 def nc_current(V: np.ndarray, SP: np.ndarray, SI: np.ndarray, Ylv: np.ndarray, lv: np.ndarray) -> np.ndarray:

@@ -1,0 +1,189 @@
+"""How a contingency ends: PST's low-voltage load switch and the continuous characteristic, islands
+(their frequencies against closed forms), units left without load, loss of synchronism, and the
+message of every early stop."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from plant.case import load_case
+from plant.errors import NetworkSolutionError, RunStopped, SettingsError
+from plant.models.load import low_voltage_admittance, nc_current
+from plant.scenario import Scenario, corridors, line_fault_scenario, make_event
+from plant.simulator import Simulator
+from plant.system import PowerSystem
+
+TWO_ISLANDS = Path(__file__).resolve().parents[1] / "data" / "two_islands.toml"
+
+
+def _scenario(events, duration):
+    return Scenario(name="t", events=[make_event(e) for e in events], duration=duration)
+
+
+@pytest.fixture(scope="module")
+def ps16c():
+    return PowerSystem(load_case("data16m"), lv_load="continuous")
+
+
+def test_low_voltage_rules_at_the_switch():
+    """At 0.5 pu the continuous rule's admittance draws what the normal characteristic draws; PST's
+    (the pre-fault impedance) draws about half of a constant-current load's current."""
+    SP = np.array([0.3 + 0.1j, 0.0])
+    SI = np.array([1.0 + 0.2j, 2.0])
+    V0 = np.array([1.02, 0.98])
+    V = 0.5 * np.exp(1j * np.array([0.3, -1.1]))
+    above = nc_current(V, SP, SI, SI, np.zeros(2, bool))        # the normal characteristic at 0.5 pu
+    cont = nc_current(V, SP, SI, low_voltage_admittance(SP, SI, V0, "continuous"), np.ones(2, bool))
+    pst = nc_current(V, SP, SI, low_voltage_admittance(SP, SI, V0, "pst"), np.ones(2, bool))
+    np.testing.assert_allclose(cont, above, rtol=1e-14)
+    assert abs(pst[1]) == pytest.approx(abs(above[1]) * 0.5 / V0[1], rel=1e-12)   # the jump PST makes
+    with pytest.raises(ValueError, match="rule"):
+        low_voltage_admittance(SP, SI, V0, "smooth")
+
+
+def test_load_model_defaults_and_options(ps16, ps70):
+    assert ps16.lv_load == "pst" and ps70.lv_load == "continuous"
+    with pytest.raises(Exception, match="lv_load"):
+        PowerSystem(load_case("data16m"), lv_load="smooth")
+    with pytest.raises(SettingsError, match="out_of_step"):
+        Simulator(ps16, out_of_step="ignore")
+    with pytest.raises(SettingsError, match="overspeed"):
+        Simulator(ps16, overspeed_trip=0.9)
+
+
+def test_corridors_of_the_68_bus_system():
+    c16, c70 = corridors(load_case("data16m")), corridors(load_case("paper70"))
+    assert len(c16) == 83 and c70 == c16          # the TCSC segments of paper70 count as 1-2
+    assert (9, 30) in c16 and (47, 48) in c16      # parallel circuits once
+
+
+def test_pst_load_switch_stop_is_reported_as_what_it_is(ps16, ps16c):
+    """Fault at bus 15 on 15-16 (PST's standard disturbance): PST's switch to the pre-fault impedance
+    at 0.5 pu makes bus 21's load flip between the two models and the network solution fail, as in
+    PST's own run; with the continuous characteristic the same contingency runs on."""
+    sim = Simulator(ps16, line_fault_scenario(ps16.network, 15, 16), pst_steps=True)
+    with pytest.raises(RunStopped) as ei:
+        sim.run(1.0)
+    e = ei.value
+    assert e.kind == "pst_load_switch" and e.info["bus"] == 21 and e.t == pytest.approx(0.1 + 1 / 60)
+    assert str(e).startswith("bus 21: non-conforming load switches model at 0.5 pu and the network solution "
+                             "does not converge; PST stops here too (t = 0.1167 s, after fault(bus=15) at t=0.1 s)")
+    assert sim.stopped is e and sim.reports[-1]["kind"] == "pst_load_switch"
+    assert sim.rec.t[-1] == pytest.approx(e.t)   # samples up to the failed step
+    sim = Simulator(ps16c, line_fault_scenario(ps16c.network, 15, 16), pst_steps=True)
+    sim.run(1.0)
+    assert sim.stopped is None and sim.t == pytest.approx(1.0)
+
+
+def test_other_network_failures_say_what_was_being_done(ps16c, monkeypatch):
+    """A failed network solution names the worst bus; the run's stop adds the time and the event."""
+    net = ps16c.network.reduced(ps16c.topology0)
+    from plant.models.machine import internal_voltage
+
+    psi = internal_voltage(ps16c.mac, ps16c.view(ps16c.x0, "mac"))[4]
+    net.reset_solver()
+    with pytest.raises(NetworkSolutionError) as ei:
+        net.solve(psi, np.zeros(0), 0.05 * ps16c.Vn0, tol=1e-13, max_iter=1)
+    assert ei.value.bus in set(ps16c.bus_numbers.tolist()) and "worst bus" in str(ei.value)
+    net.reset_solver()
+    from plant import network as nw
+
+    real = nw.ReducedNetwork.solve
+
+    def failing(self, *a, **k):
+        if self.islands and self is not net and any(self.Y22.shape):   # any network but the intact one
+            raise NetworkSolutionError("network solution did not converge in 40 iterations; worst bus 7", bus=7)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(nw.ReducedNetwork, "solve", failing)
+    sim = Simulator(ps16c, _scenario([{"t": 0.1, "kind": "fault", "bus": 1}], 1.0), step=0.01, jit=False)
+    with pytest.raises(RunStopped) as ei:
+        sim.run()
+    assert ei.value.kind == "network" and ei.value.info["bus"] == 7
+    assert "worst bus 7 (t = 0.1000 s, after fault(bus=1) at t=0.1 s)" in str(ei.value)
+
+
+def test_islanding_trip_of_a_step_up_transformer(ps16c):
+    """Tripping 2-53 (G1's step-up transformer) leaves G1 alone on bus 53 without load: reported;
+    with no load and no governor it accelerates as the swing equation says,
+    omega = 1 + P_m0 / (2H) (t - t_trip); the rest of the grid runs on as one island. An overspeed
+    trip takes it out, and bus 53 is de-energised."""
+    sc = _scenario([{"t": 0.1, "kind": "trip_line", "line": [2, 53]}], 1.0)
+    sim = Simulator(ps16c, sc, step=0.01)
+    rec = sim.run()
+    kinds = [r["kind"] for r in sim.reports]
+    assert kinds == ["island", "island", "unit_without_load"]
+    g1 = next(r for r in sim.reports if r["kind"] == "unit_without_load")
+    assert g1["machines"] == ["G1"] and g1["buses"] == [53] and g1["t"] == pytest.approx(0.1)
+    isl = sim.islands()
+    assert isl[0]["to_t"] == pytest.approx(0.1) and len(isl[0]["machines"]) == 16
+    assert [(len(i["buses"]), len(i["machines"]), i["from_t"]) for i in isl[1:]] == [(67, 15, 0.1), (1, 1, 0.1)]
+    H, pm0 = ps16c.mac.H[0], ps16c.pm0[0]
+    t = rec.t[rec.t > 0.1]
+    w = rec.omega()[rec.t > 0.1, 0]
+    # PST-compatible data16m keeps the open line's charging (X = 1e7): a residual 1e-7 coupling
+    np.testing.assert_allclose(w, 1 + pm0 / (2 * H) * (t - 0.1), atol=2e-6)
+    sim = Simulator(ps16c, sc, step=0.01, overspeed_trip=1.004)
+    sim.run()
+    trip = next(r for r in sim.reports if r["kind"] == "overspeed_trip")
+    assert trip["machines"] == ["G1"] and trip["t"] == pytest.approx(0.1 + 0.004 * 2 * H / pm0, abs=0.011)
+    assert sim.reports[-1]["kind"] == "de-energised" and sim.reports[-1]["buses"] == [53]
+    assert sim.t == pytest.approx(1.0)
+
+
+def test_island_frequencies_follow_inertia_and_droop():
+    """tests/data/two_islands.toml: tripping the tie leaves G1 (H = 5 s, tg governor K = 20) with a
+    1.5 pu constant-power load it fed 1.1 pu of, and G2 (H = 4 s, no governor) with a 0.6 pu load
+    it fed 1.0 pu of. G2's speed ramps at 0.4/(2H); G1's follows the linear governor-swing ODE
+    (solved here by matrix exponential) and settles at the droop value 1 - 0.4/K = 0.98."""
+    ps = PowerSystem(load_case(str(TWO_ISLANDS)))
+    assert ps.pm0 == pytest.approx([1.1, 1.0], abs=1e-8)
+    sc = _scenario([{"t": 0.1, "kind": "trip_line", "line": [3, 4]}], 25.0)
+    sim = Simulator(ps, sc, step=0.005, monitor=["3-4"])
+    rec = sim.run()
+    assert [r["kind"] for r in sim.reports] == ["island", "island"]
+    t = rec.t[rec.t > 0.1] - 0.1
+    w = rec.omega()[rec.t > 0.1]
+    np.testing.assert_allclose(w[:, 1], 1 + 0.4 / 8.0 * t, atol=1e-9)
+    g = ps.gov
+    K, Ts, Tc, T5, a3, a4, H, PL, pm0 = g.K[0], g.Ts[0], g.Tc[0], g.T5[0], g.a3[0], g.a4[0], 5.0, 1.5, 1.1
+    # z = [omega - 1, x1, x2, x3]: 2H w' = P_m - P_L, Ts x1' = pm0 - K w - x1, ...
+    A = np.array([[0, a4 * a3 / (2 * H), a4 / (2 * H), 1 / (2 * H)],
+                  [-K / Ts, -1 / Ts, 0, 0],
+                  [0, (1 - a3) / Tc, -1 / Tc, 0],
+                  [0, (1 - a4) * a3 / T5, (1 - a4) / T5, -1 / T5]])
+    b = np.array([-PL / (2 * H), pm0 / Ts, 0, 0])
+    z0 = np.array([0.0, pm0, (1 - a3) * pm0, (1 - a4) * pm0])
+    zs = -np.linalg.solve(A, b)
+    assert zs[0] == pytest.approx(-0.4 / K, abs=1e-12)     # the droop's steady state
+    for tk in (0.5, 2.0, 6.0, 15.0, 24.9):
+        k = int(np.argmin(np.abs(t - tk)))
+        zk = zs + expm(A * t[k]) @ (z0 - zs)
+        assert w[k, 0] - 1 == pytest.approx(zk[0], abs=2e-6)
+    assert w[-1, 0] == pytest.approx(0.98, abs=2e-3)
+
+
+def test_loss_of_synchronism_is_an_event(ps70):
+    """A 0.3 s fault at bus 29 (beside G9's step-up) makes G9 slip a pole: the run stops when its
+    rotor angle is 180 degrees from the centre of inertia, naming it; a 0.05 s fault does not;
+    with the out-of-step trip G9 is taken out and the rest runs on."""
+    long = [{"t": 0.1, "kind": "fault", "bus": 29}, {"t": 0.4, "kind": "clear_fault", "bus": 29}]
+    sim = Simulator(ps70, _scenario(long, 2.0), step=0.01)
+    with pytest.raises(RunStopped) as ei:
+        sim.run()
+    e = ei.value
+    assert e.kind == "loss_of_synchronism" and e.info["machines"] == ["G9"] and 0.4 < e.t < 1.0
+    assert str(e).startswith(f"loss of synchronism at t = {e.t:.3f} s: G9 (rotor angle more than 180 degrees "
+                             "from its island's centre of inertia")
+    assert sim.reports[-1]["kind"] == "loss_of_synchronism"
+    short = [{"t": 0.1, "kind": "fault", "bus": 29}, {"t": 0.15, "kind": "clear_fault", "bus": 29}]
+    sim = Simulator(ps70, _scenario(short, 2.0), step=0.01)
+    sim.run()
+    assert sim.reports == []
+    sim = Simulator(ps70, _scenario(long, 2.0), step=0.01, out_of_step="trip")
+    sim.run()
+    assert [r["kind"] for r in sim.reports] == ["loss_of_synchronism", "out_of_step_trip"]
+    assert sim.topo.gens_out == frozenset({ps70.gen_idx[9]}) and sim.t == pytest.approx(2.0)
