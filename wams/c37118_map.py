@@ -142,20 +142,22 @@ class StreamEncoder:
         return self.st.epoch + k + soc, frac
 
     def block(self, r) -> tuple:
-        """One PMU block from a reading (``PMUReading`` or ``PMUFrame``)."""
-        vb = self.st.v_base
+        """One PMU block from a reading (``PMUReading`` or ``PMUFrame``); plain floats, no arrays
+        (this runs for every PMU of every frame)."""
         flags = int(r.flags)
         vm, va = r.vm, r.va
         V = complex(vm * math.cos(va), vm * math.sin(va))
-        ph = [V * vb]
-        n = len(r.line_ids)
-        if n:
-            S = np.asarray(r.p) + 1j * np.asarray(r.q)
-            with np.errstate(all="ignore"):
-                I = np.conj(S / V) * self.st.i_base if V != 0 else np.full(n, complex(math.nan, math.nan))
-            ph += I.tolist()
+        nan = complex(math.nan, math.nan)
         if flags & FLAG_INVALID:
-            ph = [complex(math.nan, math.nan)] * len(ph)
+            ph = [nan] * (1 + len(r.line_ids))
+        else:
+            ph = [V * self.st.v_base]
+            if r.line_ids:
+                ib = self.st.i_base
+                if V == 0 or not (math.isfinite(V.real) and math.isfinite(V.imag)):
+                    ph += [nan] * len(r.line_ids)
+                else:
+                    ph += [(complex(p, q) / V).conjugate() * ib for p, q in zip(r.p.tolist(), r.q.tolist())]
         gs = getattr(r, "gen_speed", None)
         an = () if gs is None else (float(gs), float(r.gen_angle))
         return (self._stat[flags & 7], ph, float(r.freq), float(r.rocof), an, ())
@@ -176,6 +178,7 @@ class _Slot:
     cur: list[int]         # index of the current phasor of each configured line
     speed: int | None
     angle: int | None
+    line_ids: tuple[str, ...] = ()
 
 
 class StreamDecoder:
@@ -231,7 +234,7 @@ class StreamDecoder:
                                  f"of PMU {p.pmu_id}")
         an = list(s.analog_names)
         return _Slot(p, v, cur, an.index("SPEED") if "SPEED" in an else None,
-                     an.index("ANGLE") if "ANGLE" in an else None)
+                     an.index("ANGLE") if "ANGLE" in an else None, p.line_ids)
 
     def time_of(self, head: c.FrameHead) -> float:
         """Simulation time [s] of a frame's time stamp (snapped to the reporting grid)."""
@@ -249,7 +252,9 @@ class StreamDecoder:
         t = self.time_of(df.head)
         msg_unlocked = df.head.message_time_quality == c.MSG_TQ_FAULT
         vb, ib = 1.0 / self.st.v_base, 1.0 / self.st.i_base
-        out = []
+        isfinite = math.isfinite
+        rows = []                         # (slot, flags, vm, va, freq, rocof, gs, ga, offset, n)
+        flat: list[complex] = []          # every line's S [pu], one array for the frame at the end
         for slot, b in zip(self.slots, df.blocks):
             if slot is None:
                 continue
@@ -265,32 +270,35 @@ class StreamDecoder:
             flags = b.flags | (FLAG_TIME_UNLOCKED if msg_unlocked else 0)
             V = b.phasors[slot.v] * vb
             vm, va = abs(V), math.atan2(V.imag, V.real)
-            n = len(slot.cur)
-            if n:
-                I = np.array([b.phasors[i] for i in slot.cur]) * ib
-                S = V * np.conj(I)
-                pp, qq = S.real.copy(), S.imag.copy()
-            else:
-                pp = qq = np.zeros(0)
+            S = [(b.phasors[i] * ib).conjugate() * V for i in slot.cur]
             gs = None if slot.speed is None else float(b.analogs[slot.speed])
             ga = None if slot.angle is None else float(b.analogs[slot.angle])
-            if (gs is None) != (ga is None):
+            if gs is None or ga is None or not (isfinite(gs) and gs >= 0 and isfinite(ga)):
                 gs = ga = None
             freq, rocof = b.freq, b.dfreq
-            finite = (math.isfinite(vm) and math.isfinite(va) and math.isfinite(freq) and freq > 0
-                      and math.isfinite(rocof) and np.isfinite(pp).all() and np.isfinite(qq).all())
-            if gs is not None and not (math.isfinite(gs) and gs >= 0 and math.isfinite(ga)):
-                gs = ga = None
+            finite = (isfinite(vm) and isfinite(va) and isfinite(freq) and freq > 0 and isfinite(rocof)
+                      and all(isfinite(z.real) and isfinite(z.imag) for z in S))
             if not finite or flags & FLAG_INVALID:
                 flags |= FLAG_INVALID           # placeholders, as the project sends an invalid reading
                 vm = va = 0.0
-                pp, qq = np.zeros(n), np.zeros(n)
+                S = [0j] * len(S)
                 freq, rocof = self.st.f0, 0.0
                 self.counters["invalid"] += 1
-            pp.setflags(write=False)
-            qq.setflags(write=False)
-            out.append(PMUReading(pmu_id=p.pmu_id, area=p.area, bus=p.bus, t=t, vm=vm, va=va, freq=freq,
-                                  rocof=rocof, line_ids=p.line_ids, p=pp, q=qq, gen_speed=gs, gen_angle=ga,
-                                  flags=flags))
+            rows.append((slot, flags, vm, va, freq, rocof, gs, ga, len(flat), len(S)))
+            flat += S
+        arr = np.array(flat, dtype=complex)
+        P, Q = arr.real.copy(), arr.imag.copy()
+        P.setflags(write=False)
+        Q.setflags(write=False)
+        new = object.__new__
+        out = []
+        for slot, flags, vm, va, freq, rocof, gs, ga, o, n in rows:
+            p = slot.pmu
+            r = new(PMUReading)
+            # the frozen dataclass filled directly, as wams.pmu does on its hot path
+            r.__dict__.update(pmu_id=p.pmu_id, area=p.area, bus=p.bus, t=t, vm=vm, va=va, freq=freq, rocof=rocof,
+                              line_ids=slot.line_ids, p=P[o:o + n], q=Q[o:o + n], gen_speed=gs, gen_angle=ga,
+                              flags=flags)
+            out.append(r)
         self.counters["frames"] += 1
         return t, out
