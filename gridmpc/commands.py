@@ -165,7 +165,21 @@ def register(sub) -> None:
     c = sub.add_parser("compare", help="run all five schemes, write the comparison and the figures")
     closed_loop_options(c)
     c.set_defaults(func=cmd_compare)
+    rp = sub.add_parser("report", help="write DIR/report.html (and its PNGs) for a finished run, compare or launch",
+                        description="One self-contained HTML page (images embedded) for the run, comparison or "
+                                    "launch in DIR: figures, control inputs, measured modes, faults, QP and latency "
+                                    "statistics.")
+    rp.add_argument("dir", help="the output folder of gridmpc run, compare or launch")
+    rp.set_defaults(func=cmd_report)
     register_processes(sub)
+
+
+def cmd_report(args) -> int:
+    from .run_report import write_report
+
+    path = write_report(Path(args.dir))
+    print(f"report: {path}")
+    return 0
 
 
 # ---------------------------------------------------------------------------------------- distributed
@@ -250,7 +264,20 @@ def cmd_launch(args) -> int:
         s = json.loads((Path(args.out) / "summary.json").read_text())
         print(f"{args.scheme} ({args.clock}, latency {args.latency_ms:g} ms): J_omega = {s.get('J_omega', float('nan')):.4e}, "
               f"J_tie = {s.get('J_tie', float('nan')):.4f}; results in {args.out}")
+    _launch_report(Path(args.out))
     return rc
+
+
+def _launch_report(out: Path) -> None:
+    """report.html at the end of a launch (whatever its outcome, when there is a record)."""
+    from .run_report import ReportError, write_report
+
+    try:
+        print(f"report: {write_report(out)}")
+    except ReportError as exc:
+        print(f"launch: no report ({exc})", file=sys.stderr)
+    except Exception as exc:  # noqa: BLE001 - a figure must never turn a finished run into a crash
+        print(f"launch: the report failed ({type(exc).__name__}: {exc})", file=sys.stderr)
 
 
 def _param_value(v: str):

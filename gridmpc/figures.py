@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .measured_modes import TIES, first_damping
+from .measured_modes import BAND, TIES, first_damping
+
+BAND_LO, BAND_HI = BAND
 
 AREA_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:olive", "tab:cyan")
 SCHEME_COLOURS = {"none": "0.35", "central": "tab:green", "implicit": "tab:blue", "coord1": "tab:orange",
@@ -199,10 +201,16 @@ def plot_modes(path: Path, runs: list[tuple[str, dict, dict]], title: str = "", 
                       label=f"{name}: after the disturbance" + (f" ({f:.2f} Hz, {100 * z:.1f} %)" if np.isfinite(z) else ""))
         ax[1].scatter([m["freq_hz"] for m in sl], [100 * m["damping"] for m in sl], s=25, facecolors="none",
                       edgecolors=colour, label=f"{name}: 10 s windows")
+        bad = [m for m in mm if m["validity"] < 0.5 and BAND_LO <= m["freq_hz"] <= BAND_HI]
+        if bad:
+            ax[1].scatter([m["freq_hz"] for m in bad], [100 * m["damping"] for m in bad], s=20, marker="x",
+                          color=colour, alpha=0.45, label=f"{name}: not valid (validity < 0.5)")
     ax[0].set_ylabel(line_label(monitored_line(runs[0][1])))
     ax[0].set_xlabel("t [s]")
     ax[1].axhline(100 * threshold, color="k", ls="--", lw=0.8, label=f"{100 * threshold:g} % threshold")
     ax[1].set_xlabel("frequency [Hz]")
     ax[1].set_ylabel("damping ratio [%]")
-    ax[1].set_xlim(0.1, 1.0)
+    ax[1].set_xlim(BAND_LO, BAND_HI)
+    lo, hi = ax[1].get_ylim()
+    ax[1].set_ylim(min(0.0, lo), max(hi, 10.0))
     _finish(fig, ax, path, title or "inter-area modes measured on the tie flow (mode meter)")

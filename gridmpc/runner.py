@@ -158,6 +158,7 @@ def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings, areas="
     u_all = rec.u
     return {
         "case": res.ps.case.name, "scenario": scenario.name, "scheme": res.scheme,
+        "areas": areas if isinstance(areas, str) else getattr(areas, "name", None),
         "duration_s": float(rec.t[-1]), "clearing_time_s": t0,
         "J_omega": j_omega(rec.t, rec.omega(), t0), "J_tie": j_tie(rec.t, p12, t0),
         "J_osc": j_osc(rec.t, rec.omega(), t0, res.ps.mac.H / res.ps.mac.s),
