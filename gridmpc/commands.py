@@ -170,6 +170,8 @@ def register(sub) -> None:
                                     "launch in DIR: figures, control inputs, measured modes, faults, QP and latency "
                                     "statistics.")
     rp.add_argument("dir", help="the output folder of gridmpc run, compare or launch")
+    rp.add_argument("--threshold", type=float, default=0.05,
+                    help="damping ratio drawn as the alarm line on the mode maps")
     rp.set_defaults(func=cmd_report)
     register_processes(sub)
 
@@ -177,7 +179,7 @@ def register(sub) -> None:
 def cmd_report(args) -> int:
     from .run_report import write_report
 
-    path = write_report(Path(args.dir))
+    path = write_report(Path(args.dir), threshold=args.threshold)
     print(f"report: {path}")
     return 0
 
@@ -272,6 +274,8 @@ def _launch_report(out: Path) -> None:
     """report.html at the end of a launch (whatever its outcome, when there is a record)."""
     from .run_report import ReportError, write_report
 
+    if not ((out / "summary.json").is_file() and (out / "timeseries.csv").is_file()):
+        return
     try:
         print(f"report: {write_report(out)}")
     except ReportError as exc:

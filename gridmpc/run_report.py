@@ -23,6 +23,8 @@ from plant.errors import GridMPCError
 from .measured_modes import first_damping
 
 SCHEMES = ("none", "central", "implicit", "coord1", "coord2")
+THRESHOLD = 0.05          # damping ratio of the mode maps' alarm line
+_OPTS = {"threshold": THRESHOLD}
 
 
 class ReportError(GridMPCError):
@@ -165,8 +167,9 @@ def _run_section(d: Path, s: dict, cols: dict, heading: str, figs: bool = True) 
             plot_response(d / "response.png", cols, title=title, areas=areas, ps=ps)
         if not _fresh(d / "inputs.png", src):
             plot_inputs(d / "inputs.png", cols, title=f"{title}: control inputs", areas=areas)
-        if not _fresh(d / "modes.png", src):
-            plot_modes(d / "modes.png", [(name, cols, s)], title=f"{title}: measured inter-area modes")
+        if not _fresh(d / "modes.png", src) or _OPTS["threshold"] != THRESHOLD:
+            plot_modes(d / "modes.png", [(name, cols, s)], title=f"{title}: measured inter-area modes",
+                       threshold=_OPTS["threshold"])
         out.append(_img(d / "response.png", "monitored tie flow, speeds by area (centre of inertia thick), "
                                             "control inputs (also in inputs.png)"))
         if s.get("faults") or s.get("events"):
@@ -296,9 +299,13 @@ def _page(title: str, body: str) -> str:
             f"<style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
 
 
-def write_report(d: Path) -> Path:
-    """Write DIR/report.html (and the PNGs) for the finished run, comparison or launch in d."""
+def write_report(d: Path, threshold: float = THRESHOLD) -> Path:
+    """Write DIR/report.html (and the PNGs) for the finished run, comparison or launch in d;
+    ``threshold``: the damping ratio drawn on the mode maps."""
     d = Path(d)
+    if not (isinstance(threshold, (int, float)) and 0.0 < threshold < 1.0):
+        raise ReportError(f"threshold must be a damping ratio between 0 and 1, got {threshold!r}")
+    _OPTS["threshold"] = float(threshold)
     if not d.is_dir():
         raise ReportError(f"{d} is not a folder")
     if (d / "comparison.md").is_file():
@@ -349,9 +356,10 @@ def _compare_body(d: Path) -> str:
                 plot_comparison(d / fname, [(p, runs[p][1]) for p in pair], title, areas=areas, ps=ps)
             out.append(_img(d / fname, title))
     shown = [k for k in ("none", "central", "coord2") if k in runs]
-    if not _fresh(d / "fig_modes.png", src):
+    if not _fresh(d / "fig_modes.png", src) or _OPTS["threshold"] != THRESHOLD:
         plot_modes(d / "fig_modes.png", [(k, runs[k][1], runs[k][0]) for k in shown],
-                   title=f"Inter-area modes measured after the disturbance: {', '.join(shown)}")
+                   title=f"Inter-area modes measured after the disturbance: {', '.join(shown)}",
+                   threshold=_OPTS["threshold"])
     out.append(_img(d / "fig_modes.png", "measured inter-area modes"))
     for k, (s, cols) in runs.items():
         out.append(_run_section(d / k, s, cols, f"scheme {k}"))

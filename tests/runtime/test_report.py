@@ -54,3 +54,4 @@ def test_report_refuses_what_is_not_a_finished_run(tmp_path, capsys):
     (tmp_path / "timeseries.csv").write_text("t,P_1_2\n")
     assert main(["report", str(tmp_path)]) == 2
     assert main(["report", str(tmp_path / "missing")]) == 2
+    assert main(["report", str(tmp_path), "--threshold", "5"]) == 2
