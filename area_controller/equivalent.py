@@ -168,7 +168,7 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
             if abs(y) > 1e-12:
                 rei_rows.append([new_bus, b, y.real, y.imag])
         H_eq = w.sum() / 100.0 if inertia_mode == "aggregate" else H_INFINITE
-        row = np.zeros(21)
+        row = np.zeros(full.tables["machine"].shape[1])
         row[[0, 1, 2]] = [new_gen, new_bus, 100.0]
         row[col_index("machine", "xdp")] = X_EQ
         row[col_index("machine", "H")] = H_eq

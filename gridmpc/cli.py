@@ -115,7 +115,10 @@ def cmd_simulate(args) -> int:
     sc = _load_scenario(args.scenario, args.case)
     if args.overspeed_trip is not None and not (args.overspeed_trip > 1.0):
         raise GridMPCError(f"--overspeed-trip must be a speed above 1 pu, got {args.overspeed_trip:g}")
-    sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps, out_of_step=args.out_of_step,
+    monitor = None
+    if args.monitor is not None:
+        monitor = [m.strip() for m in args.monitor.split(",") if m.strip()]
+    sim = Simulator(ps, sc, step=args.step, pst_steps=args.pst_steps, out_of_step=args.out_of_step, monitor=monitor,
                     overspeed_trip=args.overspeed_trip)
     if not args.pst_steps and sim.max_step is not None and args.step > sim.max_step:
         log.warning("step %g s is above case %s's max_step %g s (its stability limit with margin)",
@@ -142,6 +145,7 @@ def cmd_simulate(args) -> int:
                      "pst_compat": ps.pst_compat, "network_tol_pu": sim.tol,
                      "case_max_step_s": sim.max_step, "lv_load": ps.lv_load, "out_of_step": sim.out_of_step,
                      "overspeed_trip_pu": sim.overspeed_trip},
+        "monitored_lines": sim.monitor_names,
         "events": [{"t": t, "event": d} for t, d in sim.applied],
         "stopped": (None if stop is None else {"kind": stop.kind, "t": stop.t, "message": str(stop), **stop.info}),
         "reports": sim.reports, "islands": sim.islands(),
@@ -215,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = s.add_mutually_exclusive_group()
     g.add_argument("--step", type=float, default=0.005, help="uniform integration step [s] (default 0.005)")
     g.add_argument("--pst-steps", action="store_true", help="use the scenario's PST step schedule")
+    s.add_argument("--monitor", default=None, metavar="A-B,C-D",
+                   help="lines to record, e.g. 1-21,3-101 (at bus A toward B; default: the case's "
+                        "monitored lines, PST's lmon_con, else 1-2, 9-8, 1-27 where the case has them)")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--no-plot", action="store_true", help="skip response.png")
     s.add_argument("--lv-load", choices=("pst", "continuous"), default=None,

@@ -31,14 +31,17 @@ def _plt():
     return plt
 
 
-def monitored_line(cols: dict) -> str:
-    """The first tie flow column that carries power at the end of the run (P_1_2 if none does)."""
-    for c in TIES:
-        if c in cols:
-            tail = cols[c][-max(1, len(cols[c]) // 10):]
-            if np.max(np.abs(tail)) > 1e-4:
-                return c
-    return "P_1_2"
+def monitored_line(cols: dict) -> str | None:
+    """The first tie flow column that carries power at the end of the run: P_1_2, P_9_8, P_1_27,
+    then any other monitored line's (the case's own, PST's lmon_con); the first present if none
+    does; None without a monitored line."""
+    flows = [c for c in TIES if c in cols] + [c for c in cols if c.startswith("P_") and c not in TIES
+                                               and f"Q_{c[2:]}" in cols]
+    for c in flows:
+        tail = cols[c][-max(1, len(cols[c]) // 10):]
+        if np.max(np.abs(tail)) > 1e-4:
+            return c
+    return flows[0] if flows else None
 
 
 def line_label(col: str) -> str:
@@ -114,14 +117,65 @@ def _finish(fig, ax, path, title):
     _plt().close(fig)
 
 
+def unit_styles(n: int) -> list[dict]:
+    """Colour and dash of each of ``n`` units, no two alike: tab10 up to 10 units, tab20 up to 20,
+    beyond that 20 evenly spaced hues, each 20 with the next dash pattern."""
+    import matplotlib
+
+    if n <= 20:
+        cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+        return [{"color": cmap(k), "linestyle": "-"} for k in range(n)]
+    cmap = matplotlib.colormaps["turbo"]
+    dashes = ("-", "--", ":", "-.")
+    return [{"color": cmap((k % 20 + 0.5) / 20), "linestyle": dashes[(k // 20) % len(dashes)]} for k in range(n)]
+
+
+def unit_speeds_panel(ax, cols: dict) -> None:
+    """Every machine's speed in its own colour/dash, labelled; the legend beside the axes in as many
+    columns of 20 as needed (in the axes for up to 8 units)."""
+    gens = [c[7:] for c in cols if c.startswith("omega_G")]
+    for g, st in zip(gens, unit_styles(len(gens))):
+        ax.plot(cols["t"], cols[f"omega_G{g}"], lw=0.8, label=f"G{g}", **st)
+    ax.set_ylabel("speed [pu]")
+    if len(gens) <= 8:
+        ax.legend(ncol=len(gens), fontsize=6, loc="upper right")
+    else:
+        ax.legend(ncol=-(-len(gens) // 20), fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  borderaxespad=0.0, frameon=False, handlelength=2.5)
+
+
 def plot_response(path: Path, cols: dict, title: str = "", areas=None, ps=None) -> None:
-    """response.png: the monitored tie flow, the speeds by area and (closed loop) the inputs."""
+    """response.png: the monitored tie flow, the speeds and (closed loop) the inputs. With areas the
+    speeds are drawn by area (machines thin, centre of inertia thick); without, every machine in
+    its own style with a legend (the figure widens for it)."""
     plt = _plt()
     has_u = any(c.startswith("u_") for c in cols)
-    fig, ax = plt.subplots(3 if has_u else 2, 1, figsize=(8, 8 if has_u else 6), sharex=True)
+    n = sum(c.startswith("omega_G") for c in cols)
+    wide = 0.0 if areas is not None or n <= 8 else 0.9 * -(-n // 20)
+    fig, ax = plt.subplots(3 if has_u else 2, 1, figsize=(8 + wide, 8 if has_u else 6), sharex=True)
     line = monitored_line(cols)
-    ax[0].plot(cols["t"], cols[line], lw=1.2, color="k")
-    ax[0].set_ylabel(line_label(line))
+    if line is not None:
+        ax[0].plot(cols["t"], cols[line], lw=1.2, color="k")
+        ax[0].set_ylabel(line_label(line))
+    else:   # no monitored line: the rotor angles from their mean
+        dl = np.column_stack([cols[c] for c in cols if c.startswith("delta_G")])
+        ax[0].plot(cols["t"], np.degrees(dl - dl.mean(axis=1, keepdims=True)), lw=0.6)
+        ax[0].set_ylabel("rotor angle - mean [deg]")
+    if areas is None and n > 1:
+        unit_speeds_panel(ax[1], cols)
+        for a in ax:
+            a.grid(alpha=0.3)
+        if has_u:
+            inputs_panel(ax[2], cols, groups_of(cols, areas))
+            if ax[2].get_legend_handles_labels()[0]:
+                ax[2].legend(loc="upper right", fontsize=7)
+        ax[-1].set_xlabel("t [s]")
+        if title:
+            ax[0].set_title(title)
+        fig.tight_layout()
+        fig.savefig(path, dpi=DPI)
+        plt.close(fig)
+        return
     speeds_panel(ax[1], cols, groups_of(cols, areas), ps)
     if has_u:
         inputs_panel(ax[2], cols, groups_of(cols, areas))

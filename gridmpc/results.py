@@ -1,9 +1,11 @@
 """Result files shared by every way of running the system (simulate, run, launch):
 ``timeseries.csv`` and ``summary.json`` (the figures: :mod:`gridmpc.figures`).
 
-timeseries.csv columns: t [s]; omega_G<i> [pu]; delta_G<i> [rad, synchronous frame]; Pe_G<i> [pu on
-100 MVA]; P_1_2, Q_1_2 (at bus 1 toward bus 2), P_9_8 (at bus 9), P_1_27 (at bus 1) [pu]; V_1, V_2
-[pu]; closed-loop runs add u_G<i> (exciter supplementary input, pu) and u_TCSC (pu).
+timeseries.csv columns: t [s]; omega_G<i> [pu] and delta_G<i> [rad, synchronous frame] of every
+machine; Pe_G<i> [pu on 100 MVA]; P_a_b, Q_a_b of every monitored line a-b (at bus a toward b,
+[pu]; the case's monitored lines, PST's lmon_con, or NETS-NYPS's 1-2, 9-8, 1-27); V_<b> [pu] at the
+monitored lines' buses (every machine's terminal bus when no line is monitored); closed-loop runs add
+u_G<i> (exciter supplementary input, pu) and u_TCSC (pu).
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-MONITOR = ("1-2", "9-8", "1-27")
+MONITOR = ("1-2", "9-8", "1-27")   # the NETS-NYPS ties (plant.simulator.Simulator.DEFAULT_MONITOR)
 
 
 def check_out_dir(out) -> Path:
@@ -33,7 +35,19 @@ def check_out_dir(out) -> Path:
                 raise SettingsError(f"--out {out}: {q} is not writable")
             break
     return p
-BUSES = (1, 2)
+
+
+def voltage_buses(ps, monitor: list[str]) -> list[int]:
+    """Buses whose voltage magnitude goes to timeseries.csv: the monitored lines' ends, in order
+    (every machine's terminal bus when no line is monitored)."""
+    out: list[int] = []
+    for name in monitor:
+        for b in name.split("-"):
+            if int(b) not in out:
+                out.append(int(b))
+    if not out:
+        out = list(dict.fromkeys(int(ps.bus_numbers[b]) for b in ps.mac.bus))
+    return out
 
 
 def timeseries_table(ps, rec, with_inputs: bool = False, start: int = 0) -> tuple[list[str], np.ndarray]:
@@ -42,11 +56,15 @@ def timeseries_table(ps, rec, with_inputs: bool = False, start: int = 0) -> tupl
     sl = slice(start, rec.n)
     cols = ["t"] + [f"omega_G{g}" for g in gens] + [f"delta_G{g}" for g in gens] + [f"Pe_G{g}" for g in gens]
     data = [rec.t[sl, None], rec.omega()[sl], rec.delta()[sl], rec.pe[sl]]
-    S12, S98, S127 = rec.line("1-2")[sl], rec.line("9-8")[sl], rec.line("1-27")[sl]
-    cols += ["P_1_2", "Q_1_2", "P_9_8", "P_1_27"]
-    data.append(np.column_stack([S12.real, S12.imag, S98.real, S127.real]))
-    bi = [ps.bus_idx[b] for b in BUSES]
-    cols += [f"V_{b}" for b in BUSES]
+    monitor = list(rec.sim.monitor_names)
+    for name in monitor:
+        S = rec.line(name)[sl]
+        tag = name.replace("-", "_")
+        cols += [f"P_{tag}", f"Q_{tag}"]
+        data.append(np.column_stack([S.real, S.imag]))
+    buses = voltage_buses(ps, monitor)
+    bi = [ps.bus_idx[b] for b in buses]
+    cols += [f"V_{b}" for b in buses]
     data.append(np.abs(rec.V[sl][:, bi]))
     if with_inputs:
         n = rec.n - start

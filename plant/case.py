@@ -90,6 +90,8 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("col19", "-", "real", 0.0),
         ("S10", "-", "nonneg", 0.0),
         ("S12", "-", "nonneg", 0.0),
+        ("p_share", "-", "real", 0.0),     # share of the bus's P and Q generation (PST cols 22-23;
+        ("q_share", "-", "real", 0.0),     # 0 and 0 mean 1 and 1): machines sharing one bus
     ],
     "exciter_static": [
         ("gen", "-", "gen", None),
@@ -256,6 +258,7 @@ OPTIONS = {
     "lv_load": "non-conforming loads at or below 0.5 pu: 'pst' (PST's switch to the impedance of the "
                "pre-fault load) or 'continuous' (the impedance of the load at 0.5 pu); default 'pst' "
                "with pst_compat, else 'continuous'",
+    "monitor": "lines recorded by default, as 'a-b' (measured at bus a toward b; PST's lmon_con)",
 }
 
 LV_LOAD_MODELS = ("pst", "continuous")
@@ -271,6 +274,10 @@ def _check_options(case: Case, org: str) -> None:
     lv = case.options.get("lv_load", "pst")
     if lv not in LV_LOAD_MODELS:
         raise CaseError(f"{org}: [options] lv_load must be one of {', '.join(LV_LOAD_MODELS)}, got {lv!r}")
+    if "monitor" in case.options:
+        mon = case.options["monitor"]
+        if not isinstance(mon, list) or not all(isinstance(v, str) for v in mon):
+            raise CaseError(f"{org}: [options] monitor must be a list of 'a-b' line names, got {mon!r}")
     if "max_step" in case.options:
         h = case.options["max_step"]
         if isinstance(h, bool) or not isinstance(h, (int, float)) or not (0 < h <= 0.05):

@@ -54,7 +54,7 @@ UNSUPPORTED = {
     "dcr_dc": "HVDC rectifier damping controllers",
     "dci_dc": "HVDC inverter damping controllers",
 }
-TRACKED = frozenset(NEEDED) | frozenset(UNSUPPORTED)
+TRACKED = frozenset(NEEDED) | frozenset(UNSUPPORTED) | {"lmon_con"}
 # not read by s_simu, hence ignored like any other variable: ibus_con, netg_con, stab_con, exc_con1
 
 CONSTANTS = {"pi": math.pi, "Inf": math.inf, "inf": math.inf, "NaN": math.nan, "nan": math.nan,
@@ -143,7 +143,9 @@ def _lex(text: str) -> list[Tok]:
             j = text.find("\n", i)
             i, space = (n if j < 0 else j + 1), True
             line += j >= 0
-        elif c == '"' or (c == "'" and not (toks and not space and _ends_operand(toks[-1]))):
+        elif c == "'" and toks and not space and _ends_operand(toks[-1]):
+            add("op", i + 1)                       # a transpose
+        elif c in "\"'":
             add(*_string_end(text, i))
         elif c.isdigit() or (c == "." and text[i + 1:i + 2].isdigit()):
             j = _NUM.match(text, i).end()
@@ -330,6 +332,197 @@ class _Expr:
         raise _Bad(f"unexpected '{t.text}'")
 
 
+class _ArrExpr:
+    """MATLAB expressions with matrix values, for statements beyond literals: numbers and constants,
+    the tables assigned so far (``bus``, ``bus(:, 4:7)``, ``line(:, 1)``, with ``end``), ranges
+    ``a:b`` / ``a:s:b``, literals ``[ ... ]``, transposes, ``length size numel zeros ones``, and the
+    arithmetic ``+ - .* ./ .^`` elementwise (sizes equal or one a scalar), ``*`` (scalar or matrix
+    product), ``/`` and ``^`` by a scalar. Values are 2-D float arrays."""
+
+    FUNCS = ("length", "size", "numel", "zeros", "ones")
+
+    def __init__(self, f: "_PstFile", toks: list[Tok], end: int | None = None):
+        self.f, self.toks, self.i = f, toks, 0
+        self.end = [] if end is None else [end]   # what ``end`` means in the innermost subscript
+
+    def value(self) -> np.ndarray:
+        if not self.toks:
+            raise _Bad("empty expression")
+        v = self.range()
+        if self.i < len(self.toks):
+            t = self.toks[self.i]
+            raise _Bad("unbalanced parenthesis" if t.is_op(")") else f"unexpected '{t.text}'")
+        return v
+
+    def peek(self, *ops: str) -> str | None:
+        t = self.toks[self.i] if self.i < len(self.toks) else None
+        if t is not None and t.is_op(*ops):
+            self.i += 1
+            return t.text
+        return None
+
+    @staticmethod
+    def scalar(v: np.ndarray, what: str = "value") -> float:
+        if v.size != 1:
+            raise _Bad(f"{what} must be a scalar, got {v.shape[0]}x{v.shape[1]}")
+        return float(v.reshape(-1)[0])
+
+    def range(self) -> np.ndarray:
+        parts = [self.sum()]
+        while self.peek(":"):
+            parts.append(self.sum())
+        if len(parts) == 1:
+            return parts[0]
+        if len(parts) > 3:
+            raise _Bad("a range has at most three parts")
+        s = [self.scalar(p, "a range bound") for p in parts]
+        lo, step, hi = (s[0], 1.0, s[1]) if len(s) == 2 else s
+        if step == 0 or not all(map(math.isfinite, s)):
+            raise _Bad("invalid range")
+        n = math.floor((hi - lo) / step + 1e-10) + 1
+        if n > 1e6:
+            raise _Bad("range too long")
+        return (lo + step * np.arange(max(n, 0), dtype=float))[None, :]
+
+    @staticmethod
+    def binop(op: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        sa, sb = a.size == 1, b.size == 1
+        if op in ("*", "/", "\\", "^") and not (sa or sb) or op in ("/", "^") and not sb or op == "\\" and not sa:
+            if op == "*":
+                if a.shape[1] != b.shape[0]:
+                    raise _Bad(f"inner dimensions of a {a.shape[0]}x{a.shape[1]} by {b.shape[0]}x{b.shape[1]} product")
+                return a @ b
+            raise _Bad(f"matrix '{op}' is not supported (only by a scalar)")
+        if not (sa or sb) and a.shape != b.shape:
+            raise _Bad(f"sizes {a.shape[0]}x{a.shape[1]} and {b.shape[0]}x{b.shape[1]} do not agree")
+        if op in ("+",):
+            return a + b
+        if op == "-":
+            return a - b
+        if op in ("*", ".*"):
+            return a * b
+        if op in ("/", "./", "\\", ".\\"):
+            num, den = (b, a) if op in ("\\", ".\\") else (a, b)
+            if np.any(den == 0):
+                raise _Bad("division by zero")
+            return num / den
+        with np.errstate(all="ignore"):
+            r = np.power(a, b)
+        if not np.all(np.isfinite(r)) and np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
+            raise _Bad("invalid power")
+        return r
+
+    def sum(self) -> np.ndarray:
+        v = self.prod()
+        while op := self.peek("+", "-"):
+            v = self.binop(op, v, self.prod())
+        return v
+
+    def prod(self) -> np.ndarray:
+        v = self.unary()
+        while op := self.peek("*", ".*", "/", "./", "\\", ".\\"):
+            v = self.binop(op, v, self.unary())
+        return v
+
+    def unary(self) -> np.ndarray:
+        if op := self.peek("+", "-"):
+            v = self.unary()
+            return -v if op == "-" else v
+        return self.power()
+
+    def power(self) -> np.ndarray:
+        v = self.postfix()
+        while op := self.peek("^", ".^"):
+            sign = 1.0
+            while o := self.peek("+", "-"):
+                sign = -sign if o == "-" else sign
+            v = self.binop(op, v, sign * self.postfix())
+        return v
+
+    def postfix(self) -> np.ndarray:
+        v = self.atom()
+        while self.i < len(self.toks) and self.toks[self.i].is_op("'", ".'") and not self.toks[self.i].space:
+            self.i += 1
+            v = v.T
+        return v
+
+    def atom(self) -> np.ndarray:
+        if self.i >= len(self.toks):
+            raise _Bad("incomplete expression")
+        t = self.toks[self.i]
+        self.i += 1
+        if t.kind == "num":
+            return np.array([[float(t.text)]])
+        if t.is_op("("):
+            v = self.range()
+            if not self.peek(")"):
+                raise _Bad("unbalanced parenthesis")
+            return v
+        if t.is_op("["):
+            close = _matching(self.toks, self.i - 1)
+            if close is None:
+                raise _Bad("unbalanced bracket")
+            body, self.i = self.toks[self.i:close], close + 1
+            m = _parse_matrix(self.f, "<expression>", body, t.line)
+            return m.array() if m.rows else np.zeros((0, 0))
+        if t.kind != "id":
+            raise _Bad(f"unexpected '{t.text}'")
+        name = t.text
+        call = self.i < len(self.toks) and self.toks[self.i].is_op("(")
+        if name == "end" and self.end:
+            return np.array([[float(self.end[-1])]])
+        if name in CONSTANTS and not call:
+            return np.array([[CONSTANTS[name]]])
+        if name in self.FUNCS and call:
+            args, close = _args(self.toks, self.i)
+            self.i = close + 1
+            return self.func(name, [_ArrExpr(self.f, a).value() for a in args])
+        m = self.f.mats.get(name)
+        if m is None:
+            raise _Bad(f"unknown name '{name}'; only numbers, constant expressions and tables assigned "
+                       f"before are read")
+        a = m.array() if m.rows else np.zeros((0, 0))
+        if not call:
+            return a
+        args, close = _args(self.toks, self.i)
+        self.i = close + 1
+        return self.subscript(a, args)
+
+    def func(self, name: str, args: list[np.ndarray]) -> np.ndarray:
+        if name == "length" and len(args) == 1:
+            return np.array([[float(max(args[0].shape) if args[0].size else 0)]])
+        if name == "numel" and len(args) == 1:
+            return np.array([[float(args[0].size)]])
+        if name == "size" and len(args) == 1:
+            return np.array([[float(args[0].shape[0]), float(args[0].shape[1])]])
+        if name == "size" and len(args) == 2:
+            k = self.scalar(args[1], "size's dimension")
+            return np.array([[float(args[0].shape[int(k) - 1]) if k in (1, 2) else 1.0]])
+        if name in ("zeros", "ones") and len(args) in (1, 2):
+            dims = [int(self.scalar(a, f"{name}'s size")) for a in args]
+            dims = dims * 2 if len(dims) == 1 else dims
+            if min(dims) < 0 or max(dims) > 1e5:
+                raise _Bad(f"{name}: size out of range")
+            return (np.zeros if name == "zeros" else np.ones)(dims)
+        raise _Bad(f"{name} with {len(args)} arguments is not supported")
+
+    def subscript(self, a: np.ndarray, args: list[list[Tok]]) -> np.ndarray:
+        if len(args) == 2:
+            r = _index(self.f, args[0], a.shape[0], a.shape[0], 0)
+            c = _index(self.f, args[1], a.shape[1], a.shape[1], 0)
+            if (r.size and r.max() >= a.shape[0]) or (c.size and c.max() >= a.shape[1]):
+                raise _Bad(f"index beyond the {a.shape[0]}x{a.shape[1]} table")
+            return a[np.ix_(r, c)]
+        if len(args) == 1:
+            v = a.reshape(-1, order="F")
+            k = _index(self.f, args[0], v.size, v.size, 0)
+            if k.size and k.max() >= v.size:
+                raise _Bad(f"index beyond the {v.size} elements")
+            col = (len(args[0]) == 1 and args[0][0].is_op(":")) or (a.shape[1] == 1 and a.shape[0] > 1)
+            return v[k][:, None] if col else v[k][None, :]
+        raise _Bad(f"{len(args)} indices (only 1 or 2 are supported)")
+
+
 def _split_entries(row: list[Tok]) -> list[list[Tok]]:
     """Entries of one matrix row. Commas separate; so do blanks between two operands, where a
     ``+``/``-`` after a blank and directly before its operand starts a new entry (``1 -2`` is two
@@ -429,6 +622,13 @@ def _add_row(f: _PstFile, name: str, m: _Matrix, row: list[Tok]) -> None:
         try:
             values.append(_Expr(ent).value())
         except _Bad as exc:
+            try:     # a range or an expression over tables: a row vector is spliced in
+                v = _ArrExpr(f, ent).value() if ent else None
+            except _Bad:
+                v = None
+            if v is not None and v.shape[0] == 1:
+                values.extend(v[0].tolist())
+                continue
             shown = f" '{f.src(ent)}'" if ent else ""
             raise CaseError(f"{f.where(name, r, c, ln)}: non-numeric entry{shown} ({exc})") from None
     if m.rows and len(values) != len(m.rows[0]):
@@ -446,45 +646,92 @@ def _scalar(f: _PstFile, name: str, toks: list[Tok], what: str, line: int) -> fl
                         f"({exc})") from None
 
 
-def _assign_element(f: _PstFile, name: str, toks: list[Tok], close: int) -> None:
-    """``name(i, j) = value``: set one element, growing the matrix with zeros like MATLAB."""
-    line = toks[0].line
+def _args(toks: list[Tok], open_: int) -> tuple[list[list[Tok]], int]:
+    """Comma-separated arguments between the parenthesis at ``open_`` and its match; and the match."""
+    close = _matching(toks, open_)
+    if close is None:
+        raise _Bad("unbalanced parenthesis")
     args: list[list[Tok]] = [[]]
     depth = 0
-    for t in toks[2:close]:
+    for t in toks[open_ + 1:close]:
         if depth == 0 and t.is_op(","):
             args.append([])
             continue
         depth += t.is_op("(", "[", "{") - t.is_op(")", "]", "}")
         args[-1].append(t)
-    rhs = toks[close + 2:]
-    unsupported = (len(args) != 2 or any(a.kind == "id" and a.text == "end" or a.is_op(":")
-                                         for arg in args for a in arg)
-                   or (rhs and rhs[0].is_op("[")))
-    if unsupported:
-        raise CaseError(f"{f.where(name, None, None, line)}: statement '{f.src(toks)}' is not supported "
-                        f"(only name(i, j) = number)")
-    idx = []
-    for arg in args:
-        v = _scalar(f, name, arg, "index", line)
-        if v != round(v) or v < 1 or v > 1e6:
-            raise CaseError(f"{f.where(name, None, None, line)}: index {v:g} must be a positive integer")
-        idx.append(int(v))
-    i, j = idx
+    if args == [[]]:
+        args = []
+    return args, close
+
+
+def _assign_indexed(f: _PstFile, name: str, toks: list[Tok], close: int) -> None:
+    """``name(i, j) = expr`` (element, row, column, range or ``end`` indices; the matrix grows with
+    zeros as in MATLAB) and ``name(k) = expr`` (linear index of a vector)."""
+    line = toks[0].line
+    m = f.mats.get(name)
+    a = m.array() if m is not None else np.zeros((0, 0))
     try:
-        val = _Expr(rhs).value()
+        args, _ = _args(toks, 1)
+        rhs = _ArrExpr(f, toks[close + 2:]).value()
+        a = _assign(f, a, args, rhs)
     except _Bad as exc:
-        raise CaseError(f"{f.where(name, i, j, line)}: non-numeric entry '{f.src(rhs)}' ({exc})") from None
-    m = f.mats.get(name) or _Matrix([], [], line)
-    width = max(j, len(m.rows[0]) if m.rows else 0)
-    for r in m.rows:
-        r.extend([0.0] * (width - len(r)))
-    while len(m.rows) < i:
-        m.rows.append([0.0] * width)
-        m.lines.append(line)
-    m.rows[i - 1][j - 1] = val
-    f.mats[name] = m
+        raise CaseError(f"{f.where(name, None, None, line)}: statement '{f.src(toks)}' cannot be read "
+                        f"({exc})") from None
+    lines = (m.lines if m is not None else [])[:a.shape[0]]
+    f.mats[name] = _Matrix([list(r) for r in a.tolist()], lines + [line] * (a.shape[0] - len(lines)),
+                           m.line if m is not None else line)
     f.opaque.pop(name, None)
+
+
+def _assign(f: _PstFile, a: np.ndarray, args: list[list[Tok]], rhs: np.ndarray) -> np.ndarray:
+    """``a`` with ``a(args) = rhs`` applied (MATLAB semantics for the forms the PST files use)."""
+    if len(args) not in (1, 2):
+        raise _Bad(f"{len(args)} indices (only 1 or 2 are supported)")
+    if len(args) == 1:   # linear index: vectors (and the growth of an empty matrix as a row)
+        if a.size and min(a.shape) > 1:
+            raise _Bad("a linear index into a matrix is not supported")
+        col = a.ndim == 2 and a.shape[1] == 1 and a.shape[0] > 1
+        v = a.reshape(-1)
+        k = _index(f, args[0], v.size, v.size, rhs.size)
+        need = int(k.max()) + 1 if k.size else v.size
+        if need > v.size:
+            v = np.concatenate([v, np.zeros(need - v.size)])
+        v[k] = _fit_rhs(rhs, (k.size,))
+        return v[:, None] if col else v[None, :]
+    nr, nc = a.shape
+    r = _index(f, args[0], nr, nr, rhs.shape[0] if rhs.size > 1 else 1)
+    c = _index(f, args[1], nc, nc, rhs.shape[1] if rhs.size > 1 else 1)
+    need_r = max(nr, int(r.max()) + 1 if r.size else 0)
+    need_c = max(nc, int(c.max()) + 1 if c.size else 0)
+    if (need_r, need_c) != (nr, nc):
+        b = np.zeros((need_r, need_c))
+        b[:nr, :nc] = a
+        a = b
+    else:
+        a = a.copy()
+    a[np.ix_(r, c)] = _fit_rhs(rhs, (r.size, c.size))
+    return a
+
+
+def _fit_rhs(rhs: np.ndarray, shape: tuple) -> np.ndarray:
+    if rhs.size == 1:
+        return np.full(shape, float(rhs.reshape(-1)[0]))
+    if rhs.size != int(np.prod(shape)):
+        raise _Bad(f"{rhs.shape[0]}x{rhs.shape[1]} values for a {'x'.join(map(str, shape))} block")
+    if len(shape) == 2 and rhs.shape != shape and min(rhs.shape) > 1:
+        raise _Bad(f"{rhs.shape[0]}x{rhs.shape[1]} values for a {shape[0]}x{shape[1]} block")
+    return rhs.reshape(shape, order="F") if rhs.shape != shape else rhs
+
+
+def _index(f: _PstFile, arg: list[Tok], size: int, end: int, fill: int) -> np.ndarray:
+    """0-based indices of one subscript (``:`` = all, or ``fill`` new ones of an empty dimension)."""
+    if len(arg) == 1 and arg[0].is_op(":"):
+        return np.arange(size if size else fill)
+    v = _ArrExpr(f, arg, end=end).value().reshape(-1)
+    if v.size and (np.any(v != np.round(v)) or np.any(v < 1) or np.any(v > 1e6)):
+        bad = v[(v != np.round(v)) | (v < 1) | (v > 1e6)][0]
+        raise _Bad(f"index {bad:g} must be a positive integer")
+    return v.astype(int) - 1
 
 
 def _interpret(f: _PstFile, s: _Stmt) -> None:
@@ -519,7 +766,7 @@ def _interpret(f: _PstFile, s: _Stmt) -> None:
             return
         if toks[1].is_op("{"):
             raise CaseError(f"{f.where(name, None, None, line)}: statement '{f.src(toks)}' is not supported")
-        _assign_element(f, name, toks, eq - 1)
+        _assign_indexed(f, name, toks, eq - 1)
         return
     if rhs and rhs[0].is_op("[") and _matching(rhs, 0) == len(rhs) - 1:
         f.mats[name] = _parse_matrix(f, name, rhs[1:-1], line)
@@ -528,9 +775,15 @@ def _interpret(f: _PstFile, s: _Stmt) -> None:
         if not (rhs and rhs[0].is_op("{") and _matching(rhs, 0) == 1):  # not an empty cell {}
             f.opaque[name] = line
         f.mats.pop(name, None)
-    else:
-        raise CaseError(f"{f.where(name, None, None, line)}: only a matrix literal [ ... ] can be read, "
-                        f"got '{f.src(rhs)}'")
+    else:   # an expression over numbers and the tables assigned so far
+        try:
+            a = _ArrExpr(f, rhs).value()
+        except _Bad as exc:
+            raise CaseError(f"{f.where(name, None, None, line)}: '{f.src(rhs)}' cannot be read: {exc} "
+                            f"(a matrix literal [ ... ] or an expression over numbers and tables "
+                            f"assigned before)") from None
+        f.mats[name] = _Matrix([list(r) for r in a.tolist()], [line] * a.shape[0], line)
+        f.opaque.pop(name, None)
 
 
 def _parse_text(text: str, origin: str) -> _PstFile:
@@ -620,14 +873,8 @@ def _lines(f: _PstFile) -> np.ndarray:
 
 
 def _machines(f: _PstFile) -> np.ndarray:
-    a = _get(f, "mac_con", 16)
-    if a.shape[1] >= 22:  # p and q fractions of the bus generation (mac_indx: 0 0 means 1 1)
-        frac = _fit(a[:, 21:], [1.0, 1.0])
-        for i, (p, q) in enumerate(frac):
-            if not ((p == 1 and q == 1) or (p == 0 and q == 0)):
-                raise CaseError(f"{f.where('mac_con', i + 1, 22, f.mats['mac_con'].lines[i])}: shares of "
-                                f"the bus generation ({p:g}, {q:g}) other than 1 are not supported")
-    return _fit(a, [0.0] * 21)
+    """mac_con columns 1-21 and the shares of the bus generation, columns 22-23 (0 0: the whole)."""
+    return _fit(_get(f, "mac_con", 16), [0.0] * 23)
 
 
 def _pss(f: _PstFile) -> np.ndarray:
@@ -650,6 +897,23 @@ def _governors(f: _PstFile) -> np.ndarray:
             what = "(hydro turbine, tg_hydro) is not supported" if t == 2 else "is unknown (PST has 1, 2)"
             raise CaseError(f"{f.where('tg_con', i + 1, 1, f.mats['tg_con'].lines[i])}: governor type {t} {what}")
     return a[:, :10]
+
+
+def _monitored(f: _PstFile, line: np.ndarray) -> list[str] | None:
+    """PST's lmon_con (line rows, 1-based) as 'from-to' names, measured at the from bus as PST does."""
+    m = f.mats.get("lmon_con")
+    if m is None or not m.rows:
+        return None
+    rows = m.array().reshape(-1)
+    out = []
+    for r in rows:
+        if r != round(r) or not 1 <= r <= line.shape[0]:
+            raise CaseError(f"{f.where('lmon_con', None, None, m.line)}: line row {r:g} is not in table 'line' "
+                            f"(1..{line.shape[0]})")
+        name = f"{int(line[int(r) - 1, 0])}-{int(line[int(r) - 1, 1])}"
+        if name not in out:
+            out.append(name)
+    return out
 
 
 def _check_unsupported(f: _PstFile) -> None:
@@ -692,7 +956,11 @@ def read_pst_case(path: str | Path) -> Case:
 
     for t, cols in SCHEMAS.items():
         tables.setdefault(t, np.zeros((0, len(cols))))
-    return Case(name=p.stem, tables=tables, base_mva=100.0, freq_hz=60.0, options={"pst_compat": True},
+    options = {"pst_compat": True}
+    mon = _monitored(f, tables["line"])
+    if mon is not None:
+        options["monitor"] = mon
+    return Case(name=p.stem, tables=tables, base_mva=100.0, freq_hz=60.0, options=options,
                 source=f"PST data file {path}", doc=head, origin=f.origin)
 
 
@@ -721,7 +989,8 @@ def read_pst_scenario(path: str | Path) -> Scenario | None:
     time. Column 7 is the step from that row's time on (0 -> 0.01 s). Disturbance types:
     0 fault, near end opened at row 3, line tripped at row 4; 7 fault cleared at row 3 (no line
     lost); 4 line tripped at row 2; 5 bus load removed at row 2; 6 nothing. Unbalanced faults
-    (1-3) are not supported. Only the first circuit of a parallel line is switched, as in PST.
+    (1 line to ground, 2 line-line to ground, 3 line to line) are applied as PST applies them, a
+    shunt 1/x_f at the near bus (:func:`unbalanced_fault_x`), cleared like type 0. Only the first circuit of a parallel line is switched, as in PST.
     """
     p, f = _parse_path(path)
     sw = _get(f, "sw_con", 7)
@@ -757,22 +1026,28 @@ def _sw_events(f: _PstFile, sw: np.ndarray) -> tuple[list[Event], str]:
     where = f.where("sw_con", 2, 6, f.mats["sw_con"].lines[1])
     if kind not in FAULT_TYPES:
         raise CaseError(f"{where}: unknown fault type {kind} (PST has 0-7)")
-    if kind in (1, 2, 3):
-        raise CaseError(f"{where}: fault type {kind} ({FAULT_TYPES[kind]}) is not supported: unbalanced "
-                        f"faults are not modelled (use 0 or 7 for a three-phase fault)")
+    fault: dict = {}
+    if kind in (1, 2, 3):   # PST y_switch: a positive-sequence shunt 1/x_f at the fault bus
+        z0, z2 = float(sw[1, 3]), float(sw[1, 4])
+        xf = unbalanced_fault_x(kind, z0, z2)
+        if not (math.isfinite(xf) and xf > 0):
+            raise CaseError(f"{f.where('sw_con', 2, 4, f.mats['sw_con'].lines[1])}: fault type {kind} "
+                            f"({FAULT_TYPES[kind]}) needs sequence impedances in columns 4-5 giving x_f > 0, "
+                            f"got {z0:g}, {z2:g}")
+        fault = {"x": xf}
     bus = _get(f, "bus", 10)
     if bus is None or near not in set(bus[:, 0].astype(int).tolist()):
         raise CaseError(f"{f.where('sw_con', 2, 2)}: bus {near} is not in table 'bus'")
     line: dict = {}
-    if kind in (0, 4):
+    if kind in (0, 1, 2, 3, 4):
         ln = _get(f, "line", 5)
         n_circ = 0 if ln is None else sum({int(a), int(b)} == {near, far} for a, b in ln[:, :2])
         if n_circ == 0:
             raise CaseError(f"{f.where('sw_con', 2, 3)}: no line {near}-{far} in table 'line'")
         line = {"line": [near, far], **({"circuit": 1} if n_circ > 1 else {})}
-    name = FAULT_TYPES[kind]
-    if kind == 0:
-        return [_event(f, {"t": t2, "kind": "fault", "bus": near}, 2),
+    name = FAULT_TYPES[kind] + (f" (x_f = {fault['x']:.6g} pu)" if fault else "")
+    if kind in (0, 1, 2, 3):
+        return [_event(f, {"t": t2, "kind": "fault", "bus": near, **fault}, 2),
                 _event(f, {"t": t3, "kind": "open_line_end", "bus": near, **line}, 3),
                 _event(f, {"t": t4, "kind": "trip_line", **line}, 4)], \
             f"{name} at bus {near} on line {near}-{far} at {t2:g} s, bus {near} end opened at {t3:g} s, " \
@@ -786,6 +1061,22 @@ def _sw_events(f: _PstFile, sw: np.ndarray) -> tuple[list[Event], str]:
     if kind == 5:
         return [_load_loss(f, bus, near, t2)], f"load of bus {near} lost at {t2:g} s"
     return [], "no disturbance"
+
+
+def unbalanced_fault_x(kind: int, z0: float, z2: float) -> float:
+    """Reactance x_f [pu] of the shunt PST's y_switch puts at the fault bus for an unbalanced fault
+    of sw_con type ``kind`` with the sw_con columns 4 (z0) and 5 (z2): type 1 (line to ground)
+    z0 z2/(z0 + z2), type 2 (line-line to ground) z0 + z2, type 3 (line to line) z0 (column 4, as
+    PST reads it); at least 1e-7 pu (PST's bolted fault)."""
+    if kind == 1:
+        xf = z0 * z2 / (z0 + z2) if z0 + z2 != 0 else math.nan
+    elif kind == 2:
+        xf = z0 + z2
+    elif kind == 3:
+        xf = z0
+    else:
+        raise ValueError(f"fault type {kind} is not unbalanced")
+    return max(xf, 1e-7) if math.isfinite(xf) and xf > 0 else xf
 
 
 def _load_loss(f: _PstFile, bus: np.ndarray, b: int, t: float) -> Event:

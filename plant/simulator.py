@@ -186,7 +186,7 @@ class Simulator:
     step : uniform step [s] (ignored with ``pst_steps``)
     pst_steps : use the scenario's PST step schedule (each interval's step capped at the case's
         ``max_step`` option, if it has one)
-    monitor : lines to record, as "a-b" (measured at a toward b); default the issue's set
+    monitor : lines to record, as "a-b" (measured at a toward b); default :meth:`default_monitor`
     tol : network mismatch tolerance [pu current]
     jit : use the compiled step of :mod:`plant.jit` where it applies (None: when numba is there and
         ``GRIDMPC_JIT`` is not 0); the numpy path does every other step
@@ -240,7 +240,7 @@ class Simulator:
         self.events: list[Event] = self.scenario.sorted_events()
         for ev in self.events:
             check_event(ps.network, ev, ps.gen_numbers)
-        self.monitor_names = list(monitor if monitor is not None else self.DEFAULT_MONITOR)
+        self.monitor_names = list(monitor if monitor is not None else self.default_monitor(ps))
         self._monitor_rows()
         self.t = 0.0
         self.x = ps.x0.copy()
@@ -272,6 +272,17 @@ class Simulator:
         self.kernel = _jit.make_kernel(self) if use else None
 
     # ---------------------------------------------------------------- monitored lines
+    @classmethod
+    def default_monitor(cls, ps: PowerSystem) -> list[str]:
+        """The case's monitored lines (its ``monitor`` option, PST's lmon_con), else those of
+        :data:`DEFAULT_MONITOR` (the NETS-NYPS ties) the case has."""
+        mon = ps.case.option("monitor")
+        if mon is not None:
+            return list(mon)
+        net = ps.network
+        return [n for n in cls.DEFAULT_MONITOR
+                if net.line_rows(*(int(v) for v in n.split("-"))) or tuple(int(v) for v in n.split("-")) in net.case.line_alias]
+
     def _monitor_rows(self):
         net = self.ps.network
         rows, at_from, owner = [], [], []

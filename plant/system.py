@@ -79,8 +79,6 @@ class PowerSystem:
         self.bus_idx = bus_index_map(case)
         self.bus_numbers = case.bus_numbers
         m = mac.machine_params(case, self.bus_idx)
-        if len(set(m.bus.tolist())) != m.n:
-            raise CaseError(f"{case.name}: two machines on one bus are not supported")
         self.mac = m
         self.gen_numbers = m.mac
         gen_idx = {int(g): i for i, g in enumerate(m.mac)}
@@ -186,7 +184,7 @@ class PowerSystem:
     def _initialise(self):
         pf, m = self.pf, self.mac
         Vt = pf.V[m.bus]
-        mi = mac.machine_init(m, Vt, pf.Pg[m.bus], pf.Qg[m.bus])
+        mi = mac.machine_init(m, Vt, pf.Pg[m.bus] * m.p_share, pf.Qg[m.bus] * m.q_share)
         self.sat_on = mi.sat_on
         x = np.zeros(self.n_states)
         self.view(x, "mac")[:] = mi.x
@@ -201,7 +199,7 @@ class PowerSystem:
         except ValueError as e:
             raise CaseError(f"{self.case.name}: {e}") from None
         self.view(x, "dexc")[:] = xd
-        pe_m = pf.Pg[m.bus] * m.s
+        pe_m = pf.Pg[m.bus] * m.p_share * m.s
         u0 = np.where(self.pss.power_input, pe_m[self.pss.gen], 1.0)
         self.view(x, "pss")[:] = pssm.pss_init(self.pss, u0)
         try:

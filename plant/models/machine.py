@@ -61,6 +61,8 @@ class MachineParams:
     sat: np.ndarray     # (3, n): a, b, c of Sat(E) = a E^2 + b E + c
     active: np.ndarray  # (6, n) bool: state has dynamics
     omega_b: float      # rad/s
+    p_share: np.ndarray  # share of the bus's load-flow P and Q this machine takes (PST mac_con 22-23)
+    q_share: np.ndarray
 
     def __post_init__(self):
         # derived constants for the hot path
@@ -130,12 +132,16 @@ def machine_params(case: Case, bus_idx: dict[int, int]) -> MachineParams:
     active[2] = ~em          # E'q
     active[4] = ~em          # E'd
     D = np.where(sub, D0 + D1, D0)
+    psh, qsh = c("p_share"), c("q_share")
+    unset = (psh == 0) & (qsh == 0)          # PST mac_indx: 0 and 0 mean the whole bus generation
+    psh[unset], qsh[unset] = 1.0, 1.0
     return MachineParams(
         mac=m[:, 0].astype(int), bus=np.array([bus_idx[int(b)] for b in m[:, 1]]), kind=kind,
         s=case.base_mva / c("mbase"), ra=ra, xdpp=xs, xqpp=xs, xd=xd_eff, xdp=xdp, xqp_init=xqp_eff,
         xq_delta=xq_eff, xl=xl, Tdop=np.where(Tdop > 0, Tdop, 1.0), Tdopp=np.where(Tdopp > 0, Tdopp, 1.0),
         Tqop=Tqop, Tqopp=Tqopp, H=H, D=D, k6=k6, k7=k7, k8=k8, k9=k9, k10=k10, k11=k11, k12=k12,
-        k13=k13, k14=k14, k15=k15, sat=sat, active=active, omega_b=2 * np.pi * case.freq_hz)
+        k13=k13, k14=k14, k15=k15, sat=sat, active=active, omega_b=2 * np.pi * case.freq_hz,
+        p_share=psh, q_share=qsh)
 
 
 @dataclass

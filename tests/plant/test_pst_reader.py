@@ -130,9 +130,8 @@ def test_file_level_syntax():
             "bus = [3 4 ... first row continues\n  5];\r\n"
             "bus(2, 4) = 1/2;\n"
             "ibus_con = [1 0]; stab_con = [1 2 3]; junk = [1 abc];\n"
-            "tg_con = [1 2]'\n")    # a transposed literal of a table: tg_con is rejected below, not here
-    with pytest.raises(CaseError, match=r"table 'tg_con'.*only a matrix literal"):
-        parse_pst_text(text)
+            "tg_con = [1 2]'\n")    # a transposed literal
+    np.testing.assert_array_equal(parse_pst_text(text)["tg_con"], [[1], [2]])
     got = parse_pst_text(text.replace("tg_con = [1 2]'\n", ""))
     assert set(got) == {"bus"}                        # line only appears inside a string
     np.testing.assert_array_equal(got["bus"], [[3, 4, 5, 0], [0, 0, 0, 0.5]])  # last wins, then grown
@@ -144,7 +143,7 @@ def test_defaults_and_exciter_split(tmp_path):
     c = read_pst_case(write(tmp_path, text))
     np.testing.assert_array_equal(c.tables["bus"][:, 10:], [[999, -999, 0, 0], [999, -999, 0, 0]])
     np.testing.assert_array_equal(c.tables["line"], [[1, 2, 0.01, 0.1, 0, 0, 0, 1, 0, 0, 0]])   # in service, no tap changer
-    assert c.tables["machine"].shape == (1, 21) and not c.tables["machine"][0, 16:].any()
+    assert c.tables["machine"].shape == (1, 23) and not c.tables["machine"][0, 16:].any()
     np.testing.assert_array_equal(c.tables["exciter_static"], [[1, 0.01, 200, 0, 0, 0, 5, -5]])
     assert c.tables["exciter_dc"].shape == (0, 17)
     assert c.tables["pss"][0, 8:].tolist() == [0.1, -0.1]          # 9 columns: Vmin = -Vmax
@@ -159,7 +158,7 @@ def test_dc_exciter_and_extra_columns(tmp_path):
             + f"exc_con = [{dc}];\ntg_con = [1 1 1 25 5 0.1 0.5 0 1.25 5 99];\n")
     c = load_case(write(tmp_path, text))
     np.testing.assert_array_equal(c.tables["exciter_dc"][0], [float(v) for v in dc.split()[:17]])
-    assert c.tables["machine"][0, 16:].tolist() == [0, 0, 1, 0, 7]
+    assert c.tables["machine"][0, 16:].tolist() == [0, 0, 1, 0, 7, 1, 1]
     np.testing.assert_array_equal(c.tables["governor"], [[1, 1, 1, 25, 5, 0.1, 0.5, 0, 1.25, 5]])
 
 
@@ -180,12 +179,15 @@ def test_dc_exciter_and_extra_columns(tmp_path):
     ("0.01 0.1 0.0];", "0.01 0.1 0.0;", r"table 'line' \(line 4\): unterminated matrix literal: the bracket "
                                         r"opened on line 4 is not closed before line 5"),
     ("0.05 5];", "0.05 5;", r"table 'mac_con'.*unterminated.*before the end of the file"),
-    ("line = [1 2 0.01 0.1 0.0];", "line = lines_data;", r"table 'line' \(line 4\): only a matrix literal"),
+    ("line = [1 2 0.01 0.1 0.0];", "line = lines_data;", r"table 'line' \(line 4\): 'lines_data' cannot be "
+                                                        r"read: unknown name 'lines_data'"),
     ("line = [", "if 1\nline = [", r"table 'line'.*inside an if/for/while block"),
     ("% tiny", "svc_con = [1 2 100 1 -1 10 0.05];", r"table svc_con \(static VAr compensators\) is not supported"),
     ("% tiny", "tcsc_dc{1, 1} = ctrl;", r"table tcsc_dc .*is not supported"),
-    ("% tiny", "bus(:, 3) = 1;", r"statement 'bus\(:, 3\) = 1' is not supported"),
-    ("0.05 5]", "0.05 5 0 0 0 0 0 0.5 1]", r"table 'mac_con' row 1 column 22 .*shares of the bus generation"),
+    ("% tiny", "bus = [1 2]; bus(:, 1:2) = [1 2 3];", r"statement 'bus\(:, 1:2\) = \[1 2 3\]' cannot be "
+                                                     r"read \(1x3 values for a 1x2 block\)"),
+    ("% tiny", "bus = [1 2]; bus(0, 1) = 1;", r"cannot be read \(index 0 must be a positive integer\)"),
+    ("% tiny", "bus = [1 2]; bus(1, 1) = line(1, 1);", r"cannot be read \(unknown name 'line'"),
 ])
 def test_malformed_files(tmp_path, old, new, match):
     assert old in TINY
@@ -264,8 +266,8 @@ def test_sw_con_parallel_line_switches_first_circuit(tmp_path):
 
 
 @pytest.mark.parametrize("kw, match", [
-    ({"kind": 1}, r"table 'sw_con' row 2 column 6 .*fault type 1 \(line-to-ground fault\) is not supported"),
-    ({"kind": 3}, r"row 2 column 6 .*unbalanced"),
+    ({"kind": 1}, r"table 'sw_con' row 2 column 4 .*fault type 1 \(line-to-ground fault\) needs sequence "
+                  r"impedances in columns 4-5 giving x_f > 0, got 0, 0"),
     ({"kind": 9}, r"row 2 column 6 .*unknown fault type 9"),
     ({"near": 5}, r"table 'sw_con' row 2 column 2: bus 5 is not in table 'bus'"),
     ({"far": 2}, r"table 'sw_con' row 2 column 3: no line 2-2"),
@@ -295,3 +297,64 @@ def test_sw_con_four_rows_end_at_far_end_clearing(tmp_path):
                                                  "0.2 0 0 0 0 0 0];")
     sc = read_pst_scenario(write(tmp_path, text))
     assert sc.duration == 0.2 and sc.pst_steps == [(0.0, 0.01), (0.1, 0.005), (0.15, 0.005)]
+
+
+# ---------------------------------------------------------------------------------------------- statements
+
+
+def test_matlab_statements_beyond_literals():
+    text = """\
+line = [1 2 3 4 5; 2 3 4 5 6; 4 5 6 7 8];
+bus = [1 2 3 400 500 600 700 8 9 10; 2 3 4 5 6 7 8 9 10 11];
+bus(:,4:7) = bus(:,4:7)/100;   % MVA to pu conversion (datanp48)
+lmon_con = [1:length(line(:,1))]';   % d2a_dce
+pss_con = bus(1,:);          % row taken from a table
+pss_con(2, :) = [9 8 7 6 5 4 3 2 1 0];
+tg_con = bus(end, [1 3]) * 2 - 1;
+tg_con(2, end + 1) = 2^-1 + size(line, 1);
+exc_con = [1 2 3 4 5 6 7]';  % data50m's transposed list
+load_con = zeros(2, 3) + ones(2, 3) .* [1 2 3; 4 5 6];
+load_con(:, 2) = load_con(:, 1) + 10 ...
+              - 1;
+"""
+    got = parse_pst_text(text)
+    np.testing.assert_allclose(got["bus"][:, 3:7], [[4, 5, 6, 7], [0.05, 0.06, 0.07, 0.08]])
+    np.testing.assert_array_equal(got["bus"][:, [0, 1, 2, 7, 8, 9]], [[1, 2, 3, 8, 9, 10], [2, 3, 4, 9, 10, 11]])
+    np.testing.assert_array_equal(got["lmon_con"], [[1], [2], [3]])
+    np.testing.assert_array_equal(got["pss_con"][1], [9, 8, 7, 6, 5, 4, 3, 2, 1, 0])
+    np.testing.assert_allclose(got["pss_con"][0], got["bus"][0])
+    np.testing.assert_allclose(got["tg_con"], [[3, 7, 0], [0, 0, 3.5]])
+    assert got["exc_con"].shape == (7, 1)
+    np.testing.assert_array_equal(got["load_con"], [[1, 10, 3], [4, 13, 6]])
+
+
+def test_shared_generator_bus_and_monitored_lines(tmp_path):
+    """Two machines on bus 1 taking 60 % / 40 % of its P and 70 % / 30 % of its Q (mac_con cols 22-23)."""
+    from plant.system import PowerSystem
+
+    m2 = "2 1 100 0.1 0 1.0 0.3 0.25 5 0.05 0.9 0.5 0.25 1 0.05 4"
+    text = TINY.replace("0.05 5];", f"0.05 5 0 0 0 0 0 0.6 0.7;\n {m2} 0 0 0 0 0 0.4 0.3];")
+    text += "lmon_con = [1];\n"
+    case = load_case(write(tmp_path, text))
+    assert case.option("monitor") == ["1-2"]
+    ps = PowerSystem(case)
+    assert ps.rest_residual()[0] < 1e-9
+    # independent fact: the two machines' electrical outputs add up to the load-flow generation of bus 1
+    from plant.network import Topology
+    from plant.models.machine import rotor_phasors
+    net = ps.network.reduced(Topology())
+    psi = rotor_phasors(ps.mac, ps.view(ps.x0, "mac"))[3]
+    Ig = net.gen_currents(psi, net.solve(psi, np.zeros(0), ps.Vn0, tol=1e-12))
+    S = ps.pf.V[0] * np.conj(Ig)
+    np.testing.assert_allclose(S, [0.6 * ps.pf.Pg[0] + 0.7j * ps.pf.Qg[0], 0.4 * ps.pf.Pg[0] + 0.3j * ps.pf.Qg[0]],
+                               atol=1e-9)
+
+
+@pytest.mark.parametrize("kind, z0, z2, x", [(1, 0.001, 0.1, 0.001 * 0.1 / 0.101), (2, 0.02, 0.05, 0.07),
+                                             (3, 0.03, 0.05, 0.03)])
+def test_unbalanced_faults_as_pst_applies_them(tmp_path, kind, z0, z2, x):
+    text = sw_case(tmp_path, kind=kind).read_text().replace(f"0.1  2 1 0 0 {kind}", f"0.1  2 1 {z0} {z2} {kind}")
+    sc = read_pst_scenario(write(tmp_path, text))
+    assert sc.events[0].get("x") == pytest.approx(x, rel=1e-12)
+    assert [e.kind for e in sc.events] == ["fault", "open_line_end", "trip_line"]
+    assert [e.t for e in sc.events] == [0.1, 0.15, 0.2]
