@@ -149,8 +149,8 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("Tmax", "pu mbase", "pos", None),
         ("Ts", "s", "pos", None),
         ("Tc", "s", "pos", None),
-        ("T3", "s", "time", 0.0),
-        ("T4", "s", "time", 0.0),
+        ("T3", "s", "real", 0.0),     # lead time constants may be negative: a hydro unit's
+        ("T4", "s", "real", 0.0),     # (1 - Tw s)/(1 + Tw s / 2) is T4 = -Tw, T5 = Tw/2 (PST tg)
         ("T5", "s", "pos", None),
     ],
     # network equivalents (generated for area models): a series admittance y = G + jB between two buses,

@@ -4,7 +4,9 @@
     Ts x1' = P_ord - x1
     Tc x2' = (1 - T3/Tc) x1 - x2,          y2  = x2 + (T3/Tc) x1
     T5 x3' = (1 - T4/T5) y2 - x3,          P_m = x3 + (T4/T5) y2
-States (3, n): x1, x2, x3. P_ref is chosen so that omega = 1 is an equilibrium.
+States (3, n): x1, x2, x3. P_ref is chosen so that omega = 1 is an equilibrium. From P_ord to P_m:
+1/(1 + s Ts) (1 + s T3)/(1 + s Tc) (1 + s T4)/(1 + s T5). T3 and T4 may be negative (PST allows it):
+a hydro turbine's water column (1 - s Tw)/(1 + s Tw/2) is T4 = -Tw, T5 = Tw/2 (PST's d19 cases).
 """
 from __future__ import annotations
 

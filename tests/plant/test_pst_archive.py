@@ -1,0 +1,72 @@
+"""The whole PST 3.0 archive (../shared/cases/pst_archive, 46 data files as PST users have them):
+each file runs at rest (flat scenario, speed deviation below 1e-7 pu over 1 s) or is refused with a
+message naming what is unsupported, as PST itself refuses it where it does."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant.case import load_case
+from plant.errors import GridMPCError
+from plant.simulator import Simulator
+from plant.system import PowerSystem
+from tests.conftest import SHARED
+
+ARCHIVE = SHARED / "cases" / "pst_archive"
+FILES = sorted(p.name for p in ARCHIVE.glob("*.m")) if ARCHIVE.is_dir() else []
+
+# the files refused, and what the message must name
+REFUSED = {
+    "d2a_vs.m": r"required table 'mac_con' is missing",                       # a load-flow case only
+    "datane.m": r"exciter of G2 \(IEEE DC1\): initial V_R = 5\.\d+ pu exceeds its upper limit",  # as PST
+    "d_testdc.m": r"dcsp_con \(HVDC converters\) is not supported",
+    "d2a_dce.m": r"svc_con \(static VAr compensators\) is not supported",
+    "d2a_dcem.m": r"svc_con \(static VAr compensators\) is not supported",
+    "d2a_dcempf.m": r"svc_con \(static VAr compensators\) is not supported",
+    "d2a_pflf.m": r"svc_con \(static VAr compensators\) is not supported",
+    "d2aload2.m": r"svc_con \(static VAr compensators\) is not supported",
+    "data2a.m": r"svc_con \(static VAr compensators\) is not supported",
+    "datasmib_svc.m": r"svc_con \(static VAr compensators\) is not supported",
+    "d2aload.m": r"ind_con \(induction motors\) is not supported",
+    "da3m9bst.m": r"ind_con \(induction motors\) is not supported",
+    "data3m9b.m": r"ind_con \(induction motors\) is not supported",
+    "data3mIg.m": r"ind_con \(induction motors\) is not supported",
+    "d2a_pssd.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
+    "datasmib.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
+    "datasmib_tcsc.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
+    "d19jlm.m": r"lmod_con \(active load modulation\) is not supported",
+}
+AT_REST_MIN = 28   # files of the archive that must run at rest
+
+
+def _outcome(name: str):
+    """None if the file runs at rest, else the refusal message; raises on anything else."""
+    try:
+        ps = PowerSystem(load_case(ARCHIVE / name))
+    except GridMPCError as exc:
+        return str(exc)
+    sim = Simulator(ps, None, step=0.01, monitor=[], record=True)
+    rec = sim.run(1.0)
+    dev = float(np.max(np.abs(rec.omega() - 1.0)))
+    assert dev < 1e-7, f"{name}: speed deviation {dev:.3g} pu over 1 s of the flat scenario"
+    return None
+
+
+@pytest.mark.slow
+def test_archive_runs_at_rest_or_is_refused_clearly():
+    if not FILES:
+        pytest.skip(f"{ARCHIVE} not available (the PST 3.0 archive of the shared folder)")
+    import re
+
+    at_rest, refused = [], {}
+    for name in FILES:
+        why = _outcome(name)
+        if why is None:
+            at_rest.append(name)
+            assert name not in REFUSED, f"{name} now runs: take it out of REFUSED"
+        else:
+            refused[name] = why
+            assert name in REFUSED, f"{name} refused unexpectedly: {why}"
+            assert re.search(REFUSED[name], why), f"{name}: {why!r} does not match {REFUSED[name]!r}"
+    assert len(FILES) == 46
+    assert len(at_rest) >= AT_REST_MIN, (len(at_rest), sorted(refused))
