@@ -1,6 +1,7 @@
 """C37.118.2 stream costs for the run's PMUs (paper70, paper70-2areas: 22 PMUs in one stream).
 
-Prints, per data frame (one frame = one measurement set of every PMU):
+Prints, per data frame (one frame = one measurement set of every PMU), in CPU time of this process
+(``time.process_time``: less sensitive to other load on the machine than wall time):
 
 * encode + send [us]: StreamEncoder.data_frame and a TCP send on loopback (gridmpc's server path);
 * receive + decode [us]: recv, FrameSplitter and StreamDecoder.decode into PMU readings (the ingest);
@@ -43,14 +44,14 @@ def codec_costs(pmus, ids, st, n):
     a, b = socket.socketpair()
     a.setblocking(True)
     frames = []
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for k in range(n):
         f = enc.data_frame(k / st.rate, rs[k % 50])
         a.sendall(f)
         frames.append(len(f))
         if k % 64 == 63:                 # keep the socket buffer from filling: drain on the other side
             _drain(b, sum(frames[-64:]))
-    t_enc = time.perf_counter() - t0
+    t_enc = time.process_time() - t0
     a.close()
     b.close()
     raw = [enc.data_frame(k / st.rate, rs[k % 50]) for k in range(n)]
@@ -60,14 +61,14 @@ def codec_costs(pmus, ids, st, n):
     got = 0
     for i in range(0, n, 64):
         a.sendall(b"".join(raw[i:i + 64]))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         want = min(64, n - i)
         while want:
             for f in sp.feed(b.recv(1 << 20)):
                 dec.decode(f)
                 got += 1
                 want -= 1
-        t_dec += time.perf_counter() - t0
+        t_dec += time.process_time() - t0
     a.close()
     b.close()
     return frames[0], t_enc / n * 1e6, t_dec / n * 1e6
@@ -118,7 +119,7 @@ def main() -> None:
     for fmt, floats, polar in (("float-polar", True, True), ("int-rect", False, False)):
         st = StreamSettings(idcode=1, epoch=1_700_000_000, rate=50, floats=floats, polar=polar)
         size, enc_us, dec_us = codec_costs(pmus, ids, st, a.frames)
-        print(f"{fmt:12s} data frame {size} bytes: encode + send {enc_us:7.1f} us, receive + decode {dec_us:7.1f} us")
+        print(f"{fmt:12s} data frame {size} bytes: encode + send {enc_us:7.1f} us, receive + decode {dec_us:7.1f} us (CPU)")
     for rate in sorted({50, a.rate}):
         st = StreamSettings(idcode=1, epoch=1_700_000_000, rate=rate)
         med, p99, mx = latency(pmus, ids, st, a.seconds)

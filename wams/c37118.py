@@ -31,6 +31,8 @@ import math
 import struct
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .pmu import FLAG_INVALID, FLAG_STALE, FLAG_TIME_UNLOCKED
 
 SYNC_BYTE = 0xAA
@@ -119,6 +121,25 @@ def flags_to_stat(flags: int, *, absent: bool = False, version: int = VERSION_20
     if flags & FLAG_TIME_UNLOCKED:
         s |= STAT_SYNC_LOST
     return s
+
+
+_TABLES: dict[int, np.ndarray] = {}
+
+
+def flags_table(version: int = VERSION_2011) -> np.ndarray:
+    """``stat_to_flags`` of every STAT word (uint8[65536], read-only), built with array operations."""
+    t = _TABLES.get(version)
+    if t is None:
+        s = np.arange(65536, dtype=np.uint32)
+        f = np.where(s & STAT_DATA_ERROR, FLAG_INVALID, 0)
+        f |= np.where(s & (STAT_SYNC_LOST | STAT_SORT_ARRIVAL | STAT_UNLOCKED_TIME), FLAG_TIME_UNLOCKED, 0)
+        if version >= VERSION_2011:
+            f |= np.where((s & STAT_TIME_QUALITY) >> 6 == TQ_UNKNOWN, FLAG_TIME_UNLOCKED, 0)
+            f |= np.where(s & STAT_DATA_MODIFIED, FLAG_STALE, 0)
+        t = f.astype(np.uint8)
+        t.setflags(write=False)
+        _TABLES[version] = t
+    return t
 
 
 # ---------------------------------------------------------------------------------------- common
@@ -287,6 +308,7 @@ class ConfigFrame:
         if self.data_rate == 0 or not -32767 <= self.data_rate <= 32767:
             raise C37Error(f"DATA_RATE must be a non-zero 16-bit integer, got {self.data_rate!r}", "config")
         object.__setattr__(self, "_data", _DataCodec(self))
+        object.__setattr__(self, "_arrays", None)
 
     @property
     def period(self) -> float:
@@ -322,6 +344,14 @@ class ConfigFrame:
         if len(frame) != self._data.size:
             raise C37Error(f"data frame of {len(frame)} bytes, the configuration needs {self._data.size}", "config")
         return DataFrame(head, self._data.unpack(self, frame, head.version))
+
+
+    @property
+    def arrays(self) -> "ArrayCodec":
+        """The vectorized data-frame codec of this configuration (built on first use)."""
+        if self._arrays is None:
+            object.__setattr__(self, "_arrays", ArrayCodec(self))
+        return self._arrays
 
 
 @dataclass(frozen=True)
@@ -473,6 +503,171 @@ class _DataCodec:
             out.append(codec.decode(v[o:o + n], version))
             o += n
         return tuple(out)
+
+
+@dataclass(frozen=True)
+class DataArrays:
+    """A data frame as arrays over the configuration's stations. Per station: ``stat`` (uint16),
+    ``freq`` [Hz], ``dfreq`` [Hz/s]; every station's phasors [V, A] in ``phasors`` (station i's are
+    ``phasors[ph_start[i]:ph_start[i + 1]]``), likewise ``analogs`` and ``digitals``."""
+
+    head: FrameHead
+    stat: np.ndarray
+    phasors: np.ndarray
+    freq: np.ndarray
+    dfreq: np.ndarray
+    analogs: np.ndarray
+    digitals: np.ndarray
+
+
+_W = {"u2": (">u2", 2), "i2": (">i2", 2), "f4": (">f4", 4)}
+
+
+class ArrayCodec:
+    """Data frames of one configuration packed and unpacked with array operations (no Python loop
+    over stations): every word of the body has a byte position and a type (u2, i2, f4); a frame is
+    gathered or scattered per type with one fancy index, and the format conversions (integer
+    scales, polar/rectangular, FNOM deviation, the 0x8000 no-data code) are applied with masks.
+    Same values as ``ConfigFrame.pack_data``/``unpack_data`` (tests check both ways)."""
+
+    def __init__(self, cfg: "ConfigFrame"):
+        self.cfg = cfg
+        words: list[tuple[int, str]] = []        # (byte offset in the frame, type) of every word
+        stat_w, ph0, ph1, fr_w, df_w, an_w, dg_w = [], [], [], [], [], [], []
+        ph_rect, ph_float, ph_k, an_float, an_k, fr_float, fnom = [], [], [], [], [], [], []
+        self.ph_start, self.an_start, self.dg_start = [0], [0], [0]
+        o = 14
+
+        def word(kind):
+            nonlocal o
+            words.append((o, kind))
+            o += _W[kind][1]
+            return len(words) - 1
+
+        for st in cfg.stations:
+            stat_w.append(word("u2"))
+            pk = "f4" if st.phasor_float else "i2"
+            for _cur, fac in st.phasor_units:
+                ph0.append(word("f4" if st.phasor_float else ("u2" if st.polar else "i2")))
+                ph1.append(word(pk))
+                ph_rect.append(not st.polar)
+                ph_float.append(st.phasor_float)
+                ph_k.append(fac * 1e-5)
+            fk = "f4" if st.freq_float else "i2"
+            fr_w.append(word(fk))
+            df_w.append(word(fk))
+            fr_float.append(st.freq_float)
+            fnom.append(float(st.fnom))
+            for _kind, scale in st.analog_units:
+                an_w.append(word("f4" if st.analog_float else "i2"))
+                an_float.append(st.analog_float)
+                an_k.append(float(scale))
+            for _ in st.digital_units:
+                dg_w.append(word("u2"))
+            self.ph_start.append(len(ph0))
+            self.an_start.append(len(an_w))
+            self.dg_start.append(len(dg_w))
+        self.size = o + 2
+        kinds = np.array([k for _o, k in words])
+        offs = np.array([o for o, _k in words], dtype=np.intp)
+        self.groups = []
+        for kind in ("u2", "i2", "f4"):
+            sel = np.flatnonzero(kinds == kind)
+            if sel.size:
+                dt, w = _W[kind]
+                self.groups.append((kind, np.dtype(dt), sel, (offs[sel][:, None] + np.arange(w)).ravel()))
+        self.n_words = len(words)
+        a = lambda x, dt=np.intp: np.asarray(x, dtype=dt)  # noqa: E731
+        self.stat_w, self.ph0, self.ph1, self.fr_w, self.df_w = a(stat_w), a(ph0), a(ph1), a(fr_w), a(df_w)
+        self.an_w, self.dg_w = a(an_w), a(dg_w)
+        self.ph_rect, self.ph_float, self.ph_k = a(ph_rect, bool), a(ph_float, bool), a(ph_k, float)
+        self.an_float, self.an_k = a(an_float, bool), a(an_k, float)
+        self.fr_float, self.fnom = a(fr_float, bool), a(fnom, float)
+        self.ph_int, self.an_int, self.fr_int = ~self.ph_float, ~self.an_float, ~self.fr_float
+        self.stat_table = flags_table(cfg.version)
+
+    # ------------------------------------------------------------------ decode
+    def unpack(self, frame: bytes | memoryview, head: FrameHead | None = None) -> DataArrays:
+        head = peek_head(frame) if head is None else head
+        cfg = self.cfg
+        if head.kind != DATA:
+            raise C37Error(f"not a data frame ({FRAME_NAMES[head.kind]})", "type")
+        if head.idcode != cfg.idcode:
+            raise C37Error(f"data frame IDCODE {head.idcode}, configuration {cfg.idcode}", "idcode")
+        if len(frame) != self.size:
+            raise C37Error(f"data frame of {len(frame)} bytes, the configuration needs {self.size}", "config")
+        buf = np.frombuffer(frame, dtype=np.uint8)
+        W = np.empty(self.n_words)
+        for _kind, dt, sel, idx in self.groups:
+            W[sel] = buf[idx].view(dt)
+        nan = math.nan
+        c0, c1 = W[self.ph0], W[self.ph1]
+        if self.ph_int.any():
+            gap = self.ph_int & ((c1 == NO_DATA) | (self.ph_rect & (c0 == NO_DATA)))
+            c0 = np.where(self.ph_int, c0 * self.ph_k, c0)
+            c1 = np.where(self.ph_int & self.ph_rect, c1 * self.ph_k, c1)
+            c1 = np.where(self.ph_int & ~self.ph_rect, c1 * 1e-4, c1)
+            c0 = np.where(gap, nan, c0)
+        polar = ~self.ph_rect
+        ph = np.where(polar, c0 * np.cos(c1), c0) + 1j * np.where(polar, c0 * np.sin(c1), c1)
+        f, df = W[self.fr_w], W[self.df_w]
+        if self.fr_int.any():
+            f = np.where(self.fr_int, np.where(f == NO_DATA, nan, self.fnom + f * 1e-3), f)
+            df = np.where(self.fr_int, np.where(df == NO_DATA, nan, df * 0.01), df)
+        an = W[self.an_w]
+        if self.an_int.any():
+            an = np.where(self.an_int, np.where(an == NO_DATA, nan, an * self.an_k), an)
+        return DataArrays(head, W[self.stat_w].astype(np.uint16), ph, f, df, an, W[self.dg_w].astype(np.uint16))
+
+    # ------------------------------------------------------------------ encode
+    def pack(self, soc: int, fracsec: int, time_flags: int, stat, phasors, freq, dfreq, analogs=(), digitals=()) -> bytes:
+        """A data frame from arrays laid out as ``DataArrays``'s."""
+        W = np.empty(self.n_words)
+        ph = np.asarray(phasors, dtype=complex)
+        if ph.shape != self.ph0.shape:
+            raise C37Error(f"{ph.size} phasors for {self.ph0.size}", "format")
+        polar = ~self.ph_rect
+        with np.errstate(invalid="ignore"):
+            c0 = np.where(polar, np.abs(ph), ph.real)
+            c1 = np.where(polar, np.angle(ph), ph.imag)
+        if self.ph_int.any():
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c0 = np.where(self.ph_int, c0 / self.ph_k, c0)
+                c1 = np.where(self.ph_int, np.where(self.ph_rect, c1 / self.ph_k, c1 * 1e4), c1)
+            # an absent phasor: the no-data code in both words (0x8000 in an unsigned magnitude too)
+            c0 = np.where(self.ph_int & ~np.isfinite(c0), np.where(polar, 0x8000, NO_DATA), c0)
+        W[self.ph0], W[self.ph1] = c0, c1
+        f, df = np.asarray(freq, dtype=float), np.asarray(dfreq, dtype=float)
+        if self.fr_int.any():
+            f = np.where(self.fr_int, (f - self.fnom) * 1e3, f)
+            df = np.where(self.fr_int, df * 100.0, df)
+        W[self.fr_w], W[self.df_w] = f, df
+        an = np.asarray(analogs, dtype=float)
+        if an.shape != self.an_w.shape:
+            raise C37Error(f"{an.size} analog values for {self.an_w.size}", "format")
+        if self.an_int.any():
+            with np.errstate(invalid="ignore", divide="ignore"):
+                an = np.where(self.an_int, np.where(self.an_k != 0, an / np.where(self.an_k != 0, self.an_k, 1), an), an)
+        W[self.an_w] = an
+        W[self.stat_w] = np.asarray(stat)
+        dg = np.asarray(digitals, dtype=float)
+        if dg.shape != self.dg_w.shape:
+            raise C37Error(f"{dg.size} digital words for {self.dg_w.size}", "format")
+        W[self.dg_w] = dg
+        buf = np.empty(self.size, dtype=np.uint8)
+        for kind, dt, sel, idx in self.groups:
+            v = W[sel]
+            if kind != "f4":
+                bad = ~np.isfinite(v)
+                v = np.where(bad, NO_DATA if kind == "i2" else 0x8000, np.round(v))
+                lo, hi = (-32768, 32767) if kind == "i2" else (0, 65535)
+                if (v < lo).any() or (v > hi).any():
+                    raise C37Error("a value does not fit its 16-bit field (range the PHUNIT/ANUNIT scale)", "format")
+            buf[idx] = v.astype(dt).view(np.uint8)
+        buf[:14] = np.frombuffer(_HEAD.pack(SYNC_BYTE, DATA << 4 | self.cfg.version, self.size, self.cfg.idcode,
+                                            soc, time_flags << 24 | fracsec), dtype=np.uint8)
+        raw = buf[:-2].tobytes()
+        return raw + struct.pack(">H", crc_ccitt(raw))
 
 
 def unpack_config(frame: bytes | memoryview, head: FrameHead | None = None) -> ConfigFrame:

@@ -125,7 +125,19 @@ class StreamEncoder:
             self._absent[s.name] = (c.flags_to_stat(0, absent=True), (nan,) * len(s.phasor_names), math.nan,
                                     math.nan, (math.nan,) * len(s.analog_names), ())
         self._stat = [c.flags_to_stat(f, version=settings.version) for f in range(8)]
-        self._ib = 1.0 / settings.i_base
+        self._stat_arr = np.array(self._stat, dtype=np.uint16)
+        self._stat_absent = c.flags_to_stat(0, absent=True, version=settings.version)
+        # array layout (wams.c37118.ArrayCodec): V first, then the lines' currents, per station
+        ac = self.cfg.arrays
+        self.ids = [p.pmu_id for p in self.pmus]
+        self._n_lines = [len(p.lines) for p in self.pmus]
+        self._v_idx = np.array(ac.ph_start[:-1], dtype=np.intp)
+        self._cur_idx = np.array([ac.ph_start[i] + 1 + j for i, n in enumerate(self._n_lines) for j in range(n)],
+                                 dtype=np.intp)
+        self._cur_owner = np.array([i for i, n in enumerate(self._n_lines) for _ in range(n)], dtype=np.intp)
+        self._ph_owner = np.repeat(np.arange(len(self.pmus)), np.diff(ac.ph_start))
+        self._gen = [i for i, p in enumerate(self.pmus) if p.gen is not None]
+        self._nan_lines = [np.full(n, math.nan) for n in self._n_lines]
 
     def config_frame(self, kind: int = c.CFG2, t: float | None = None) -> bytes:
         soc, frac = self.split(t) if t is not None else (self.st.epoch, 0)
@@ -142,8 +154,7 @@ class StreamEncoder:
         return self.st.epoch + k + soc, frac
 
     def block(self, r) -> tuple:
-        """One PMU block from a reading (``PMUReading`` or ``PMUFrame``); plain floats, no arrays
-        (this runs for every PMU of every frame)."""
+        """One PMU block from a reading (``PMUReading`` or ``PMUFrame``), for ``data_frame_blocks``."""
         flags = int(r.flags)
         vm, va = r.vm, r.va
         V = complex(vm * math.cos(va), vm * math.sin(va))
@@ -164,7 +175,40 @@ class StreamEncoder:
 
     def data_frame(self, t: float, readings: Iterable, time_unlocked: bool = False) -> bytes:
         """The data frame of instant ``t`` [s]: one block per PMU of the stream, absent ones
-        marked so. ``readings``: those of instant t (others are ignored)."""
+        marked so. ``readings``: those of instant t (others are ignored). Array operations over
+        the PMUs (``data_frame_blocks`` is the per-block reference: the same bytes)."""
+        by_id = {r.pmu_id: r for r in readings}
+        rs = [by_id.get(pid) for pid in self.ids]
+        nan = math.nan
+        absent = np.array([r is None for r in rs])
+        vm = np.array([nan if r is None else r.vm for r in rs])
+        va = np.array([nan if r is None else r.va for r in rs])
+        freq = np.array([nan if r is None else r.freq for r in rs], dtype=float)
+        rocof = np.array([nan if r is None else r.rocof for r in rs], dtype=float)
+        flags = np.array([0 if r is None else int(r.flags) for r in rs], dtype=np.intp)
+        V = vm * np.exp(1j * va)
+        ph = np.empty(self._ph_owner.size, dtype=complex)
+        ph[self._v_idx] = V * self.st.v_base
+        if self._cur_idx.size:
+            P = np.concatenate([self._nan_lines[i] if r is None else r.p for i, r in enumerate(rs) if self._n_lines[i]])
+            Q = np.concatenate([self._nan_lines[i] if r is None else r.q for i, r in enumerate(rs) if self._n_lines[i]])
+            with np.errstate(all="ignore"):
+                ph[self._cur_idx] = np.conj((P + 1j * Q) / V[self._cur_owner]) * self.st.i_base
+        bad = absent | (flags & FLAG_INVALID).astype(bool)
+        ph[bad[self._ph_owner]] = complex(nan, nan)
+        an = np.empty(2 * len(self._gen))
+        for k, i in enumerate(self._gen):
+            r = rs[i]
+            gs = None if r is None else getattr(r, "gen_speed", None)
+            an[2 * k:2 * k + 2] = (nan, nan) if gs is None else (gs, r.gen_angle)
+        stat = self._stat_arr[flags & 7]
+        stat[absent] = self._stat_absent
+        soc, frac = self.split(t)
+        return self.cfg.arrays.pack(soc, frac, c.MSG_TQ_FAULT if time_unlocked else c.MSG_TQ_LOCKED, stat, ph,
+                                    freq, rocof, an)
+
+    def data_frame_blocks(self, t: float, readings: Iterable, time_unlocked: bool = False) -> bytes:
+        """``data_frame`` block by block (``ConfigFrame.pack_data``): the reference."""
         by_id = {r.pmu_id: r for r in readings}
         blocks = [self.block(by_id[p.pmu_id]) if p.pmu_id in by_id else self._absent[p.pmu_id] for p in self.pmus]
         soc, frac = self.split(t)
@@ -210,6 +254,18 @@ class StreamDecoder:
             raise ValueError(f"stream {cfg.idcode}: two stations map to the same PMU ({sorted(mapped)})")
         self.pmu_ids = frozenset(mapped)
         self.last_t: dict[str, float] = {}
+        ac = cfg.arrays
+        self._st_idx = np.array([i for i, sl in enumerate(self.slots) if sl is not None], dtype=np.intp)
+        kept = [sl for sl in self.slots if sl is not None]
+        self._kept = kept
+        self._v_idx = np.array([ac.ph_start[i] + sl.v for i, sl in enumerate(self.slots) if sl is not None],
+                               dtype=np.intp)
+        self._cur_idx = np.array([ac.ph_start[i] + k for i, sl in enumerate(self.slots) if sl is not None
+                                  for k in sl.cur], dtype=np.intp)
+        self._cur_owner = np.array([j for j, sl in enumerate(kept) for _ in sl.cur], dtype=np.intp)
+        self._cur_start = np.cumsum([0] + [len(sl.cur) for sl in kept])
+        self._speed = [(j, ac.an_start[self._st_idx[j]] + sl.speed, ac.an_start[self._st_idx[j]] + sl.angle)
+                       for j, sl in enumerate(kept) if sl.speed is not None and sl.angle is not None]
         self.counters = Counter()
         self._tb = cfg.time_base
         self._grid = cfg.data_rate if cfg.data_rate > 0 else None
@@ -248,57 +304,63 @@ class StreamDecoder:
     def decode(self, frame: bytes, head: c.FrameHead | None = None) -> tuple[float, list[PMUReading]]:
         """(time, readings) of one data frame; absent blocks (data error 10) give no reading, a
         reading not newer than the PMU's last one is dropped (``out_of_order``). Raises C37Error."""
-        df = self.cfg.unpack_data(frame, head)
-        t = self.time_of(df.head)
-        msg_unlocked = df.head.message_time_quality == c.MSG_TQ_FAULT
-        vb, ib = 1.0 / self.st.v_base, 1.0 / self.st.i_base
-        isfinite = math.isfinite
-        rows = []                         # (slot, flags, vm, va, freq, rocof, gs, ga, offset, n)
-        flat: list[complex] = []          # every line's S [pu], one array for the frame at the end
-        for slot, b in zip(self.slots, df.blocks):
-            if slot is None:
-                continue
-            p = slot.pmu
-            if b.stat & c.STAT_DATA_ERROR == c.STAT_ERR_ABSENT:
-                self.counters["absent"] += 1
-                continue
-            last = self.last_t.get(p.pmu_id)
-            if last is not None and t <= last:
-                self.counters["out_of_order"] += 1
-                continue
-            self.last_t[p.pmu_id] = t
-            flags = b.flags | (FLAG_TIME_UNLOCKED if msg_unlocked else 0)
-            V = b.phasors[slot.v] * vb
-            vm, va = abs(V), math.atan2(V.imag, V.real)
-            S = [(b.phasors[i] * ib).conjugate() * V for i in slot.cur]
-            gs = None if slot.speed is None else float(b.analogs[slot.speed])
-            ga = None if slot.angle is None else float(b.analogs[slot.angle])
-            if gs is None or ga is None or not (isfinite(gs) and gs >= 0 and isfinite(ga)):
-                gs = ga = None
-            freq, rocof = b.freq, b.dfreq
-            finite = (isfinite(vm) and isfinite(va) and isfinite(freq) and freq > 0 and isfinite(rocof)
-                      and all(isfinite(z.real) and isfinite(z.imag) for z in S))
-            if not finite or flags & FLAG_INVALID:
-                flags |= FLAG_INVALID           # placeholders, as the project sends an invalid reading
-                vm = va = 0.0
-                S = [0j] * len(S)
-                freq, rocof = self.st.f0, 0.0
-                self.counters["invalid"] += 1
-            rows.append((slot, flags, vm, va, freq, rocof, gs, ga, len(flat), len(S)))
-            flat += S
-        arr = np.array(flat, dtype=complex)
-        P, Q = arr.real.copy(), arr.imag.copy()
+        a = self.cfg.arrays.unpack(frame, head)
+        t = self.time_of(a.head)
+        kept = self._kept
+        stat = a.stat[self._st_idx]
+        flags = self.cfg.arrays.stat_table[stat].astype(np.intp)
+        if a.head.message_time_quality == c.MSG_TQ_FAULT:
+            flags |= FLAG_TIME_UNLOCKED
+        absent = (stat & c.STAT_DATA_ERROR) == c.STAT_ERR_ABSENT
+        V = a.phasors[self._v_idx] * (1.0 / self.st.v_base)
+        vm, va = np.abs(V), np.angle(V)
+        S = V[self._cur_owner] * np.conj(a.phasors[self._cur_idx] * (1.0 / self.st.i_base))
+        freq, rocof = a.freq[self._st_idx], a.dfreq[self._st_idx]
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(vm) & np.isfinite(va) & np.isfinite(freq) & (freq > 0) & np.isfinite(rocof)
+        if S.size:
+            bad_s = ~(np.isfinite(S.real) & np.isfinite(S.imag))
+            if bad_s.any():
+                ok &= np.bincount(self._cur_owner, weights=bad_s, minlength=len(kept)) == 0
+        invalid = (~ok | (flags & FLAG_INVALID).astype(bool)) & ~absent
+        if invalid.any():             # placeholders, as the project sends an invalid reading
+            flags[invalid] |= FLAG_INVALID
+            vm[invalid] = va[invalid] = rocof[invalid] = 0.0
+            freq[invalid] = self.st.f0
+            S[invalid[self._cur_owner]] = 0.0
+            self.counters["invalid"] += int(invalid.sum())
+        P, Q = S.real.copy(), S.imag.copy()
         P.setflags(write=False)
         Q.setflags(write=False)
+        gen = {}
+        for j, i_s, i_a in self._speed:
+            gs, ga = float(a.analogs[i_s]), float(a.analogs[i_a])
+            if math.isfinite(gs) and gs >= 0 and math.isfinite(ga) and not invalid[j]:
+                gen[j] = (gs, ga)
+        n_abs = int(absent.sum())
+        if n_abs:
+            self.counters["absent"] += n_abs
+        vm_l, va_l, f_l, r_l, fl_l = vm.tolist(), va.tolist(), freq.tolist(), rocof.tolist(), flags.tolist()
+        cs = self._cur_start
         new = object.__new__
+        last = self.last_t
         out = []
-        for slot, flags, vm, va, freq, rocof, gs, ga, o, n in rows:
+        for j, slot in enumerate(kept):
+            if absent[j]:
+                continue
+            pid = slot.pmu.pmu_id
+            lt = last.get(pid)
+            if lt is not None and t <= lt:
+                self.counters["out_of_order"] += 1
+                continue
+            last[pid] = t
             p = slot.pmu
+            gs, ga = gen.get(j, (None, None))
             r = new(PMUReading)
             # the frozen dataclass filled directly, as wams.pmu does on its hot path
-            r.__dict__.update(pmu_id=p.pmu_id, area=p.area, bus=p.bus, t=t, vm=vm, va=va, freq=freq, rocof=rocof,
-                              line_ids=slot.line_ids, p=P[o:o + n], q=Q[o:o + n], gen_speed=gs, gen_angle=ga,
-                              flags=flags)
+            r.__dict__.update(pmu_id=pid, area=p.area, bus=p.bus, t=t, vm=vm_l[j], va=va_l[j], freq=f_l[j],
+                              rocof=r_l[j], line_ids=slot.line_ids, p=P[cs[j]:cs[j + 1]], q=Q[cs[j]:cs[j + 1]],
+                              gen_speed=gs, gen_angle=ga, flags=fl_l[j])
             out.append(r)
         self.counters["frames"] += 1
         return t, out

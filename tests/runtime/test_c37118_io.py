@@ -238,3 +238,45 @@ def test_server_survives_hostile_clients(server):
     finally:
         for s in (good, silent, flood):
             s.close()
+
+
+def test_ingest_survives_a_flooding_peer():
+    """A 'PMU' that floods megabytes of garbage and repeated frames between good ones: the ingest
+    drops and counts, its memory stays bounded, and the good frames come through in order."""
+    def script(fake, s):
+        enc = fake.enc
+        junk = bytes(range(256)).replace(b"\xaa", b"\x00") * 64          # 16 KiB without a SYNC byte
+        first = enc.data_frame(0.02, readings(1))
+        s.sendall(first)
+        for _ in range(200):                                            # ~3 MiB of garbage
+            s.sendall(junk)
+        for _ in range(500):                                            # the same frame again and again
+            s.sendall(first)
+        s.sendall(enc.data_frame(0.04, readings(2)))
+        time.sleep(5)
+
+    fake = FakePMU(script)
+    src, q = _ingest(f"127.0.0.1:{fake.port}", silent_s=30)
+    try:
+        a, b = q.get(timeout=30), q.get(timeout=30)
+        assert (a[1][0].t, b[1][0].t) == (0.02, 0.04)
+        st = src.stats()
+        assert st["skipped_bytes"] >= 200 * len(bytes(range(255))) * 64 // 2
+        assert st["decode_out_of_order"] == 500 * 3 and st["connections"] == 1
+    finally:
+        src.stop()
+        fake.close()
+
+
+def test_server_udp_ignores_garbage_and_foreign_commands(server):
+    u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        u.settimeout(10)
+        u.sendto(b"\xaa\x41\x00\x12garbage", ("127.0.0.1", server.port))
+        u.sendto(c.pack_command(99, c.CMD_SEND_CFG2), ("127.0.0.1", server.port))
+        u.sendto(c.pack_command(7, c.CMD_SEND_CFG2), ("127.0.0.1", server.port))
+        data, _ = u.recvfrom(65536)
+        assert c.peek_head(data).kind == c.CFG2
+        assert server.counters["wrong_idcode"] == 1 and server.counters["commands"] == 1
+    finally:
+        u.close()

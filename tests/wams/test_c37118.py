@@ -158,6 +158,12 @@ def test_stat_bits_to_flags():
     assert f(0x0200, c.VERSION_2005) == 0 and f(7 << 6, c.VERSION_2005) == 0   # reserved in 2005
 
 
+@pytest.mark.parametrize("version", [c.VERSION_2005, c.VERSION_2011])
+def test_flags_table_is_stat_to_flags(version):
+    t = c.flags_table(version)
+    assert all(t[x] == c.stat_to_flags(x, version) for x in range(0, 65536, 7))
+
+
 @pytest.mark.parametrize("flags", range(8))
 def test_flags_stat_round_trip(flags):
     assert c.stat_to_flags(c.flags_to_stat(flags)) == flags
@@ -235,3 +241,39 @@ def test_cfg3_is_refused_clearly():
     raw = c._pack_frame(c.CFG3, 2, 5, 0, 0, 0, b"\x00" * 10)
     with pytest.raises(c.UnsupportedFrame):
         c.unpack_config(raw)
+
+
+# --- the vectorized codec: the same bytes and values as the per-station one -------------------------
+def test_array_codec_on_the_annex_frame():
+    cfg = annex_cfg()
+    a = cfg.arrays.unpack(ANNEX_DATA)
+    (b,) = cfg.unpack_data(ANNEX_DATA).blocks
+    assert a.stat.tolist() == [b.stat] and a.freq.tolist() == [b.freq] and a.dfreq.tolist() == [b.dfreq]
+    assert a.phasors.tolist() == pytest.approx(list(b.phasors)) and a.analogs.tolist() == list(b.analogs)
+    assert a.digitals.tolist() == [0x3C12]
+    assert cfg.arrays.pack(1149580800, 16817, 0, a.stat, a.phasors, a.freq, a.dfreq, a.analogs, a.digitals) == ANNEX_DATA
+
+
+@pytest.mark.parametrize("polar", [False, True])
+@pytest.mark.parametrize("pf", [False, True])
+@pytest.mark.parametrize("ff", [False, True])
+@pytest.mark.parametrize("af", [False, True])
+def test_array_codec_equals_the_struct_codec(polar, pf, ff, af):
+    st1 = _station(polar, pf, af, ff)
+    st2 = _station(not polar, not pf, af, not ff, "S2", 12)     # mixed formats in one frame
+    cfg = c.ConfigFrame(1, (st1, st2), data_rate=60)
+    nan = complex(math.nan, math.nan)
+    V, I = 199186.0 * complex(math.cos(2.9), math.sin(2.9)), 1200.0 * complex(math.cos(-0.2), math.sin(-0.2))
+    blocks = [(0x0200, (V, I), 59.987, -0.42, (12.0,), ()), (c.STAT_ERR_ABSENT, (nan, nan), math.nan, math.nan, (math.nan,), ())]
+    raw = cfg.pack_data(1_700_000_000, 16667, blocks, 0x0F)
+    ph = [z for b in blocks for z in b[1]]
+    got = cfg.arrays.pack(1_700_000_000, 16667, 0x0F, [b[0] for b in blocks], ph, [b[2] for b in blocks],
+                          [b[3] for b in blocks], [b[4][0] for b in blocks])
+    assert got == raw
+    a = cfg.arrays.unpack(raw)
+    ref = cfg.unpack_data(raw).blocks
+    assert a.stat.tolist() == [b.stat for b in ref]
+    for x, y in zip(a.phasors.tolist(), [z for b in ref for z in b.phasors]):
+        assert (math.isnan(x.real) and math.isnan(y.real)) or x == pytest.approx(y, rel=1e-12, abs=1e-9)
+    assert a.freq.tolist()[0] == pytest.approx(ref[0].freq) and math.isnan(a.freq[1]) == math.isnan(ref[1].freq)
+    assert cfg.arrays.stat_table[0x0200] == FLAG_STALE

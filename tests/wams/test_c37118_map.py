@@ -106,3 +106,12 @@ def test_mapping_by_station_name_when_idcodes_differ():
 def test_rate_must_be_whole():
     with pytest.raises(ValueError):
         StreamSettings(rate=12.5)
+
+
+@pytest.mark.parametrize("floats,polar", [(True, True), (True, False), (False, False), (False, True)])
+def test_array_encoder_equals_the_block_reference(floats, polar):
+    enc, _ = codec(floats=floats, polar=polar)
+    for k, (sub, flags) in enumerate([(slice(None), 0), (slice(0, 2), 0), (slice(1, None), FLAG_INVALID),
+                                      (slice(None), FLAG_STALE | FLAG_TIME_UNLOCKED)]):
+        rs = readings(0.1 * k, flags)[sub]
+        assert enc.data_frame(0.1 * k, rs) == enc.data_frame_blocks(0.1 * k, rs)
