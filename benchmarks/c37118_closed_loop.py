@@ -24,7 +24,10 @@ def run(out: Path, duration: float, c37: bool) -> tuple[float, int]:
     cfg.run.out = str(out)
     cfg.run.clock, cfg.run.duration = "realtime", duration
     if c37:
-        (port,) = free_ports(1)
+        # the stream's port and the bus endpoints from one batch: distinct ports
+        names = cfg.processes() + ["launcher"]
+        *bus, port = free_ports(len(names) + 1)
+        cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, bus)}
         cfg.wams.source, cfg.wams.c37118_source = "c37118", [f"127.0.0.1:{port}"]
         cfg.wams.c37118_serve = f"127.0.0.1:{port}"
     if launch(cfg.validate(), progress=False) != 0:

@@ -14,8 +14,11 @@ pytestmark = [pytest.mark.bus, pytest.mark.slow]
 
 
 def test_realtime_closed_loop_fed_by_a_c37118_stream(tmp_path):
-    (port,) = free_ports(1)
     cfg = RunConfig()
+    # the stream's port and the bus endpoints from one batch: distinct ports
+    names = cfg.processes() + ["launcher"]
+    *bus, port = free_ports(len(names) + 1)
+    cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, bus)}
     cfg.run.out = str(tmp_path / "c37")
     cfg.run.clock, cfg.run.duration = "realtime", 3.0
     cfg.wams.source, cfg.wams.c37118_source = "c37118", [f"127.0.0.1:{port}"]
