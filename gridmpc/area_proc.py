@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
@@ -108,7 +109,22 @@ class AreaProcess:
         k = round(t / self.dt)
         return abs(t - k * self.dt) < TOL
 
-    def on_state(self, s) -> None:
+    def on_state(self, s, signed=None) -> None:
+        """``signed``: the plant's own snapshot relayed inside the WAMS's copy, its signature verified
+        by the bus (auth on). The topology (lines and generators out) is taken from it, so that
+        only the plant can make a controller rebuild or stop; the values are the WAMS's copy (the
+        measurement path, where measurement faults are injected). A copy without it, or of another
+        instant, is refused (``rejected_unsigned_state``, ``rejected_state_relay``)."""
+        if self.cfg.bus.auth:
+            if signed is None:
+                self.counters["rejected_unsigned_state"] += 1
+                return
+            if signed.sender != "plant" or signed.area != s.area or signed.t_meas != s.t_meas:
+                self.counters["rejected_state_relay"] += 1
+                return
+            if signed.lines_out != s.lines_out or signed.gens_out != s.gens_out:
+                self.counters["state_topology_replaced"] += 1
+                s = replace(s, lines_out=signed.lines_out, gens_out=signed.gens_out)
         if s.layout != self.layout or s.x.shape[0] != len(self.bundle.estimator.cols):
             self.counters["bad_state_layout"] += 1
             return
@@ -143,7 +159,7 @@ class AreaProcess:
                 continue
             kind, _key, msg, _tw = got
             if kind == "dstate":
-                self.on_state(msg)
+                self.on_state(msg, getattr(got, "inner", None))
             else:
                 self.deferred.append(got)     # handled by the main loop afterwards
 
@@ -230,9 +246,10 @@ class AreaProcess:
                 self.status(bus, "stopped", note="plant gone")
                 return 0
             todo = None
-            for kind, _key, msg, _tw in batch:
+            for got in batch:
+                kind, _key, msg, _tw = got
                 if kind == "dstate":
-                    self.on_state(msg)
+                    self.on_state(msg, getattr(got, "inner", None))
                 elif kind == "pdc":
                     self.store_set(msg)
                     if self.is_instant(msg.t_meas):

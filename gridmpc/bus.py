@@ -11,15 +11,20 @@ tokens are undeclared on close (a declared callback keeps Zenoh from exiting).
 """
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import queue
+import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 import zenoh
 
-from bus_schemas import Keys, Message, SchemaError, decode
+from bus_schemas import KEY_MESSAGES, Keys, Message, SchemaError, decode
+from bus_schemas.auth import RELAYED, AuthError, KeyRing, Verifier, seal
+from plant.errors import SettingsError
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +51,45 @@ def zenoh_config(cfg, me: str) -> zenoh.Config:
     return c
 
 
+MAX_QUEUE_BYTES = 256 << 20   # payload bytes waiting in one receiver's queue, all signers together
+
+
+def key_path(cfg, me: str) -> Path:
+    """The key file of process ``me``: ``bus.key_file``, else ``<bus.keys_dir>/<me>.key``."""
+    b = cfg.bus
+    if b.key_file:
+        return Path(b.key_file)
+    if not b.keys_dir:
+        raise SettingsError(f"bus auth is on but process {me} has no key file: set bus.key_file or bus.keys_dir "
+                            f"(GRIDMPC_BUS_KEY_FILE; `gridmpc keys` makes them, `gridmpc launch` does it per run)")
+    return Path(b.keys_dir) / f"{me}.key"
+
+
+def load_keyring(cfg, me: str) -> KeyRing:
+    try:
+        return KeyRing.load(key_path(cfg, me), me)
+    except ValueError as exc:
+        raise SettingsError(str(exc)) from None
+
+
+class Received(tuple):
+    """What ``Bus.recv`` returns: ``(kind, parsed key, message, wall arrival [monotonic s])``, and
+    ``raw`` (the payload as received: the signed envelope with auth on), ``inner`` (the verified
+    relayed original, or None), ``signer`` (None with auth off)."""
+
+    def __new__(cls, kind, parsed, msg, t_wall, raw=None, inner=None, signer=None):
+        self = super().__new__(cls, (kind, parsed, msg, t_wall))
+        self.raw, self.inner, self.signer = raw, inner, signer
+        return self
+
+
+class _Bucket:
+    __slots__ = ("tokens", "t")
+
+    def __init__(self, tokens: float, t: float):
+        self.tokens, self.t = tokens, t
+
+
 class Bus:
     """One process's view of the bus (context manager)."""
 
@@ -54,6 +98,17 @@ class Bus:
         self.me = me
         self.keys = Keys(cfg.run.id)
         self.registry = registry
+        b = cfg.bus
+        self.auth = bool(getattr(b, "auth", False))
+        self.ring = load_keyring(cfg, me) if self.auth else None
+        self.verifier = Verifier(self.ring, b.auth_window_s) if self.auth else None
+        self.rate = float(getattr(b, "rate_limit", 0.0))
+        self.max_queue = int(getattr(b, "max_queue", 20000))
+        self._lock = threading.Lock()
+        self._queued: Counter = Counter()        # signer -> messages waiting in the queue
+        self._queued_bytes = 0
+        self._buckets: dict[str, _Bucket] = {}
+        self._ctr = itertools.count(time.time_ns() // 1000)   # envelope counter, upward across restarts
         self.session = zenoh.open(zenoh_config(cfg, me))
         self._subs = []
         self._pubs = {}
@@ -142,12 +197,17 @@ class Bus:
         return names <= self.alive
 
     # ------------------------------------------------------------------ publish / receive
-    def publish(self, key: str, msg: Message) -> None:
+    def publish(self, key: str, msg: Message, relay: bytes | None = None) -> None:
+        """Publish ``msg`` on ``key``, signed (auth on); ``relay``: the envelope of the original this
+        message forwards (``Received.raw``), carried unchanged inside the signed envelope."""
         pub = self._pubs.get(key)
         if pub is None:
             pub = self._pubs[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK)
-        pub.put(msg.pack())
+        payload = msg.pack()
+        if self.auth:
+            payload = seal(self.ring, key, payload, next(self._ctr), time.time(), inner=relay)
+        pub.put(payload)
         self.sent[msg.TYPE] += 1
 
     def next_seq(self) -> int:
@@ -155,11 +215,68 @@ class Bus:
         return self.seq
 
     def subscribe(self, key: str) -> None:
-        q = self._q
-
         def cb(sample):
-            q.put((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+            self._admit(str(sample.key_expr), sample.payload.to_bytes())
         self._subs.append(self.session.declare_subscriber(key, cb))
+
+    def _count(self, kind: str, why: str) -> None:
+        with self._lock:
+            self.dropped[(kind, why)] += 1
+
+    def _parse(self, key: str):
+        parsed = self._parsed.get(key)
+        if parsed is None:
+            parsed = self.keys.parse(key)
+            if parsed is not None and len(self._parsed) < 4096:
+                self._parsed[key] = parsed
+        return parsed
+
+    def _admit(self, key: str, raw: bytes) -> None:
+        """Subscriber callback (a Zenoh thread): verify, rate-limit and queue one sample."""
+        t_mono = time.monotonic()
+        parsed = self._parse(key)
+        if parsed is None:
+            self._count("unknown", "key")
+            return
+        kind = parsed.kind
+        signer, msg, inner = "?", raw, None
+        if self.auth:
+            try:
+                o = self.verifier.check(key, kind, parsed.area, parsed.name, raw, time.time())
+            except AuthError as exc:
+                self._count(kind, f"auth_{exc.code}")
+                log.debug("%s: rejected a message on %s: %s", self.me, key, exc)
+                return
+            signer, msg, inner = o.signer, o.msg, o.inner
+            if inner is not None:
+                if kind not in RELAYED:
+                    self._count(kind, "auth_inner")
+                    return
+                okind = RELAYED[kind]
+                okey = f"{self.keys.prefix}/{okind}/{parsed.area}"
+                try:
+                    inner = self.verifier.check(okey, okind, parsed.area, None, inner, time.time(), replay=False)
+                except AuthError as exc:
+                    self._count(kind, f"auth_inner_{exc.code}")
+                    return
+        n = len(raw)
+        with self._lock:
+            if self.rate > 0:
+                b = self._buckets.get(signer)
+                if b is None:
+                    b = self._buckets[signer] = _Bucket(self.rate, t_mono)
+                b.tokens = min(self.rate, b.tokens + (t_mono - b.t) * self.rate)
+                b.t = t_mono
+                if b.tokens < 1.0:
+                    self.dropped[(kind, "rate")] += 1
+                    return
+                b.tokens -= 1.0
+            if self._queued[signer] >= self.max_queue or self._queued_bytes + n > MAX_QUEUE_BYTES:
+                self.dropped[(kind, "queue_full")] += 1
+                return
+            self._queued[signer] += 1
+            self._queued_bytes += n
+        self._q.put((key, parsed, msg, inner, signer, t_mono, raw))
 
     def recv(self, timeout: float | None = None):
         """Next valid message as (kind, key, message, wall arrival), or None on timeout.
@@ -168,39 +285,53 @@ class Bus:
         while True:
             left = None if end is None else max(0.0, end - time.monotonic())
             try:
-                key, raw, t_wall = self._q.get(timeout=left) if left is None or left > 0 else self._q.get_nowait()
+                item = self._q.get(timeout=left) if left is None or left > 0 else self._q.get_nowait()
             except queue.Empty:
                 return None
-            parsed = self._parsed.get(key)
-            if parsed is None:
-                parsed = self.keys.parse(key)
-                if parsed is None:
-                    self.dropped[("unknown", "key")] += 1
-                    continue
-                if len(self._parsed) < 4096:
-                    self._parsed[key] = parsed
+            key, parsed, payload, inner_o, signer, t_wall, raw = item
+            with self._lock:
+                self._queued[signer] -= 1
+                self._queued_bytes -= len(raw)
             kind = parsed.kind
             expected = Keys.message_type(kind)
             if expected is None:
                 continue
             try:
-                msg = decode(raw, expected=expected, known=self.registry)
+                msg = decode(payload, expected=expected, known=self.registry)
             except SchemaError as exc:
-                self.dropped[(kind, exc.code or "schema")] += 1
+                self._count(kind, exc.code or "schema")
                 log.debug("%s: dropped a message on %s: %s", self.me, key, exc)
                 continue
             # the key and the message must agree about the area
             area = getattr(msg, "area", None)
             if parsed.area is not None and area is not None and area != parsed.area:
-                self.dropped[(kind, "area_mismatch")] += 1
+                self._count(kind, "area_mismatch")
                 continue
+            inner = None
+            if self.auth:
+                # the signer is who the message says it is from (and, for a status, what it is about)
+                if msg.sender != signer or getattr(msg, "process", signer) != signer:
+                    self._count(kind, "auth_sender")
+                    continue
+                if inner_o is not None:
+                    try:
+                        inner = decode(inner_o.msg, expected=KEY_MESSAGES[RELAYED[kind]], known=self.registry)
+                    except SchemaError as exc:
+                        self._count(kind, f"inner_{exc.code or 'schema'}")
+                        continue
+                    if inner.sender != inner_o.signer or getattr(inner, "area", parsed.area) != parsed.area:
+                        self._count(kind, "auth_inner_sender")
+                        continue
             self.received[kind] += 1
-            return kind, parsed, msg, t_wall
+            return Received(kind, parsed, msg, t_wall, raw=raw, inner=inner, signer=None if signer == "?" else signer)
 
     def counters(self) -> dict[str, int]:
         out = {f"rx_{k}": v for k, v in self.received.items()}
         out.update({f"tx_{k}": v for k, v in self.sent.items()})
-        for (k, why), v in self.dropped.items():
+        with self._lock:
+            dropped = dict(self.dropped)
+        for (k, why), v in dropped.items():
             out[f"drop_{k}_{why}"] = v
-        out["dropped"] = int(sum(self.dropped.values()))
+        out["dropped"] = int(sum(dropped.values()))
+        out["rejected_auth"] = int(sum(v for (_k, why), v in dropped.items() if why.startswith("auth_")))
         return out

@@ -52,12 +52,19 @@ def prepare(cfg: RunConfig) -> Path:
     names = cfg.processes() + ["launcher"]
     if cfg.bus.mode == "peer" and not cfg.bus.endpoints:
         cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+    out = Path(cfg.run.out)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    if cfg.bus.auth and not cfg.bus.keys_dir and not cfg.bus.key_file:
+        # fresh key material for every run: one key file per process, readable by the owner only
+        from bus_schemas.auth import generate_keyrings, write_keyrings
+
+        keys = out / "keys"
+        write_keyrings(generate_keyrings(cfg.principals()), keys)
+        cfg.bus.keys_dir = str(keys.resolve())
     cfg.validate()
     from .c37118_io import prepare_config
 
     prepare_config(cfg)          # C37.118 streams: epoch and PMU IDCODEs into run.toml
-    out = Path(cfg.run.out)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
     path = out / "run.toml"
     cfg.write(path)
     return path

@@ -96,6 +96,7 @@ class PlantProcess:
         self.grace = {a: -1.0 for a in self.answered}         # no waiting for a rejoined one until then
         self.answering: set[str] = set()                      # rejoined by answering, token or not
         self.pending_notes: list[str] = []
+        self.auth = bool(self.cfg.bus.auth)
         self.c37 = None                                       # C37.118 server of the PMUs (c37118_serve)
 
     def _frames(self, bus: Bus, readings, t_send: float) -> None:
@@ -104,7 +105,12 @@ class PlantProcess:
         publish_frames(bus, readings, t_send)
 
     # ------------------------------------------------------------------ messages
-    def on_delivery(self, d: Delivery) -> None:
+    def on_delivery(self, d: Delivery, cmd=None) -> None:
+        """``cmd``: the controller's own ControlCommand relayed inside the Delivery, its signature
+        verified by the bus (auth on). Then the Delivery must carry it and agree with it: the WAMS
+        adds only the delay (``t_apply``) or the loss, so neither a forger nor the WAMS can make
+        the plant apply what the area's controller did not sign (``rejected_unsigned``,
+        ``rejected_relay``)."""
         spec = self.driver.specs.get(d.area)
         if spec is None:
             self.counters["rejected_area"] += 1
@@ -114,6 +120,17 @@ class PlantProcess:
             self.answered[d.area] = max(self.answered[d.area], d.answers)
             self.counters["no_data"] += 1
             return
+        if self.auth:
+            if cmd is None:
+                self.counters["rejected_unsigned"] += 1
+                return
+            if (cmd.sender != d.origin or cmd.seq != d.origin_seq or cmd.area != d.area
+                    or cmd.answers != d.answers or cmd.t_meas != d.t_meas
+                    or (not d.lost and (cmd.mode != d.mode or tuple(cmd.input_names) != tuple(d.input_names)
+                                        or not np.array_equal(cmd.u, d.u)))):
+                self.counters["rejected_relay"] += 1
+                self.log.warning("delivery for %s does not carry what %s signed: rejected", d.area, cmd.sender)
+                return
         if d.origin != d.area:
             self.counters["rejected_sender"] += 1
             self.log.warning("command for %s from %s rejected", d.area, d.origin)
@@ -252,7 +269,7 @@ class PlantProcess:
                 return
             kind, _key, msg, _tw = got
             if kind == "act":
-                self.on_delivery(msg)
+                self.on_delivery(msg, getattr(got, "inner", None))
             elif kind == "fault":
                 self.on_fault(bus, msg)
             timeout = 0.0

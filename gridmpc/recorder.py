@@ -80,7 +80,13 @@ class RecorderProcess:
         self.t_last = float(rows[-1, 0])
         self.rows.append(rows)
 
-    def on_delivery(self, d) -> None:
+    def on_delivery(self, d, cmd=None) -> None:
+        """Command latency is counted only for a delivery of a command its controller signed (auth
+        on: ``cmd`` is that command, verified by the bus), never for a rejected or forged one."""
+        if self.ctx.cfg.bus.auth and not (d.lost and d.origin == "wams") and (
+                cmd is None or cmd.seq != d.origin_seq or cmd.sender != d.origin):
+            self.counts["deliveries_unsigned"] += 1
+            return
         if d.lost and d.origin == "wams":
             self.no_data[d.area] += 1     # no measurements reached the controller: nothing was sent
         elif d.lost:
@@ -202,7 +208,7 @@ class RecorderProcess:
                     if kind == "trace":
                         self.on_trace(msg)
                     elif kind == "act":
-                        self.on_delivery(msg)
+                        self.on_delivery(msg, getattr(got, "inner", None))
                     elif kind == "status":
                         self.on_status(msg)
                     elif kind == "fault":
@@ -242,7 +248,7 @@ class RecorderProcess:
             elif kind == "status":
                 self.on_status(msg)
             elif kind == "act":
-                self.on_delivery(msg)
+                self.on_delivery(msg, getattr(got, "inner", None))
             elif kind == "fault":
                 self.on_fault(msg)
             elif kind == "fault_ack":

@@ -12,7 +12,9 @@ passes them; the launcher uses the file.
              c37118_idcodes (a table), c37118_epoch, c37118_format, c37118_base_kv
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
     [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra),
-             user, password_file (client mode: Zenoh user/password login at the router)
+             user, password_file (client mode: Zenoh user/password login at the router),
+             auth, keys_dir, key_file, auth_window_s, rate_limit, max_queue (message authentication
+             and receive limits: gridmpc/bus.py, bus_schemas/auth.py)
 """
 from __future__ import annotations
 
@@ -98,6 +100,12 @@ class BusSection:
     connect: list = field(default_factory=list)     # extra endpoints to connect to (e.g. a router)
     user: str = ""                 # client mode: Zenoh usrpwd user name at the router ("" = no login)
     password_file: str = ""        # file holding that user's password (first line)
+    auth: bool = True              # sign every message, verify every one received (bus_schemas/auth.py)
+    keys_dir: str = ""             # folder of the run's key files <process>.key (gridmpc launch: <out>/keys)
+    key_file: str = ""             # this process's key file (docker-compose: a secret); wins over keys_dir
+    auth_window_s: float = 10.0    # a message signed more than this long ago (or ahead) is refused [wall s]
+    rate_limit: float = 20000.0    # verified messages per second accepted from one sender (0 = no limit)
+    max_queue: int = 20000         # messages of one sender waiting in a receiver's queue, at most
 
 
 @dataclass
@@ -200,6 +208,7 @@ class RunConfig:
         if self.bus.mode not in ("peer", "client"):
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
         self._validate_login()
+        self._validate_auth()
         self.mpc_settings()
         return self
 
@@ -258,6 +267,24 @@ class RunConfig:
             raise SettingsError(f"bus password_file {b.password_file!r} of user {b.user!r} cannot be read: {exc}") from None
         if not ok:
             raise SettingsError(f"bus password_file {b.password_file!r} of user {b.user!r} is empty")
+
+    def _validate_auth(self) -> None:
+        b = self.bus
+        if not isinstance(b.auth, bool):
+            raise SettingsError(f"bus auth must be true or false, got {b.auth!r}")
+        if not isinstance(b.keys_dir, str) or not isinstance(b.key_file, str):
+            raise SettingsError("bus keys_dir and key_file must be strings")
+        for name, v in (("auth_window_s", b.auth_window_s), ("rate_limit", b.rate_limit)):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise SettingsError(f"bus {name} must be a number >= 0, got {v!r}")
+        if b.auth and b.auth_window_s <= 0:
+            raise SettingsError("bus auth_window_s must be > 0 with auth on")
+        if isinstance(b.max_queue, bool) or not isinstance(b.max_queue, int) or b.max_queue < 1:
+            raise SettingsError(f"bus max_queue must be an integer >= 1, got {b.max_queue!r}")
+
+    def principals(self) -> list[str]:
+        """Every process that signs or verifies on this run's bus (one key file each)."""
+        return self.processes() + ["launcher", "injector"]
 
     def to_toml(self) -> str:
         lines = []

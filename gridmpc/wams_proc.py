@@ -192,7 +192,9 @@ class WamsProcess:
         else:
             self._later(t_a, ("frame", area), f)
 
-    def on_state(self, bus: Bus, s: AreaState) -> None:
+    def on_state(self, bus: Bus, s: AreaState, raw: bytes | None = None) -> None:
+        """``raw``: the plant's signed envelope, relayed unchanged with the (possibly tampered) copy,
+        so that the controller can check the snapshot's topology against the plant's signature."""
         if s.area not in self.pdc:
             self.counters["unknown_area"] += 1
             return
@@ -213,27 +215,29 @@ class WamsProcess:
             fwd = AreaState(sender="wams", seq=bus.next_seq(), t_meas=s.t_meas, t_send=t_a, area=s.area, x=s.x,
                             layout=s.layout, y=s.y, lines_out=s.lines_out,
                             gens_out=s.gens_out)
-            bus.publish(bus.keys.dstate(s.area), fwd)
+            bus.publish(bus.keys.dstate(s.area), fwd, relay=raw)
         else:
-            self._later(t_a, ("state", s.area), s)
+            self._later(t_a, ("state", s.area), (s, raw))
 
-    def on_command(self, bus: Bus, c: ControlCommand) -> None:
+    def on_command(self, bus: Bus, c: ControlCommand, raw: bytes | None = None) -> None:
+        """``raw``: the controller's signed envelope, relayed unchanged inside the Delivery (the plant
+        applies only what the area's controller signed; the WAMS adds its delay)."""
         if c.area not in self.pdc:
             self.counters["unknown_area"] += 1
             return
         t0 = c.t_send if self.lockstep else time.time()
         t_a = self._through(("cmd", c.area), c, t0)
         if self.lockstep or t_a is None:
-            self._deliver(bus, c, t_a)
+            self._deliver(bus, c, t_a, raw)
         else:
-            self._later(t_a, ("cmd", c.area), c)
+            self._later(t_a, ("cmd", c.area), (c, raw))
 
-    def _deliver(self, bus: Bus, c: ControlCommand, t_a) -> None:
+    def _deliver(self, bus: Bus, c: ControlCommand, t_a, raw: bytes | None = None) -> None:
         lost = t_a is None
         d = Delivery(sender="wams", seq=bus.next_seq(), t_meas=c.t_meas, t_send=c.t_send if lost else t_a,
                      area=c.area, answers=c.answers, t_apply=c.t_send if lost else max(t_a, c.answers), lost=lost,
                      origin=c.sender, origin_seq=c.seq, u=c.u, input_names=c.input_names, mode=c.mode)
-        bus.publish(bus.keys.act(c.area), d)
+        bus.publish(bus.keys.act(c.area), d, relay=raw)
 
     def _window(self, t: float) -> list[float]:
         """PMU stamps of the control period ending at t (all of them up to t for the first tick)."""
@@ -356,12 +360,14 @@ class WamsProcess:
             if kind == "frame":
                 self.pdc[area].push(msg.pmu_id, msg.t_meas, msg, due)
             elif kind == "state":
+                msg, raw = msg
                 bus.publish(bus.keys.dstate(area), AreaState(sender="wams", seq=bus.next_seq(), t_meas=msg.t_meas,
                                                              t_send=due, area=area, x=msg.x, layout=msg.layout,
                                                              y=msg.y, lines_out=msg.lines_out,
-                                                             gens_out=msg.gens_out))
+                                                             gens_out=msg.gens_out), relay=raw)
             elif kind == "cmd":
-                self._deliver(bus, msg, due)
+                msg, raw = msg
+                self._deliver(bus, msg, due, raw)
         for area, pdc in self.pdc.items():
             for s in pdc.poll(now):
                 self._publish_set(bus, area, s, now)
@@ -412,9 +418,9 @@ class WamsProcess:
         elif kind == "pmu":
             self.on_frame(bus, msg)
         elif kind == "state":
-            self.on_state(bus, msg)
+            self.on_state(bus, msg, getattr(got, "raw", None) if bus.auth else None)
         elif kind == "ctrl":
-            self.on_command(bus, msg)
+            self.on_command(bus, msg, getattr(got, "raw", None) if bus.auth else None)
         elif kind == "fault":
             self.on_fault(bus, msg)
         elif kind == "clock" and msg.sender == "plant":
