@@ -25,8 +25,15 @@
 # mode (`gridmpc launch`: no router, no access control) they are the only ones. See "Access control"
 # in bus_schemas/README.md.
 # The credentials in docker/auth/ are DEMO credentials, to be replaced (and kept out of the
-# repository, e.g. as Docker secrets) in production. A fault injection runs as user injector:
+# repository, e.g. as Docker secrets) in production.
+# Message authentication (bus_schemas/auth.py): every process signs what it publishes with its own
+# keys and verifies everything it receives, end to end through the router and the WAMS. The keys are
+# Docker secrets, one file per process, made before the first `up` (and again to rotate them; then
+# restart every service) with
+#   gridmpc keys --out docker/keys            # (or python -m gridmpc.cli keys ...); files mode 0600
+# docker/keys/ is neither in the repository nor in the image. A fault injection runs as user injector:
 #   docker compose run --rm --no-deps -e GRIDMPC_BUS_USER=injector -e GRIDMPC_BUS_PASSWORD_FILE=/run/gridmpc/injector \
+#     -e GRIDMPC_BUS_KEY_FILE=/run/gridmpc/injector.key -v "$PWD/docker/keys/injector.key:/run/gridmpc/injector.key:ro" \
 #     -v "$PWD/docker/auth/injector.password:/run/gridmpc/injector:ro" recorder inject bus_fault bus=1 duration=0.05
 #
 # Keep this file to plain block mappings, block lists and scalars (no anchors, aliases, merge keys,
@@ -59,6 +66,9 @@ services:
     environment:
       GRIDMPC_BUS_USER: plant
       GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+      GRIDMPC_BUS_KEY_FILE: /run/secrets/plant_key
+    secrets:
+      - plant_key
     volumes:
       - ./docker/auth/plant.password:/run/gridmpc/password:ro
     depends_on:
@@ -76,6 +86,9 @@ services:
     environment:
       GRIDMPC_BUS_USER: wams
       GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+      GRIDMPC_BUS_KEY_FILE: /run/secrets/wams_key
+    secrets:
+      - wams_key
     volumes:
       - ./docker/auth/wams.password:/run/gridmpc/password:ro
     depends_on:
@@ -89,6 +102,9 @@ services:
     environment:
       GRIDMPC_BUS_USER: recorder
       GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+      GRIDMPC_BUS_KEY_FILE: /run/secrets/recorder_key
+    secrets:
+      - recorder_key
     volumes:
       - ./out:/out
       - ./docker/auth/recorder.password:/run/gridmpc/password:ro
@@ -105,6 +121,9 @@ services:
     environment:
       GRIDMPC_BUS_USER: a1
       GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+      GRIDMPC_BUS_KEY_FILE: /run/secrets/a1_key
+    secrets:
+      - a1_key
     volumes:
       - ./docker/auth/a1.password:/run/gridmpc/password:ro
     depends_on:
@@ -120,7 +139,22 @@ services:
     environment:
       GRIDMPC_BUS_USER: a2
       GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+      GRIDMPC_BUS_KEY_FILE: /run/secrets/a2_key
+    secrets:
+      - a2_key
     volumes:
       - ./docker/auth/a2.password:/run/gridmpc/password:ro
     depends_on:
       - router
+
+secrets:
+  plant_key:
+    file: ./docker/keys/plant.key
+  wams_key:
+    file: ./docker/keys/wams.key
+  recorder_key:
+    file: ./docker/keys/recorder.key
+  a1_key:
+    file: ./docker/keys/A1.key
+  a2_key:
+    file: ./docker/keys/A2.key

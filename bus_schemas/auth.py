@@ -25,8 +25,8 @@ Envelope (msgpack array): ``["GA1", epoch, signer, ctr, t_wall, msg, inner, tags
 epoch, known signer, tag (constant-time compare), that the signer may publish on the key
 (:func:`may_publish`, the same table as the router's access control), the time window
 (``|t_wall - now| <= window_s``) and the counter (greater than the last one accepted from that
-signer on that key); the counter's high-water mark moves only after all of these passed, so a
-forged counter can never lock a sender out. Failures raise :class:`AuthError` with a stable code
+signer on that key); the counter's high-water mark moves (:meth:`Verifier.commit`) only after all
+of these and the relayed original passed, so a forged counter can never lock a sender out. Failures raise :class:`AuthError` with a stable code
 (``AUTH_CODES``). Stdlib ``hmac``/``hashlib`` and msgpack only.
 """
 from __future__ import annotations
@@ -239,8 +239,16 @@ class Verifier:
         if replay:
             with self._lock:
                 last = self._hwm.get((o.signer, key))
-                if last is not None and o.ctr <= last:
-                    raise AuthError(f"counter {o.ctr} of {o.signer} not above {last}", "replay")
-                if len(self._hwm) < 65536:
-                    self._hwm[(o.signer, key)] = o.ctr
+            if last is not None and o.ctr <= last:
+                raise AuthError(f"counter {o.ctr} of {o.signer} not above {last}", "replay")
         return o
+
+    def commit(self, key: str, o: Opened) -> None:
+        """Raise the counter's high-water mark of (signer, key) to an envelope's: call it once the
+        whole message passed (AuthError ``replay`` if another thread got a newer one in first)."""
+        with self._lock:
+            last = self._hwm.get((o.signer, key))
+            if last is not None and o.ctr <= last:
+                raise AuthError(f"counter {o.ctr} of {o.signer} not above {last}", "replay")
+            if len(self._hwm) < 65536:
+                self._hwm[(o.signer, key)] = o.ctr

@@ -259,6 +259,11 @@ class Bus:
                 except AuthError as exc:
                     self._count(kind, f"auth_inner_{exc.code}")
                     return
+            try:
+                self.verifier.commit(key, o)
+            except AuthError as exc:
+                self._count(kind, f"auth_{exc.code}")
+                return
         n = len(raw)
         with self._lock:
             if self.rate > 0:

@@ -353,7 +353,46 @@ def cmd_inject(args) -> int:
     return 0 if answers[0].accepted else 1
 
 
+def cmd_keys(args) -> int:
+    """Write a fresh key set (one ``<process>.key`` per process, mode 0600, folder 0700) for a run
+    configured without the launcher (docker-compose: mounted as secrets)."""
+    from bus_schemas.auth import generate_keyrings, write_keyrings
+    from plant.errors import SettingsError
+
+    from .runconfig import RunConfig
+
+    names = list(args.process or [])
+    if not names:
+        cfg = RunConfig()
+        cfg.run.scheme, cfg.run.areas = args.scheme, args.areas
+        try:
+            names = cfg.principals()
+        except (OSError, ValueError) as exc:
+            raise SettingsError(f"cannot list the processes of scheme {args.scheme} on {args.areas}: {exc}") from None
+    from bus_schemas import check_name
+
+    for n in names:
+        try:
+            check_name("process", n)
+        except ValueError as exc:
+            raise SettingsError(str(exc)) from None
+    try:
+        paths = write_keyrings(generate_keyrings(names), args.out)
+    except OSError as exc:
+        raise SettingsError(f"cannot write the key files to {args.out}: {exc}") from None
+    print(f"wrote {len(paths)} key files to {args.out}: {', '.join(p.name for p in paths)} "
+          f"(a new key set: restart every process of the run with it)")
+    return 0
+
+
 def register_processes(sub) -> None:
+    k = sub.add_parser("keys", help="generate a run's message-authentication keys (one file per process)")
+    k.add_argument("--out", required=True, help="folder for the key files (e.g. docker/keys)")
+    k.add_argument("--scheme", default="coord2", choices=SCHEME_ORDER)
+    k.add_argument("--areas", default="paper70-2areas")
+    k.add_argument("--process", action="append", help="a process to make keys for (repeat; default: every "
+                   "process of the scheme, the launcher and the injector)")
+    k.set_defaults(func=cmd_keys)
     for name in ("plant", "wams", "recorder"):
         p = sub.add_parser(name, help=f"internal: the {name} process of a distributed run (started by launch)")
         p.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")

@@ -61,8 +61,25 @@ def router_config(port: int, acl: bool = True) -> zenoh.Config:
     return conf
 
 
+_KEYS: dict[str, Path] = {}
+
+
+def keys_dir() -> Path:
+    """One message-authentication key set for the processes of these tests (as `gridmpc keys`)."""
+    if "dir" not in _KEYS:
+        import tempfile
+
+        from bus_schemas.auth import generate_keyrings, write_keyrings
+
+        d = Path(tempfile.mkdtemp(prefix="gridmpc-acl-keys-"))
+        write_keyrings(generate_keyrings(list(USER) + ["observer"]), d)
+        _KEYS["dir"] = d
+    return _KEYS["dir"]
+
+
 def client_env(endpoint: str, user: str | None, password_file: Path | None = None) -> dict:
-    env = {"GRIDMPC_RUN_ID": RUN, "GRIDMPC_BUS_MODE": "client", "GRIDMPC_BUS_CONNECT": endpoint}
+    env = {"GRIDMPC_RUN_ID": RUN, "GRIDMPC_BUS_MODE": "client", "GRIDMPC_BUS_CONNECT": endpoint,
+           "GRIDMPC_BUS_KEYS_DIR": str(keys_dir())}
     if user is not None:
         env["GRIDMPC_BUS_USER"] = user
         env["GRIDMPC_BUS_PASSWORD_FILE"] = str(password_file or AUTH / f"{user}.password")
@@ -357,9 +374,13 @@ def test_a_compose_run_passes_the_access_control(tmp_path):
     import subprocess
     import sys
 
-    from tests.runtime.test_compose import COMPOSE, _command, _volume_targets, load_compose, service_env
+    from bus_schemas.auth import generate_keyrings, write_keyrings
+    from tests.runtime.test_compose import COMPOSE, _command, _volume_targets, key_secret, load_compose, service_env
 
-    services = load_compose(COMPOSE.read_text())["services"]
+    doc = load_compose(COMPOSE.read_text())
+    services = doc["services"]
+    keys = tmp_path / "keys"              # `gridmpc keys --out docker/keys`, here in a temporary folder
+    write_keyrings(generate_keyrings(["plant", "wams", "recorder", "A1", "A2", "launcher", "injector"]), keys)
     port = _free_port()
     router = zenoh.open(router_config(port))
     procs, logs = {}, []
@@ -372,7 +393,8 @@ def test_a_compose_run_passes_the_access_control(tmp_path):
             env = {k: v for k, v in env.items() if k != "GRIDMPC_CONFIG"}
             env.update(GRIDMPC_BUS_CONNECT=f"tcp/127.0.0.1:{port}", GRIDMPC_RUN_OUT=str(tmp_path),
                        GRIDMPC_RUN_DURATION="2", GRIDMPC_RUN_STARTUP_S="30",
-                       GRIDMPC_BUS_PASSWORD_FILE=str(ROOT / _volume_targets(svc)[env["GRIDMPC_BUS_PASSWORD_FILE"]]))
+                       GRIDMPC_BUS_PASSWORD_FILE=str(ROOT / _volume_targets(svc)[env["GRIDMPC_BUS_PASSWORD_FILE"]]),
+                       GRIDMPC_BUS_KEY_FILE=str(keys / Path(key_secret(name, svc, env, doc)[1]).name))
             base = {k: v for k, v in os.environ.items() if not k.startswith("GRIDMPC_")}
             logs.append(open(tmp_path / f"{name}.log", "w"))
             procs[name] = subprocess.Popen([sys.executable, "-m", "gridmpc.cli", *_command(svc)], cwd=ROOT,

@@ -31,12 +31,14 @@ ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
 ROUTER_PORT = 7447
 PROCESS_COMMANDS = ("plant", "wams", "recorder", "area")   # the subcommands of one process of a run
-PER_SERVICE_ENV = ("GRIDMPC_BUS_USER", "GRIDMPC_BUS_PASSWORD_FILE")   # the login differs between services
+PER_SERVICE_ENV = ("GRIDMPC_BUS_USER", "GRIDMPC_BUS_PASSWORD_FILE",   # the login and the message keys
+                   "GRIDMPC_BUS_KEY_FILE")                              # differ between services
 ROUTER_IMAGE = re.compile(r"(docker\.io/)?eclipse/zenoh(:[A-Za-z0-9_.-]+)?")
 TOP_KEYS = {"name", "services", "volumes", "networks", "configs", "secrets"}
 SERVICE_KEYS = {"image", "build", "command", "entrypoint", "environment", "env_file", "depends_on", "volumes",
                 "networks", "restart", "init", "stop_grace_period", "stop_signal", "expose", "ports",
-                "container_name", "hostname", "healthcheck", "working_dir", "user", "tty", "labels", "logging"}
+                "container_name", "hostname", "healthcheck", "working_dir", "user", "tty", "labels", "logging",
+                "secrets"}
 
 
 @pytest.fixture(autouse=True)
@@ -457,6 +459,7 @@ def check_compose(doc, root: Path = ROOT) -> list[str]:
         envs[name] = {k: v for k, v in env.items() if k.startswith("GRIDMPC_")}
         host_env, p = _login_problems(name, svc, envs[name], procs.get(name), logins, root)
         problems += p
+        problems += _key_problems(name, svc, envs[name], procs.get(name), doc)
         try:
             cfgs[name] = load_run_config(env=host_env)
         except SettingsError as exc:
@@ -557,6 +560,37 @@ def _login_problems(name: str, svc: dict, env: dict, proc: str | None, logins: d
     if user in logins and (not lines or lines[0].strip() != logins[user][0]):
         problems.append(f"{name}: {host} does not hold user {user!r}'s password of the router's dictionary")
     return host_env, problems
+
+
+def key_secret(name: str, svc: dict, env: dict, doc) -> tuple[str | None, str | None]:
+    """(secret name, host file) of the service's GRIDMPC_BUS_KEY_FILE (``/run/secrets/<secret>``)."""
+    path = env.get("GRIDMPC_BUS_KEY_FILE", "")
+    if not path.startswith("/run/secrets/"):
+        return None, None
+    secret = path[len("/run/secrets/"):]
+    listed = {x if isinstance(x, str) else (x or {}).get("source") for x in _as_list(svc.get("secrets"))}
+    top = doc.get("secrets") if isinstance(doc.get("secrets"), dict) else {}
+    entry = top.get(secret)
+    if secret not in listed or not isinstance(entry, dict):
+        return secret, None
+    return secret, entry.get("file")
+
+
+def _key_problems(name: str, svc: dict, env: dict, proc: str | None, doc) -> list[str]:
+    """Message authentication is on and the service's key file is its own process's, a Docker
+    secret from docker/keys/<process>.key (made by `gridmpc keys --out docker/keys`)."""
+    if str(env.get("GRIDMPC_BUS_AUTH", "true")).lower() != "true":
+        return [f"{name}: GRIDMPC_BUS_AUTH turns message authentication off"]
+    if not env.get("GRIDMPC_BUS_KEY_FILE"):
+        return [f"{name}: GRIDMPC_BUS_KEY_FILE is not set (every process signs with its own keys)"]
+    secret, host = key_secret(name, svc, env, doc)
+    if secret is None:
+        return [f"{name}: GRIDMPC_BUS_KEY_FILE={env['GRIDMPC_BUS_KEY_FILE']} is not a Docker secret (/run/secrets/...)"]
+    if host is None:
+        return [f"{name}: key secret {secret!r} is not granted to the service or not defined with a file"]
+    if proc is not None and host != f"./docker/keys/{proc}.key":
+        return [f"{name}: key secret {secret!r} is {host}, not process {proc}'s ./docker/keys/{proc}.key"]
+    return []
 
 
 def _launcher_args(proc: str) -> list[str]:
@@ -698,6 +732,13 @@ BROKEN = {
                               "no login, no access control"),
     "router without dictionary": (lambda d: _svc(d, "router")["volumes"].pop(), "user dictionary"),
     "no name": (lambda d: d.pop("name"), "top-level name"),
+    "auth off": (lambda d: _svc(d, "a1")["environment"].update(GRIDMPC_BUS_AUTH="false"), "authentication off"),
+    "no key file": (lambda d: _svc(d, "a1")["environment"].pop("GRIDMPC_BUS_KEY_FILE"), "GRIDMPC_BUS_KEY_FILE is not set"),
+    "key not a secret": (lambda d: _svc(d, "a1")["environment"].update(GRIDMPC_BUS_KEY_FILE="/keys/a1"),
+                         "not a Docker secret"),
+    "secret not granted": (lambda d: _svc(d, "a1").pop("secrets"), "not granted"),
+    "another process's key": (lambda d: d["secrets"]["a1_key"].update(file="./docker/keys/A2.key"),
+                              "not process A1's"),
 }
 
 
@@ -728,11 +769,17 @@ services:
       GRIDMPC_BUS_CONNECT: tcp/router:7447
       GRIDMPC_BUS_USER: plant
       GRIDMPC_BUS_PASSWORD_FILE: /run/gridmpc/password
+      GRIDMPC_BUS_KEY_FILE: /run/secrets/plant_key
+    secrets:
+      - plant_key
     volumes:
       - ./docker/auth/plant.password:/run/gridmpc/password:ro
     depends_on:
       - router
       - simulator
+secrets:
+  plant_key:
+    file: ./docker/keys/plant.key
 """
 
 

@@ -590,8 +590,9 @@ def test_forged_and_replayed_commands_are_rejected_and_counted(tmp_path):
     assert res.get("rc") == 0
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     pr = s["processes"]
-    assert pr["plant"]["rejected_sender"] == 10
-    assert pr["plant"]["rejected_seq"] == 10
-    assert pr["wams"]["drop_ctrl_area_mismatch"] == 10
+    # unsigned, they are refused by the WAMS before anything of them is read (tests/security has
+    # the signed forgeries: other keys, replays, a relaying WAMS)
+    assert pr["wams"]["drop_ctrl_auth_format"] == 30
+    assert pr["plant"].get("rejected_sender", 0) == pr["plant"].get("rejected_seq", 0) == 0
     ts = read_csv(tmp_path / "run" / "timeseries.csv")
     assert not np.any(np.all(inputs(ts, A1_INPUTS) == 0.1, axis=1))   # never applied
