@@ -55,6 +55,7 @@ class RecorderProcess:
         self.finished = False
         self.faults: dict[str, dict] = {}
         self.events: list[dict] = []
+        self.bus = None
 
     def on_trace(self, tr) -> None:
         rows = tr.rows
@@ -194,10 +195,13 @@ class RecorderProcess:
                                        "max": float(np.max(v) * 1e3)} for a, v in self.latency.items() if v}
         s["commands_lost"] = dict(self.lost)
         s["instants_without_data"] = dict(self.no_data)
-        s["processes"] = self.status
+        s["processes"] = dict(self.status)
+        if self.bus is not None:      # the recorder's own receive counters (it sends no status)
+            s["processes"]["recorder"] = {"state": "stopped" if final else "running", **self.bus.counters()}
         return s
 
     def run(self, bus: Bus) -> int:
+        self.bus = bus
         last = time.monotonic()
         try:
             while True:

@@ -1,0 +1,263 @@
+"""Attacks on a running `gridmpc launch` (lockstep, zero latency, peer mode on loopback, message
+authentication on), by a process on the same host that joins the bus: every forgery of issue 11 is
+refused by the receiver it targets, counted there under its reason, and the run is exactly the
+undisturbed one (J_omega and every column of the time series equal the in-process run).
+
+One distributed run carries every attack (at separate wall times while it goes on); each test
+asserts on its summary. The attacker holds no key of the run except where it plays a compromised
+process (A2's keys, the WAMS's keys), as an attacker who took over that process would.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from bus_schemas import AreaState, ControlCommand, Delivery, Keys, MeasurementSet
+from bus_schemas.auth import KeyRing, seal
+from gridmpc.launcher import launch
+from gridmpc.results import read_csv
+from gridmpc.runconfig import RunConfig, load_run_config
+from tests.conftest import observer_config
+
+pytestmark = [pytest.mark.bus, pytest.mark.slow]
+
+N = 5                 # copies of each forgery
+FLOOD = 4000          # payloads of each flood (pdc/A1 and ctrl/A2)
+DURATION = 20.0       # s of simulated time, held to 2x real time: room for the attacks
+WINDOW = 2.0          # s: the run's auth_window_s
+A1_NAMES = tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",)
+
+
+def _command(sender="A1", area="A1", seq=2**62, u=0.1) -> ControlCommand:
+    return ControlCommand(sender=sender, seq=seq, t_meas=0.0, t_send=0.0, area=area, u=np.full(8, u),
+                          input_names=A1_NAMES, mode="mpc", answers=0.0)
+
+
+def _delivery(seq=2**62) -> Delivery:
+    return Delivery(sender="wams", seq=seq, t_meas=0.0, t_send=0.0, area="A1", answers=0.0, t_apply=0.0, lost=False,
+                    origin="A1", origin_seq=seq, u=np.full(8, 0.1), input_names=A1_NAMES, mode="mpc")
+
+
+def _state(layout: str, n: int, **kw) -> AreaState:
+    return AreaState(sender=kw.pop("sender", "wams"), seq=2**62, t_meas=1.0, t_send=1.0, area="A1",
+                     x=np.full(n, 1.02), layout=layout, **kw)
+
+
+class Attacker:
+    """Joins the run's bus (peer, connected to every process) and sends the forgeries."""
+
+    def __init__(self, run_toml: Path):
+        import zenoh
+
+        self.zenoh = zenoh
+        self.cfg = load_run_config(run_toml)
+        self.k = Keys(self.cfg.run.id)
+        keys = Path(self.cfg.bus.keys_dir)
+        self.a2 = KeyRing.load(keys / "A2.key", "A2")          # a compromised controller
+        self.wams = KeyRing.load(keys / "wams.key", "wams")    # a compromised WAMS
+        epoch = self.a2.epoch                                  # not secret: in every envelope
+        procs = ["plant", "wams", "recorder", "A1", "A2", "launcher", "injector"]
+        junk = {r: bytes(32) for r in procs}
+        self.forger = {who: KeyRing(me=who, epoch=epoch, send=junk, recv={}) for who in ("A1", "wams", "plant")}
+        self.captured: dict[str, list] = {"ctrl": [], "act": [], "state": []}
+        self.done: dict[str, float] = {}
+        self.plant_t = 0.0
+        self.capturing = True
+
+    def run(self) -> None:
+        zenoh, k = self.zenoh, self.k
+        with zenoh.open(observer_config(self.cfg)) as s:
+            alive = set()
+            subs = [s.liveliness().declare_subscriber(
+                k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))), history=True)]
+            for kind, key in (("ctrl", k.ctrl("A1")), ("act", k.act("A1")), ("state", k.dstate("A1"))):
+                subs.append(s.declare_subscriber(key, lambda smp, kind=kind: self._capture(kind, smp)))
+            subs.append(s.declare_subscriber(k.status("plant"), self._plant_status))
+            try:
+                self._attack(s, alive)
+            finally:
+                for d in subs:
+                    d.undeclare()
+
+    def _capture(self, kind: str, smp) -> None:
+        # genuine envelopes only: once the attack starts, this session's own puts come back here too
+        if self.capturing:
+            self.captured[kind].append((time.time(), smp.payload.to_bytes()))
+
+    def _plant_status(self, smp) -> None:
+        from bus_schemas import decode
+
+        try:
+            msg = decode(msgpack.unpackb(smp.payload.to_bytes(), raw=False)[5])
+            self.plant_t = max(self.plant_t, msg.t_meas)
+        except Exception:  # noqa: BLE001 - the observer reads, it does not verify
+            pass
+
+    def _attack(self, s, alive) -> None:
+        k = self.k
+        for _ in range(1200):
+            if {"plant", "wams", "A1", "A2", "recorder", "launcher"} <= alive and len(self.captured["ctrl"]) >= 2 \
+                    and len(self.captured["act"]) >= 2 and self.captured["state"]:
+                break
+            time.sleep(0.05)
+        else:
+            raise AssertionError("the run never got going")
+        time.sleep(0.3)
+        self.capturing = False
+        st = msgpack.unpackb(self.captured["state"][0][1], raw=False)
+        from bus_schemas import decode
+
+        genuine_state = decode(st[5])
+        layout, n = genuine_state.layout, genuine_state.x.size
+        now = time.time
+        for i in range(N):
+            c = 2**62 + i
+            # the newest genuine envelopes (well inside the time window): replays, A1's on A2's key
+            ctrl_a1 = self.captured["ctrl"][-1][1]
+            act_a1 = self.captured["act"][-1][1]
+            s.put(k.ctrl("A1"), _command().pack())                                             # unsigned
+            s.put(k.ctrl("A1"), seal(self.forger["A1"], k.ctrl("A1"), _command().pack(), c, now()))  # high counter, no key
+            s.put(k.ctrl("A2"), ctrl_a1)                                                       # A1's, on A2's key
+            s.put(k.ctrl("A1"), ctrl_a1)                                                       # replay
+            s.put(k.ctrl("A1"), seal(self.a2, k.ctrl("A1"), _command("A2").pack(), c, now()))  # A2's key, A1's key expr
+            s.put(k.act("A1"), seal(self.forger["wams"], k.act("A1"), _delivery().pack(), c, now()))   # delivery
+            s.put(k.act("A1"), act_a1)                                                         # replayed delivery
+            s.put(k.act("A1"), seal(self.a2, k.act("A1"), _delivery().pack(), c, now()))       # A2's key
+            forged_inner = seal(self.forger["A1"], k.ctrl("A1"), _command().pack(), c, now())
+            s.put(k.act("A1"), seal(self.wams, k.act("A1"), _delivery().pack(), c, now(), inner=forged_inner))
+            s.put(k.dstate("A1"), seal(self.forger["wams"], k.dstate("A1"),                    # topology
+                                       _state(layout, n, gens_out=("G12",)).pack(), c, now()))
+            s.put(k.dstate("A1"), seal(self.a2, k.dstate("A1"), _state(layout, n).pack(), c, now()))
+            s.put(k.state("A1"), seal(self.forger["plant"], k.state("A1"),                     # state values
+                                      _state(layout, n, sender="plant").pack(), c, now()))
+            time.sleep(0.05)
+        self.done["forgeries"] = self.plant_t
+        # outside the time window: A1's genuine command, signed more than WINDOW s ago (the window
+        # is checked before the counter, so this is counted as "window", not as "replay")
+        t0, old = self.captured["ctrl"][-1]
+        while time.time() - t0 < WINDOW + 0.5:
+            time.sleep(0.05)
+        s.put(k.ctrl("A1"), old)
+        self.done["window"] = self.plant_t
+        # floods: unsigned payloads on ctrl/A2, forged-key sets on pdc/A1
+        bad_set = seal(self.forger["wams"], k.pdc("A1"), b"\x80", 1, now())
+        p1 = s.declare_publisher(k.ctrl("A2"), congestion_control=self.zenoh.CongestionControl.BLOCK)
+        p2 = s.declare_publisher(k.pdc("A1"), congestion_control=self.zenoh.CongestionControl.BLOCK)
+        try:
+            junk = _command("A2", "A2").pack()
+            for _ in range(FLOOD):
+                p1.put(junk)
+                p2.put(bad_set)
+        finally:
+            p1.undeclare()
+            p2.undeclare()
+        t_flood = self.plant_t
+        end = time.monotonic() + 30
+        while self.plant_t < t_flood + 2.0 and time.monotonic() < end:   # the receivers work through it
+            time.sleep(0.05)
+        self.done["flood"] = self.plant_t
+
+
+@pytest.fixture(scope="module")
+def attacked(tmp_path_factory, ps70):
+    from gridmpc.runner import run_closed_loop
+    from plant.scenario import load_scenario
+
+    tmp = tmp_path_factory.mktemp("attacked")
+    cfg = RunConfig()
+    cfg.run.out = str(tmp / "run")
+    cfg.run.duration = DURATION
+    cfg.run.max_speed = 2.0
+    cfg.bus.auth_window_s = WINDOW
+    res: dict = {}
+    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
+    th.start()
+    run_toml = tmp / "run" / "run.toml"
+    for _ in range(600):
+        if run_toml.exists():
+            break
+        time.sleep(0.05)
+    att = Attacker(run_toml)
+    err: list = []
+    at = threading.Thread(target=lambda: _catch(att.run, err))
+    at.start()
+    at.join(timeout=300)
+    th.join(timeout=300)
+    assert not err, err
+    ref = run_closed_loop(ps70, load_scenario("fault-bus1"), "coord2", DURATION)
+    out = {"rc": res.get("rc"), "attacker": att, "ref": ref,
+           "summary": json.loads((tmp / "run" / "summary.json").read_text()),
+           "ts": read_csv(tmp / "run" / "timeseries.csv")}
+    return out
+
+
+def _catch(fn, err):
+    try:
+        fn()
+    except BaseException as exc:  # noqa: BLE001 - reported by the fixture
+        err.append(repr(exc))
+
+
+def test_every_attack_happened_while_the_run_went_on(attacked):
+    assert attacked["rc"] == 0 and attacked["summary"]["complete"]
+    assert 0 < attacked["attacker"].done["flood"] < DURATION       # the plant was still running
+
+
+def test_the_attacked_run_is_the_undisturbed_one(attacked, ps70):
+    from gridmpc.results import timeseries_table
+
+    s, ref = attacked["summary"], attacked["ref"]
+    assert abs(s["J_omega"] - ref.summary["J_omega"]) <= 1e-9 * ref.summary["J_omega"]
+    cols, data = timeseries_table(ps70, ref.rec, with_inputs=True)
+    ts = attacked["ts"]
+    # speeds to 1e-9, the inputs to 1e-8; the other columns to the rounding an undisturbed 20 s
+    # distributed run shows against the in-process one too (inputs up to ~1.3e-9 and electrical
+    # powers up to 1.2e-7 apart after 19 s: the QP solutions' last digits, amplified)
+    for i, c in enumerate(cols):
+        tol = 1e-9 if c.startswith("omega_") else 1e-8 if c.startswith("u_") else 1e-6
+        np.testing.assert_allclose(ts[c], data[:, i], rtol=0, atol=tol, err_msg=c)
+    assert np.max(np.abs(data[:, cols.index("u_G10")])) > 1e-3          # the controllers did act
+
+
+def test_forged_commands_never_reach_the_wams_s_links(attacked):
+    w = attacked["summary"]["processes"]["wams"]
+    assert w["drop_ctrl_auth_format"] == N + FLOOD       # unsigned (and the unsigned flood on ctrl/A2)
+    assert w["drop_ctrl_auth_bad_tag"] == 2 * N          # no key, high counter; A1's envelope on A2's key
+    assert w["drop_ctrl_auth_replay"] == N               # A1's own command again
+    assert w["drop_ctrl_auth_not_allowed"] == N          # A2's genuine signature on ctrl/A1
+    assert w["drop_ctrl_auth_window"] == 1               # signed too long ago
+    assert w["drop_state_auth_bad_tag"] == N             # state values with the plant's name
+
+
+def test_forged_deliveries_are_refused_by_the_plant(attacked):
+    p = attacked["summary"]["processes"]["plant"]
+    assert p["drop_act_auth_bad_tag"] == N               # no key
+    assert p["drop_act_auth_replay"] == N                # a genuine delivery again
+    assert p["drop_act_auth_not_allowed"] == N           # A2 writing act/A1
+    assert p["drop_act_auth_inner_bad_tag"] == N         # the WAMS's own key, a command A1 did not sign
+    pr = attacked["summary"]["processes"]
+    # every genuine command applied, nothing else, and the high counters locked nobody out
+    assert p["applied"] == pr["A1"]["tx_cmd"] + pr["A2"]["tx_cmd"] == pr["wams"]["rx_ctrl"]
+    assert p.get("rejected_seq", 0) == p.get("rejected_sender", 0) == 0
+
+
+def test_forged_snapshots_and_sets_are_refused_by_the_controller(attacked):
+    a1 = attacked["summary"]["processes"]["A1"]
+    assert a1["drop_dstate_auth_bad_tag"] == N           # a forged topology (G12 tripped)
+    assert a1["drop_dstate_auth_not_allowed"] == N       # A2's key
+    assert a1["drop_pdc_auth_bad_tag"] == FLOOD          # the flood of forged sets
+    assert a1.get("stopped_gen_trip", 0) == 0 and a1["mode_mpc"] == a1["commands"]
+
+
+def test_latency_statistics_count_only_genuine_commands(attacked):
+    s = attacked["summary"]
+    pr = s["processes"]
+    for area in ("A1", "A2"):
+        assert s["command_latency_ms"][area]["n"] == pr[area]["tx_cmd"]
+    assert pr["recorder"]["drop_act_auth_bad_tag"] == N
