@@ -388,7 +388,7 @@ def cmd_keys(args) -> int:
 def register_processes(sub) -> None:
     k = sub.add_parser("keys", help="generate a run's message-authentication keys (one file per process)")
     k.add_argument("--out", required=True, help="folder for the key files (e.g. docker/keys)")
-    k.add_argument("--scheme", default="coord2", choices=SCHEME_ORDER)
+    k.add_argument("--scheme", default="coord2", choices=SCHEMES)
     k.add_argument("--areas", default="paper70-2areas")
     k.add_argument("--process", action="append", help="a process to make keys for (repeat; default: every "
                    "process of the scheme, the launcher and the injector)")
