@@ -25,6 +25,7 @@ truncated, oversize, out of order or that do not match the configuration are dro
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import selectors
 import socket
@@ -462,6 +463,7 @@ class C37Source:
         self.decoder = None
         self._send(c.CMD_SEND_CFG2)
         t_asked = t_heard = time.monotonic()
+        t_change = -math.inf                     # last CFG-2 request for a STAT configuration change
         data_on = False
         while not self._stop.is_set():
             try:
@@ -494,9 +496,14 @@ class C37Source:
                     self.counters[k] += after[k] - before[k]
             wall = time.time()
             for f in frames:
-                if self._frame(f, wall, now) == "cfg" and not data_on:
+                what = self._frame(f, wall, now)
+                if what == "cfg" and not data_on:
                     self._send(c.CMD_DATA_ON)
                     data_on = True
+                elif what == "data" and self.decoder.cfg_change and now - t_change > 1.0:
+                    self.counters["cfg_change_requests"] += 1      # STAT: the configuration will change
+                    self._send(c.CMD_SEND_CFG2)
+                    t_change = now
             if self.decoder is None and now - t_asked > self.cfg_timeout_s:
                 self.counters["cfg_retries"] += 1
                 self._send(c.CMD_SEND_CFG2)

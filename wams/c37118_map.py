@@ -254,6 +254,7 @@ class StreamDecoder:
             raise ValueError(f"stream {cfg.idcode}: two stations map to the same PMU ({sorted(mapped)})")
         self.pmu_ids = frozenset(mapped)
         self.last_t: dict[str, float] = {}
+        self.cfg_change = False          # the last frame announced a configuration change (STAT bit 10)
         ac = cfg.arrays
         self._st_idx = np.array([i for i, sl in enumerate(self.slots) if sl is not None], dtype=np.intp)
         kept = [sl for sl in self.slots if sl is not None]
@@ -307,6 +308,7 @@ class StreamDecoder:
         a = self.cfg.arrays.unpack(frame, head)
         t = self.time_of(a.head)
         kept = self._kept
+        self.cfg_change = bool((a.stat & c.STAT_CFG_CHANGE).any())
         stat = a.stat[self._st_idx]
         flags = self.cfg.arrays.stat_table[stat].astype(np.intp)
         if a.head.message_time_quality == c.MSG_TQ_FAULT:

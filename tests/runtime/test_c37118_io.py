@@ -280,3 +280,37 @@ def test_server_udp_ignores_garbage_and_foreign_commands(server):
         assert server.counters["wrong_idcode"] == 1 and server.counters["commands"] == 1
     finally:
         u.close()
+
+
+def test_ingest_follows_a_configuration_change():
+    """STAT bit 10 set: the ingest asks for CFG-2 again and decodes with the new one (here the
+    PMU blocks come in another order, under the same IDCODEs)."""
+    def script(fake, s):
+        enc = fake.enc
+        cfg = enc.cfg
+        f1 = bytearray(enc.data_frame(0.02, readings(1)))
+        f1[14] |= 0x04                                   # first block's STAT: configuration change
+        body = f1[:-2]
+        s.sendall(bytes(body) + c.crc_ccitt(bytes(body)).to_bytes(2, "big"))
+        sp = c.FrameSplitter()
+        s.settimeout(10)
+        while not any(c.unpack_command(f).cmd == c.CMD_SEND_CFG2 for f in sp.feed(s.recv(4096))):
+            pass
+        other = StreamEncoder(PMUS[::-1], IDS, ST)
+        s.sendall(other.config_frame() + other.data_frame(0.04, readings(2)))
+        time.sleep(3)
+        assert cfg is enc.cfg
+
+    fake = FakePMU(script)
+    src, q = _ingest(f"127.0.0.1:{fake.port}", silent_s=30)
+    try:
+        a, b = q.get(timeout=20), q.get(timeout=20)
+        assert [r.pmu_id for r in a[1]] == ["G1", "B1", "B2"] and [r.pmu_id for r in b[1]] == ["B2", "B1", "G1"], src.stats()
+        ref = {r.pmu_id: r for r in readings(2)}
+        for r in b[1]:
+            assert abs(r.phasor - ref[r.pmu_id].phasor) < 1e-6
+        st = src.stats()
+        assert st["cfg_change_requests"] == 1 and st["cfg_changes"] == 1 and st["connections"] == 1
+    finally:
+        src.stop()
+        fake.close()
