@@ -5,8 +5,8 @@ ingested as the WAMS's measurement source. The frames themselves: ``wams.c37118`
 Server (``C37Server``; the plant runs one with ``[wams] c37118_serve = "HOST:PORT"``): one stream,
 IDCODE ``c37118_idcode``, one PMU block per PMU of the run with the IDCODEs of
 ``c37118_idcodes``, on TCP and (``c37118_udp``) UDP at the same port. It answers command frames
-as a PMU does: "send CFG-1"/"send CFG-2" (the configuration), "send header" (a text naming the
-run), "data on"/"data off" (per TCP connection, per UDP peer address); CFG-3 and extended frames
+as a PMU does: "send CFG-1"/"send CFG-2"/"send CFG-3" (the configuration), "send header" (a text
+naming the run), "data on"/"data off" (per TCP connection, per UDP peer address); extended frames
 are counted and ignored, as are commands for another IDCODE. Data frames go out as the plant
 measures (``publish``). Bad clients: garbage and bad-CRC bytes are dropped and counted; a
 connection sending more than ``flood_bytes_s`` bytes in a second is closed (``flood_closed``), one
@@ -238,6 +238,8 @@ class C37Server:
             return self.enc.config_frame(c.CFG2)
         if k == c.CMD_SEND_CFG1:
             return self.enc.config_frame(c.CFG1)
+        if k == c.CMD_SEND_CFG3:
+            return self.enc.config_frame(c.CFG3)
         if k == c.CMD_SEND_HEADER:
             return self.enc.header_frame(self.header)
         if k in (c.CMD_DATA_ON, c.CMD_DATA_OFF):

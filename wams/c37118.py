@@ -10,9 +10,14 @@ FRACSEC = time-quality byte (bit 6 leap-second direction, 5 occurred, 4 pending,
 quality) and a 24-bit fraction of the second in units of 1/TIME_BASE. CHK is CRC-CCITT (polynomial
 0x1021, initial value 0xFFFF, no final XOR) over every byte before it.
 
-Frames decoded here: data (needs the configuration it refers to), configuration 1 and 2, header,
-command (data off/on, send header, CFG-1, CFG-2, CFG-3, extended frame). Configuration 3 is not
-decoded (``UnsupportedFrame``): it cannot be checked against a decoder nobody here wrote.
+Frames decoded here: data (needs the configuration it refers to), configuration 1, 2 and 3, header,
+command (data off/on, send header, CFG-1, CFG-2, CFG-3, extended frame). CFG-3 (C37.118.2-2011
+6.4, Table 10: CONT_IDX, length-prefixed names, G_PMU_ID, PHSCALE/ANSCALE as float32 scale and
+offset, WGS84 position, service class, window, group delay) is written from the same station data
+as CFG-2 (integer phasor scale = PHUNIT factor * 1e-5, no angle offset, position unspecified);
+reading one is limited to what CFG-2 can express (an analog's kind, which CFG-3 does not carry,
+reads as rms): unfragmented (CONT_IDX 0), no phasor angle or
+analog offset, phasor scales that are a whole number of 1e-5 units (``UnsupportedFrame`` otherwise).
 
 Values in engineering units, as the standard: phasors [V or A] as complex numbers (integer
 formats scaled by PHUNIT's factor in 1e-5 V or A per bit; polar integer angles in 1e-4 rad),
@@ -299,8 +304,8 @@ class ConfigFrame:
 
     def __post_init__(self):
         _check_id(self.idcode)
-        if self.kind not in (CFG1, CFG2):
-            raise C37Error(f"configuration frame type must be CFG-1 or CFG-2, got {self.kind}", "type")
+        if self.kind not in (CFG1, CFG2, CFG3):
+            raise C37Error(f"configuration frame type must be CFG-1, CFG-2 or CFG-3, got {self.kind}", "type")
         if not (1 <= self.time_base <= 0xFFFFFF):
             raise C37Error(f"TIME_BASE must be in 1..2^24-1, got {self.time_base!r}", "config")
         if not self.stations or len(self.stations) > 65535:
@@ -320,8 +325,12 @@ class ConfigFrame:
         return self._data.size
 
     def pack(self) -> bytes:
-        body = b"".join([struct.pack(">IH", self.time_base, len(self.stations)),
-                         *(s.pack() for s in self.stations), struct.pack(">h", self.data_rate)])
+        if self.kind == CFG3:
+            body = b"".join([struct.pack(">HIH", 0, self.time_base, len(self.stations)),
+                             *(_pack_station3(s) for s in self.stations), struct.pack(">h", self.data_rate)])
+        else:
+            body = b"".join([struct.pack(">IH", self.time_base, len(self.stations)),
+                             *(s.pack() for s in self.stations), struct.pack(">h", self.data_rate)])
         return _pack_frame(self.kind, self.version, self.idcode, self.soc, self.fracsec, self.time_flags, body)
 
     def with_kind(self, kind: int, soc: int = 0, fracsec: int = 0) -> "ConfigFrame":
@@ -670,11 +679,97 @@ class ArrayCodec:
         return raw + struct.pack(">H", crc_ccitt(raw))
 
 
+def _name3(s: str, what: str) -> bytes:
+    b = s.encode("ascii", "replace")
+    if len(b) > 255:
+        raise C37Error(f"{what} {s[:20]!r}... is longer than 255 characters", "format")
+    return bytes([len(b)]) + b
+
+
+def _pack_station3(s: StationConfig) -> bytes:
+    """A station's block of CFG-3 (C37.118.2-2011 Table 10)."""
+    names = [_name3(n, "channel name") for n in
+             (*s.phasor_names, *s.analog_names, *(n for word in s.digital_names for n in word))]
+    out = [_name3(s.name, "station name"), struct.pack(">H", s.idcode), bytes(16),
+           struct.pack(">HHHH", s.format_word, len(s.phasor_names), len(s.analog_names), len(s.digital_names)),
+           *names]
+    # PHSCALE: modification flags, type (bit 3: current; bits 2-0: 001 positive sequence), user
+    # byte, scale [V or A per bit] and angle offset [rad] as float32
+    out += [struct.pack(">HBBff", 0, 0x08 * cur | 0x01, 0, fac * 1e-5, 0.0) for cur, fac in s.phasor_units]
+    out += [struct.pack(">ff", float(scale), 0.0) for _kind, scale in s.analog_units]
+    out += [struct.pack(">HH", a, b) for a, b in s.digital_units]
+    inf = float("inf")
+    out.append(struct.pack(">fffcIIHH", inf, inf, inf, b"M", 0, 0, 1 if s.fnom == 50 else 0, s.cfgcnt))
+    return b"".join(out)
+
+
+def _unpack_config3(frame, head: FrameHead) -> ConfigFrame:
+    mv, end = memoryview(frame), len(frame) - 2
+    o = 14
+
+    def take(n):
+        nonlocal o
+        if o + n > end:
+            raise C37Error("configuration frame 3 ends inside a field", "truncated")
+        b = mv[o:o + n]
+        o += n
+        return b
+
+    def name():
+        (n,) = take(1)
+        return bytes(take(n)).decode("ascii", "replace")
+
+    cont, tb, npmu = struct.unpack(">HIH", take(8))
+    if cont != 0:
+        raise UnsupportedFrame(f"fragmented configuration frame 3 (CONT_IDX {cont})", "type")
+    stations = []
+    for _ in range(npmu):
+        stn = name()
+        (idc,) = struct.unpack(">H", take(2))
+        take(16)                                         # G_PMU_ID
+        fmt, nph, nan_, ndg = struct.unpack(">HHHH", take(8))
+        names = [name() for _ in range(nph + nan_ + 16 * ndg)]
+        phu = []
+        for _ in range(nph):
+            _mod, typ, _user, scale, offset = struct.unpack(">HBBff", take(12))
+            fac = round(scale / 1e-5)
+            if offset != 0.0 or (fmt & 2 == 0 and abs(fac * 1e-5 - scale) > 1e-6 * max(abs(scale), 1e-5)):
+                raise UnsupportedFrame(f"station {stn!r}: phasor scale {scale} / angle offset {offset} "
+                                       f"not expressible as a CFG-2 PHUNIT", "config")
+            phu.append((bool(typ & 0x08), max(0, min(0xFFFFFF, fac))))
+        anu = []
+        for _ in range(nan_):
+            scale, offset = struct.unpack(">ff", take(8))
+            if offset != 0.0:
+                raise UnsupportedFrame(f"station {stn!r}: analog offset {offset} is not supported", "config")
+            anu.append((1, int(round(scale))))
+        dgu = [struct.unpack(">HH", take(4)) for _ in range(ndg)]
+        take(12 + 1 + 4 + 4)                             # WGS84 position, SVC_CLASS, WINDOW, GRP_DLY
+        fnom_w, cfgcnt = struct.unpack(">HH", take(4))
+        dn = names[nph + nan_:]
+        stations.append(StationConfig(
+            name=stn, idcode=idc, phasor_names=tuple(names[:nph]), phasor_units=tuple(phu),
+            analog_names=tuple(names[nph:nph + nan_]), analog_units=tuple(anu),
+            digital_names=tuple(tuple(dn[16 * i:16 * i + 16]) for i in range(ndg)),
+            digital_units=tuple(tuple(u) for u in dgu), polar=bool(fmt & 1), phasor_float=bool(fmt & 2),
+            analog_float=bool(fmt & 4), freq_float=bool(fmt & 8), fnom=50 if fnom_w & 1 else 60, cfgcnt=cfgcnt))
+    (rate,) = struct.unpack(">h", take(2))
+    if o != end:
+        raise C37Error(f"configuration frame 3 has {end - o} bytes after DATA_RATE", "size")
+    return ConfigFrame(head.idcode, tuple(stations), tb & 0xFFFFFF, rate, CFG3, head.soc, head.fracsec,
+                       head.time_flags, head.version)
+
+
 def unpack_config(frame: bytes | memoryview, head: FrameHead | None = None) -> ConfigFrame:
-    """Decode a whole CFG-1 or CFG-2 frame (CFG-3: UnsupportedFrame)."""
+    """Decode a whole CFG-1, CFG-2 or CFG-3 frame (CFG-3 within the limits of the module docstring)."""
     head = peek_head(frame) if head is None else head
     if head.kind == CFG3:
-        raise UnsupportedFrame("configuration frame 3 is not supported (ask for CFG-2)", "type")
+        try:
+            return _unpack_config3(frame, head)
+        except C37Error:
+            raise
+        except (struct.error, ValueError) as exc:
+            raise C37Error(f"bad configuration frame 3: {exc}", "config") from None
     if head.kind not in (CFG1, CFG2):
         raise C37Error(f"not a configuration frame ({FRAME_NAMES[head.kind]})", "type")
     mv, end = memoryview(frame), len(frame) - 2

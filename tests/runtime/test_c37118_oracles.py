@@ -108,14 +108,16 @@ def _walk(obj, key):
 
 @pytest.mark.skipif(shutil.which("tshark") is None,
                     reason="tshark is not installed (Debian package tshark; .ci/run installs it)")
-@pytest.mark.parametrize("fmt", [(True, True), (False, False)], ids=["float-polar", "int-rect"])
+@pytest.mark.parametrize("fmt", [(True, True, c.CMD_SEND_CFG2), (False, False, c.CMD_SEND_CFG2),
+                                 (False, True, c.CMD_SEND_CFG3)], ids=["float-polar", "int-rect", "int-polar-cfg3"])
 def test_tshark_reads_a_capture_of_the_server(tmp_path, fmt):
-    floats, polar = fmt
+    """The dissector decodes the data frames with the configuration it saw (CFG-2, or CFG-3)."""
+    floats, polar, ask = fmt
     st = StreamSettings(idcode=4, epoch=EPOCH, rate=50, floats=floats, polar=polar)
     enc = StreamEncoder(PMUS, IDS, st)
     packets, sent = [], []
     with C37Server(enc, "127.0.0.1", 0) as srv, socket.create_connection(("127.0.0.1", srv.port)) as s:
-        for cmd in (c.CMD_SEND_CFG2, c.CMD_SEND_HEADER):
+        for cmd in (ask, c.CMD_SEND_HEADER):
             raw = c.pack_command(4, cmd, EPOCH, 0)
             s.sendall(raw)
             packets.append((True, raw))
@@ -143,7 +145,13 @@ def test_tshark_reads_a_capture_of_the_server(tmp_path, fmt):
     assert list(_walk(pk, "_ws.expert.message")) == ["PMU not sync flag set"]
     status = list(_walk(pk, "synphasor.checksum.status"))
     types = [int(x, 0) for x in _walk(pk, "synphasor.frtype")]
-    assert types == [4, 3, 4, 1, 4] + [0] * len(flags)      # commands, CFG-2, header, data frames
+    cfg_kind = c.CFG3 if ask == c.CMD_SEND_CFG3 else c.CFG2
+    assert types == [4, cfg_kind, 4, 1, 4] + [0] * len(flags)      # commands, CFG-2/3, header, data frames
+    if cfg_kind == c.CFG3:       # PHSCALE: V or A per bit, as float32
+        scales = [float(x) for x in _walk(pk, "synphasor.conf.phasor_scale_factor")]
+        want_sc = [fac * 1e-5 for stn in enc.cfg.stations for _cur, fac in stn.phasor_units]
+        assert scales == pytest.approx(want_sc, rel=1e-6)
+        assert list(_walk(pk, "synphasor.station_name")) == [p.pmu_id for p in PMUS]
     assert len(status) == len(types) and set(status) == {"1"}     # every checksum verified "Good"
     # values: per data frame, per PMU block: the frequency, ROCOF and STAT bits as sent
     key = "synphasor.actual_frequency_value" if floats else "synphasor.frequency_deviation_from_nominal"
@@ -176,6 +184,8 @@ def test_tshark_reads_a_capture_of_the_server(tmp_path, fmt):
     for (mag, deg), w in zip(got, want):
         # printed to 1e-3; integer words: half a bit on each part (9.1 V, 0.15 A per bit)
         tol = 2e-3 + (0.02 * abs(w) * 1e-6 if floats else (6.5 if abs(w) > 1e4 else 0.11))
+        if not floats and polar:       # polar words: half a bit of magnitude, 0.5e-4 rad of angle
+            tol = 2e-3 + (4.6 if abs(w) > 1e4 else 0.08)
         assert mag == pytest.approx(abs(w), abs=tol)
         assert math.remainder(deg - math.degrees(math.atan2(w.imag, w.real)), 360) == pytest.approx(0, abs=0.01)
 

@@ -237,10 +237,25 @@ def test_data_frame_of_another_idcode_is_refused():
     assert e.value.code == "idcode"
 
 
-def test_cfg3_is_refused_clearly():
-    raw = c._pack_frame(c.CFG3, 2, 5, 0, 0, 0, b"\x00" * 10)
+def test_cfg3_round_trip_and_limits():
+    cfg = c.ConfigFrame(5, (_station(False, False, True, False), _station(True, True, True, True, "S2", 12)),
+                        data_rate=60, kind=c.CFG3, soc=1_700_000_000, fracsec=5)
+    raw = cfg.pack()
+    assert c.peek_head(raw).kind == c.CFG3
+    back = c.unpack_config(raw)
+    assert back == cfg and back.data_frame_size == cfg.with_kind(c.CFG2).data_frame_size
+    # the annex configuration, written as CFG-3 and read back, describes the annex data frame
+    a3 = c.unpack_config(annex_cfg().with_kind(c.CFG3).pack())
+    assert a3.unpack_data(ANNEX_DATA).blocks == annex_cfg().unpack_data(ANNEX_DATA).blocks
+    assert [s.phasor_units for s in a3.stations] == [s.phasor_units for s in annex_cfg().stations]
+    fragmented = bytearray(raw)
+    fragmented[14:16] = b"\x00\x01"
+    body = bytes(fragmented[:-2])
     with pytest.raises(c.UnsupportedFrame):
-        c.unpack_config(raw)
+        c.unpack_config(body + c.crc_ccitt(body).to_bytes(2, "big"))
+    with pytest.raises(c.C37Error) as e:
+        c.unpack_config(c._pack_frame(c.CFG3, 2, 5, 0, 0, 0, b"\x00" * 10))
+    assert e.value.code in ("truncated", "config")      # no station / ends inside a field
 
 
 # --- the vectorized codec: the same bytes and values as the per-station one -------------------------
