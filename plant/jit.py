@@ -487,8 +487,7 @@ class StepKernel:
     @staticmethod
     def usable(sim) -> bool:
         ps = sim.ps
-        return (enabled() and ps._fused is not None and ps.slices["mac"].start == 0
-                and ps.network.reduced(sim.topo).n > 0)
+        return enabled() and ps._fused is not None and ps.slices["mac"].start == 0
 
     def _net(self, net, plan, mon_sum):
         """Packed network data, rebuilt when the chord Jacobian was replaced."""

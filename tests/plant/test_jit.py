@@ -145,3 +145,34 @@ def test_the_network_solution_now_matches_evaluate_now(ps70):
         assert np.max(np.abs(psi - ev.psi)) < 1e-12 and np.max(np.abs(Vn - ev.Vn)) < 1e-9
         if t > 0.2:
             assert jit.solution_now(sim.kernel) is not None      # the compiled solve did it
+
+
+# no load_con (every load constant impedance, no retained node), classical, transient and
+# subtransient machines, generation at bus 3 without a machine, an unbalanced (shunt) fault
+NO_NC = """\
+bus = [1 1.02 0 0   0 0   0   0 0 1;
+       2 1.0  0 0   0 2.2 0.5 0 0 3;
+       3 1.01 0 0.5 0 0   0   0 0 2;
+       4 1.0  0 0.8 0 0   0   0 0 2;
+       5 1.0  0 0.6 0 0   0   0 0 2];
+line = [1 2 0.01 0.1 0.02; 3 2 0.01 0.08 0.0; 4 2 0.0 0.05 0.0; 5 2 0.0 0.06 0.0];
+mac_con = [1 1 100 0.1 0 1.0 0.3 0.25 5 0.05 0.9 0.5 0.25 1 0.05 5;
+           2 4 100 0.1 0 1.0 0.3 0    5 0    0.9 0.5 0    1 0    4;
+           3 5 100 0   0 0   0.3 0    0 0    0   0   0    0 0    3];
+exc_con = [0 1 0.01 50 0 0 0 5 -5];
+"""
+
+
+def test_case_without_nonconforming_loads(tmp_path):
+    """PST files without load_con (datanp48): the compiled step covers them (no retained node, the
+    network solution is Y11 psi) and agrees with the numpy path through a shunt fault."""
+    p = tmp_path / "nonc.m"
+    p.write_text(NO_NC)
+    ps = PowerSystem(load_case(p))
+    assert ps.network.reduced(ps.topology0).n == 0
+    sc = Scenario(name="lg", events=[make_event({"t": 0.1, "kind": "fault", "bus": 2, "x": 0.02}),
+                                     make_event({"t": 0.2, "kind": "clear_fault", "bus": 2})])
+    (sa, ra), (sb, rb) = _pair(ps, sc, 2.0, step=0.005, monitor=["1-2"])
+    _agree(ra, rb)
+    assert sb.kernel.steps >= 0.95 * sb.n_steps
+    assert np.max(np.abs(ra.omega() - 1)) > 1e-4
