@@ -5,10 +5,17 @@ Target: <= 0.01 s per simulated second. Each configuration is timed with the com
 columns give the share of steps the compiled step did and the speed-up.
 
     .venv/bin/python benchmarks/plant_speed.py [--repeat 3]
+
+A second table times PST files of the archive (../shared/cases/pst_archive, skipped without it) on
+their own disturbance and step schedule (sw_con), 10 s: d2a_sub (4 machines), data16m (16) and
+datanp48 (48 machines, 140 buses; PST in Octave: 7.6 s for these 10 s on this kind of machine). Its
+last columns, wall microseconds per Heun stage and per stage and machine, show how the cost of a
+step grows with the machine count.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -20,6 +27,7 @@ import numpy as np  # noqa: E402
 from plant import jit  # noqa: E402
 from plant.case import load_case  # noqa: E402
 from plant.linearize import heun_step_limit, linearize  # noqa: E402
+from plant.pst_reader import read_pst_scenario  # noqa: E402
 from plant.errors import SimulationError  # noqa: E402
 from plant.scenario import load_scenario  # noqa: E402
 from plant.simulator import Simulator  # noqa: E402
@@ -30,7 +38,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--archive-only", action="store_true", help="only the PST archive table")
     args = ap.parse_args()
+    if args.archive_only:
+        archive(args.repeat)
+        return
     sc = load_scenario("fault-bus1")
     print(f"{'case':10s} {'schedule':12s} {'steps':>6s} {'states':>6s} {'wall [s]':>9s} {'s/sim-s':>9s} "
           f"{'us/stage':>9s} {'numpy s/sim-s':>14s} {'compiled':>9s} {'speed-up':>9s}")
@@ -63,6 +75,42 @@ def main():
     if not jit.enabled():
         print("numba is not installed (or GRIDMPC_JIT=0): both columns are the numpy path")
     print("(best of", args.repeat, "runs; PST in Octave: 0.47 s per simulated second, ANDES 0.12-0.32)")
+    archive(args.repeat)
+
+
+PST_OCTAVE_S = {"datanp48": 7.6}   # PST 3 in GNU Octave, 10 s of the file's own run, this kind of machine
+ARCHIVE = (Path(os.environ.get("GRIDMPC_SHARED") or Path(__file__).resolve().parents[2] / "shared")
+           / "cases" / "pst_archive")   # GRIDMPC_SHARED names the shared folder from elsewhere (a worktree)
+
+
+def archive(repeat: int, duration: float = 10.0) -> None:
+    if not ARCHIVE.is_dir():
+        print(f"\n{ARCHIVE} not available: PST archive cases skipped")
+        return
+    print(f"\nPST files, their own sw_con disturbance and step schedule, {duration:g} s:")
+    print(f"{'file':12s} {'machines':>8s} {'buses':>6s} {'steps':>6s} {'wall [s]':>9s} {'numpy [s]':>10s} "
+          f"{'compiled':>9s} {'us/stage':>9s} {'us/stage/mac':>13s} {'vs PST':>8s}")
+    for name in ("d2a_sub", "data16m", "datanp48"):
+        path = ARCHIVE / f"{name}.m"
+        ps = PowerSystem(load_case(path))
+        sc = read_pst_scenario(path)
+        best, share = {}, 0.0
+        for use in (True, False):
+            for _ in range(repeat):
+                sim = Simulator(ps, sc, jit=use, pst_steps=True)
+                t0 = time.perf_counter()
+                sim.run(duration)
+                w = time.perf_counter() - t0
+                best[use] = min(w, best.get(use, w))
+                steps = sim.n_steps
+                if use and sim.kernel is not None:
+                    share = sim.kernel.steps / steps
+        b = best[True]
+        us = b / steps / 2 * 1e6
+        pst = PST_OCTAVE_S.get(name)
+        print(f"{name:12s} {ps.mac.n:8d} {ps.case.n('bus'):6d} {steps:6d} {b:9.3f} {best[False]:10.3f} "
+              f"{100 * share:8.1f}% {us:9.1f} {us / ps.mac.n:13.2f} "
+              f"{'' if pst is None else f'{pst / b:7.0f}x':>8s}")
 
 
 if __name__ == "__main__":
