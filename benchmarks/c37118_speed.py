@@ -24,16 +24,14 @@ from gridmpc.c37118_io import C37Server, C37Source, idcodes_of, run_pmus
 from gridmpc.context import build_context
 from gridmpc.runconfig import RunConfig
 from wams import c37118 as c
-from wams.c37118_map import StreamDecoder, StreamEncoder, StreamSettings
-from wams.pmu import PMU
+from wams.c37118_map import StreamDecoder, StreamEncoder, StreamSettings, make_reading
 
 
 def readings_of(pmus, k, rate):
     out = []
     for i, cfg in enumerate(pmus):
         V = complex(math.cos(0.01 * k + i), math.sin(0.01 * k + i))
-        out.append(PMU(cfg).measure(k / rate, V, [complex(2.0, -0.3)] * len(cfg.lines),
-                                    1.0 if cfg.gen else None, 0.3 if cfg.gen else None))
+        out.append(make_reading(cfg, k / rate, V, [complex(2.0, -0.3)] * len(cfg.lines), gen=(1.0, 0.3)))
     return out
 
 

@@ -9,8 +9,10 @@ instant, one block per PMU, each with its own IDCODE; the stream has its own IDC
   "I<b>-<k>" per measured line (amperes flowing from the bus into the line), I = conj(S / V);
 * FREQ = the PMU's frequency [Hz] (actual frequency in the float format, mHz deviation from FNOM
   in the integer one), DFREQ = its ROCOF [Hz/s];
-* analogs (always 32-bit floats) "SPEED" [pu] and "ANGLE" [rad] where the reading carries a
-  generator speed and rotor angle;
+* on a generator PMU, what the reading carries about the unit (``GEN_KEYS``): with the unit's
+  output ``gen_p + j gen_q`` [pu] (PMUs that measure the terminal current) a current phasor "IG"
+  (amperes out of the unit into the bus, I = conj(S_gen / V)); with ``gen_speed`` [pu] and
+  ``gen_angle`` [rad] passed through from the plant, two analogs "SPEED" and "ANGLE" (32-bit floats);
 * STAT from the reading's flags (``c37118.flags_to_stat``); a PMU without a reading at an instant
   gets a block of no-data values with data error 10 ("absent data inserted").
 
@@ -31,7 +33,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -40,6 +42,10 @@ from .pmu import FLAG_INVALID, FLAG_TIME_UNLOCKED, PMUConfig, PMUReading
 
 SQRT3 = math.sqrt(3.0)
 IDCODE_BASE = 1001
+# what a generator PMU's reading says about its unit: its output (a current phasor in the stream)
+# or, in the older reading, the plant's rotor speed and angle (two analogs)
+GEN_OUTPUT = "gen_p" in {f.name for f in fields(PMUReading)}
+GEN_KEYS = ("gen_p", "gen_q") if GEN_OUTPUT else ("gen_speed", "gen_angle")
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,22 @@ class StreamSettings:
         return self.s_base_mva * 1e6 / (SQRT3 * self.base_kv * 1e3)
 
 
+def make_reading(p: PMUConfig, t: float, V: complex, S_lines=(), gen: tuple[float, float] | None = None,
+                 freq: float = 60.0, rocof: float = 0.0, flags: int = 0) -> PMUReading:
+    """A reading of PMU ``p`` from given values (tests, benchmarks, replayed streams): ``gen`` is
+    what a generator PMU's reading carries about its unit (``GEN_KEYS``)."""
+    S = np.asarray(list(S_lines), dtype=complex).reshape(-1)
+    pp, qq = S.real.copy(), S.imag.copy()
+    pp.setflags(write=False)
+    qq.setflags(write=False)
+    r = object.__new__(PMUReading)
+    g1, g2 = (None, None) if gen is None or p.gen is None else (float(gen[0]), float(gen[1]))
+    r.__dict__.update(pmu_id=p.pmu_id, area=p.area, bus=p.bus, t=float(t), vm=abs(V), va=math.atan2(V.imag, V.real),
+                      freq=float(freq), rocof=float(rocof), line_ids=p.line_ids, p=pp, q=qq, flags=int(flags),
+                      **{GEN_KEYS[0]: g1, GEN_KEYS[1]: g2})
+    return r
+
+
 def default_idcodes(pmus: Iterable[PMUConfig]) -> dict[str, int]:
     """IDCODEs 1001, 1002, ... in placement order."""
     return {p.pmu_id: IDCODE_BASE + i for i, p in enumerate(pmus)}
@@ -94,9 +116,10 @@ def _phunit(full_scale: float) -> int:
 
 def station_for(p: PMUConfig, idcode: int, st: StreamSettings, cfgcnt: int = 0) -> c.StationConfig:
     lines = p.line_ids
-    names = ("V",) + tuple(f"I{lid}" for lid in lines)
-    units = ((False, _phunit(1.5 * st.v_base)),) + ((True, _phunit(30.0 * st.i_base)),) * len(lines)
-    an = ("SPEED", "ANGLE") if p.gen is not None else ()
+    gen_i = p.gen is not None and GEN_OUTPUT
+    names = ("V",) + tuple(f"I{lid}" for lid in lines) + (("IG",) if gen_i else ())
+    units = ((False, _phunit(1.5 * st.v_base)),) + ((True, _phunit(30.0 * st.i_base)),) * (len(lines) + gen_i)
+    an = ("SPEED", "ANGLE") if p.gen is not None and not GEN_OUTPUT else ()
     return c.StationConfig(name=p.pmu_id[:16], idcode=idcode, phasor_names=names, phasor_units=units,
                            analog_names=an, analog_units=((1, 1),) * len(an), polar=st.polar,
                            phasor_float=st.floats, analog_float=True, freq_float=st.floats and not st.int_freq,
@@ -137,6 +160,9 @@ class StreamEncoder:
         self._cur_owner = np.array([i for i, n in enumerate(self._n_lines) for _ in range(n)], dtype=np.intp)
         self._ph_owner = np.repeat(np.arange(len(self.pmus)), np.diff(ac.ph_start))
         self._gen = [i for i, p in enumerate(self.pmus) if p.gen is not None]
+        self._ig_idx = np.array([ac.ph_start[i] + 1 + self._n_lines[i] for i in self._gen] if GEN_OUTPUT else [],
+                                dtype=np.intp)
+        self._ig_owner = np.array(self._gen if GEN_OUTPUT else [], dtype=np.intp)
         self._nan_lines = [np.full(n, math.nan) for n in self._n_lines]
 
     def config_frame(self, kind: int = c.CFG2, t: float | None = None) -> bytes:
@@ -160,7 +186,7 @@ class StreamEncoder:
         V = complex(vm * math.cos(va), vm * math.sin(va))
         nan = complex(math.nan, math.nan)
         if flags & FLAG_INVALID:
-            ph = [nan] * (1 + len(r.line_ids))
+            ph = [nan] * (1 + len(r.line_ids) + (GEN_OUTPUT and getattr(r, "gen_p", None) is not None))
         else:
             ph = [V * self.st.v_base]
             if r.line_ids:
@@ -169,8 +195,14 @@ class StreamEncoder:
                     ph += [nan] * len(r.line_ids)
                 else:
                     ph += [(complex(p, q) / V).conjugate() * ib for p, q in zip(r.p.tolist(), r.q.tolist())]
-        gs = getattr(r, "gen_speed", None)
-        an = () if gs is None else (float(gs), float(r.gen_angle))
+        g1 = getattr(r, GEN_KEYS[0], None)
+        an = ()
+        if g1 is not None and GEN_OUTPUT:
+            if not flags & FLAG_INVALID:
+                ok = V != 0 and math.isfinite(V.real) and math.isfinite(V.imag)
+                ph.append((complex(g1, r.gen_q) / V).conjugate() * self.st.i_base if ok else nan)
+        elif g1 is not None:
+            an = (float(g1), float(getattr(r, GEN_KEYS[1])))
         return (self._stat[flags & 7], ph, float(r.freq), float(r.rocof), an, ())
 
     def data_frame(self, t: float, readings: Iterable, time_unlocked: bool = False) -> bytes:
@@ -194,13 +226,19 @@ class StreamEncoder:
             Q = np.concatenate([self._nan_lines[i] if r is None else r.q for i, r in enumerate(rs) if self._n_lines[i]])
             with np.errstate(all="ignore"):
                 ph[self._cur_idx] = np.conj((P + 1j * Q) / V[self._cur_owner]) * self.st.i_base
+        k1, k2 = GEN_KEYS
+        g = [(nan, nan) if rs[i] is None or getattr(rs[i], k1, None) is None else (getattr(rs[i], k1), getattr(rs[i], k2))
+             for i in self._gen]
+        if GEN_OUTPUT:
+            an = np.empty(0)
+            if g:
+                Sg = np.array([a + 1j * b for a, b in g])
+                with np.errstate(all="ignore"):
+                    ph[self._ig_idx] = np.conj(Sg / V[self._ig_owner]) * self.st.i_base
+        else:
+            an = np.array(g, dtype=float).reshape(-1)
         bad = absent | (flags & FLAG_INVALID).astype(bool)
         ph[bad[self._ph_owner]] = complex(nan, nan)
-        an = np.empty(2 * len(self._gen))
-        for k, i in enumerate(self._gen):
-            r = rs[i]
-            gs = None if r is None else getattr(r, "gen_speed", None)
-            an[2 * k:2 * k + 2] = (nan, nan) if gs is None else (gs, r.gen_angle)
         stat = self._stat_arr[flags & 7]
         stat[absent] = self._stat_absent
         soc, frac = self.split(t)
@@ -223,6 +261,7 @@ class _Slot:
     speed: int | None
     angle: int | None
     line_ids: tuple[str, ...] = ()
+    ig: int | None = None  # index of the unit's current phasor (generator PMUs, GEN_OUTPUT)
 
 
 class StreamDecoder:
@@ -265,8 +304,12 @@ class StreamDecoder:
                                   for k in sl.cur], dtype=np.intp)
         self._cur_owner = np.array([j for j, sl in enumerate(kept) for _ in sl.cur], dtype=np.intp)
         self._cur_start = np.cumsum([0] + [len(sl.cur) for sl in kept])
-        self._speed = [(j, ac.an_start[self._st_idx[j]] + sl.speed, ac.an_start[self._st_idx[j]] + sl.angle)
-                       for j, sl in enumerate(kept) if sl.speed is not None and sl.angle is not None]
+        self._speed = [] if GEN_OUTPUT else [
+            (j, ac.an_start[self._st_idx[j]] + sl.speed, ac.an_start[self._st_idx[j]] + sl.angle)
+            for j, sl in enumerate(kept) if sl.speed is not None and sl.angle is not None]
+        self._ig_j = np.array([j for j, sl in enumerate(kept) if sl.ig is not None], dtype=np.intp)
+        self._ig_ph = np.array([ac.ph_start[self._st_idx[j]] + sl.ig for j, sl in enumerate(kept) if sl.ig is not None],
+                               dtype=np.intp)
         self.counters = Counter()
         self._tb = cfg.time_base
         self._grid = cfg.data_rate if cfg.data_rate > 0 else None
@@ -290,8 +333,17 @@ class StreamDecoder:
                 raise ValueError(f"station {s.name!r} (IDCODE {s.idcode}) has no current phasor for line {lid} "
                                  f"of PMU {p.pmu_id}")
         an = list(s.analog_names)
+        ig = None
+        if p.gen is not None and GEN_OUTPUT:
+            if "IG" in names:
+                ig = names.index("IG")
+            elif len(currents) > len(cur):
+                ig = currents[len(cur)]                  # the first current phasor not of a line
+            else:
+                raise ValueError(f"station {s.name!r} (IDCODE {s.idcode}) has no current phasor for the unit "
+                                 f"of PMU {p.pmu_id}")
         return _Slot(p, v, cur, an.index("SPEED") if "SPEED" in an else None,
-                     an.index("ANGLE") if "ANGLE" in an else None, p.line_ids)
+                     an.index("ANGLE") if "ANGLE" in an else None, p.line_ids, ig)
 
     def time_of(self, head: c.FrameHead) -> float:
         """Simulation time [s] of a frame's time stamp (snapped to the reporting grid)."""
@@ -324,6 +376,9 @@ class StreamDecoder:
             bad_s = ~(np.isfinite(S.real) & np.isfinite(S.imag))
             if bad_s.any():
                 ok &= np.bincount(self._cur_owner, weights=bad_s, minlength=len(kept)) == 0
+        if self._ig_j.size:            # the units' output: S = V conj(I)
+            Sg = V[self._ig_j] * np.conj(a.phasors[self._ig_ph] * (1.0 / self.st.i_base))
+            ok[self._ig_j] &= np.isfinite(Sg.real) & np.isfinite(Sg.imag)
         invalid = (~ok | (flags & FLAG_INVALID).astype(bool)) & ~absent
         if invalid.any():             # placeholders, as the project sends an invalid reading
             flags[invalid] |= FLAG_INVALID
@@ -339,10 +394,15 @@ class StreamDecoder:
             gs, ga = float(a.analogs[i_s]), float(a.analogs[i_a])
             if math.isfinite(gs) and gs >= 0 and math.isfinite(ga) and not invalid[j]:
                 gen[j] = (gs, ga)
+        if self._ig_j.size:
+            Sg[invalid[self._ig_j]] = 0.0
+            for j, z in zip(self._ig_j.tolist(), Sg.tolist()):
+                gen[j] = (z.real, z.imag)
         n_abs = int(absent.sum())
         if n_abs:
             self.counters["absent"] += n_abs
         vm_l, va_l, f_l, r_l, fl_l = vm.tolist(), va.tolist(), freq.tolist(), rocof.tolist(), flags.tolist()
+        k1, k2 = GEN_KEYS
         cs = self._cur_start
         new = object.__new__
         last = self.last_t
@@ -357,12 +417,12 @@ class StreamDecoder:
                 continue
             last[pid] = t
             p = slot.pmu
-            gs, ga = gen.get(j, (None, None))
+            g1, g2 = gen.get(j, (None, None))
             r = new(PMUReading)
             # the frozen dataclass filled directly, as wams.pmu does on its hot path
             r.__dict__.update(pmu_id=pid, area=p.area, bus=p.bus, t=t, vm=vm_l[j], va=va_l[j], freq=f_l[j],
                               rocof=r_l[j], line_ids=slot.line_ids, p=P[cs[j]:cs[j + 1]], q=Q[cs[j]:cs[j + 1]],
-                              gen_speed=gs, gen_angle=ga, flags=fl_l[j])
+                              flags=fl_l[j], **{k1: g1, k2: g2})
             out.append(r)
         self.counters["frames"] += 1
         return t, out

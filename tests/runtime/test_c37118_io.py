@@ -14,8 +14,8 @@ import pytest
 
 from gridmpc.c37118_io import C37Server, C37Source, parse_endpoint
 from wams import c37118 as c
-from wams.c37118_map import StreamEncoder, StreamSettings, default_idcodes
-from wams.pmu import PMU, PMUConfig
+from wams.c37118_map import StreamEncoder, StreamSettings, default_idcodes, make_reading
+from wams.pmu import PMUConfig
 
 PMUS = [PMUConfig("G1", "A1", 30, gen=1), PMUConfig("B1", "A1", 1, lines=((1, 2),)),
         PMUConfig("B2", "A2", 2, lines=((2, 1), (2, 3)))]
@@ -28,8 +28,7 @@ def readings(k: int):
     out = []
     for i, cfg in enumerate(PMUS):
         V = (1.0 + 0.01 * i) * complex(math.cos(0.1 * k + i), math.sin(0.1 * k + i))
-        out.append(PMU(cfg).measure(t, V, [complex(3.0 + i, -0.5)] * len(cfg.lines),
-                                    1.001 if cfg.gen else None, 0.5 if cfg.gen else None))
+        out.append(make_reading(cfg, t, V, [complex(3.0 + i, -0.5)] * len(cfg.lines), gen=(1.001, 0.5)))
     return out
 
 

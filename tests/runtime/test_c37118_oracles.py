@@ -27,8 +27,8 @@ import pytest
 
 from gridmpc.c37118_io import C37Server, C37Source
 from wams import c37118 as c
-from wams.c37118_map import StreamEncoder, StreamSettings, default_idcodes
-from wams.pmu import FLAG_STALE, FLAG_TIME_UNLOCKED, PMU, PMUConfig
+from wams.c37118_map import StreamEncoder, StreamSettings, default_idcodes, make_reading
+from wams.pmu import FLAG_STALE, FLAG_TIME_UNLOCKED, PMUConfig
 
 PMUS = [PMUConfig("G1", "A1", 30, gen=1), PMUConfig("B1", "A1", 1, lines=((1, 2), (1, 39))),
         PMUConfig("B2", "A2", 2, lines=((2, 1),))]
@@ -41,10 +41,9 @@ def readings(k: int, flags: int = 0):
     out = []
     for i, cfg in enumerate(PMUS):
         V = (1.0 + 0.01 * i) * complex(math.cos(0.1 * k + i), math.sin(0.1 * k + i))
-        r = PMU(cfg).measure(t, V, [complex(3.0 + i, -0.5 - i)] * len(cfg.lines),
-                             1.001 if cfg.gen else None, 0.5 if cfg.gen else None)
-        out.append(r.__class__(**{**r.__dict__, "freq": 59.95 + 0.01 * i + 0.001 * k, "rocof": -0.2 + 0.1 * i,
-                                  "flags": flags if i == 1 else 0}))
+        out.append(make_reading(cfg, t, V, [complex(3.0 + i, -0.5 - i)] * len(cfg.lines), gen=(1.001, 0.5),
+                                freq=59.95 + 0.01 * i + 0.001 * k, rocof=-0.2 + 0.1 * i,
+                                flags=flags if i == 1 else 0))
     return out
 
 

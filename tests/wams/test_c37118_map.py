@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from wams import c37118 as c
-from wams.c37118_map import StreamDecoder, StreamEncoder, StreamSettings, default_idcodes
-from wams.pmu import FLAG_INVALID, FLAG_STALE, FLAG_TIME_UNLOCKED, PMU, PMUConfig
+from wams import c37118_map as cm
+from wams.c37118_map import GEN_KEYS, StreamDecoder, StreamEncoder, StreamSettings, default_idcodes, make_reading
+from wams.pmu import FLAG_INVALID, FLAG_STALE, FLAG_TIME_UNLOCKED, PMUConfig
 
 PMUS = [PMUConfig("G1", "A1", 30, gen=1), PMUConfig("B1", "A1", 1, lines=((1, 2), (1, 47))),
         PMUConfig("B2", "A2", 2, lines=((2, 1),))]
@@ -19,11 +20,10 @@ EPOCH = 1_700_000_000
 def readings(t, flags=0):
     out = []
     for k, cfg in enumerate(PMUS):
-        pmu = PMU(cfg)
         V = (1.02 - 0.01 * k) * complex(math.cos(0.3 * k - 0.2), math.sin(0.3 * k - 0.2))
         S = [complex(5.1 - k, -0.7 + 0.1 * j) for j in range(len(cfg.lines))]
-        r = pmu.measure(t, V, S, 1.0003 if cfg.gen else None, 0.8 if cfg.gen else None)
-        out.append(r.__class__(**{**r.__dict__, "freq": 60.012 - 0.001 * k, "rocof": -0.05 * k, "flags": flags}))
+        out.append(make_reading(cfg, t, V, S, gen=(1.0003, 0.8), freq=60.012 - 0.001 * k, rocof=-0.05 * k,
+                                flags=flags))
     return out
 
 
@@ -50,10 +50,11 @@ def test_values_to_format_precision(floats, polar, tol_v, tol_s, tol_f):
         assert abs(g.phasor - r.phasor) < tol_v
         assert np.allclose(g.p, r.p, atol=tol_s) and np.allclose(g.q, r.q, atol=tol_s)
         assert g.freq == pytest.approx(r.freq, abs=tol_f) and g.rocof == pytest.approx(r.rocof, abs=0.006)
-        if r.gen_speed is None:
-            assert g.gen_speed is None
+        g1, g2 = (getattr(g, k) for k in GEN_KEYS)
+        if getattr(r, GEN_KEYS[0]) is None:
+            assert g1 is None and g2 is None
         else:
-            assert g.gen_speed == pytest.approx(r.gen_speed, rel=1e-7) and g.gen_angle == pytest.approx(0.8)
+            assert g1 == pytest.approx(getattr(r, GEN_KEYS[0]), abs=tol_s) and g2 == pytest.approx(0.8, abs=tol_s)
 
 
 def test_engineering_units_in_the_stream():
@@ -115,3 +116,24 @@ def test_array_encoder_equals_the_block_reference(floats, polar):
                                       (slice(None), FLAG_STALE | FLAG_TIME_UNLOCKED)]):
         rs = readings(0.1 * k, flags)[sub]
         assert enc.data_frame(0.1 * k, rs) == enc.data_frame_blocks(0.1 * k, rs)
+
+
+@pytest.mark.parametrize("gen_output", [False, True])
+def test_generator_pmus_in_either_reading_schema(monkeypatch, gen_output):
+    """A generator PMU's unit: a current phasor "IG" when readings carry the unit's output
+    (gen_p, gen_q), two analogs when they carry the plant's rotor speed and angle."""
+    monkeypatch.setattr(cm, "GEN_OUTPUT", gen_output)
+    monkeypatch.setattr(cm, "GEN_KEYS", ("gen_p", "gen_q") if gen_output else ("gen_speed", "gen_angle"))
+    enc, dec = codec()
+    st = enc.cfg.stations[0]
+    if gen_output:
+        assert st.phasor_names == ("V", "IG") and st.phasor_units[1][0] and st.analog_names == ()
+    else:
+        assert st.phasor_names == ("V",) and st.analog_names == ("SPEED", "ANGLE")
+    rs = readings(0.2)
+    raw = enc.data_frame(0.2, rs)
+    assert raw == enc.data_frame_blocks(0.2, rs)
+    _, got = dec.decode(raw)
+    k1, k2 = cm.GEN_KEYS
+    assert getattr(got[0], k1) == pytest.approx(1.0003, rel=1e-6) and getattr(got[0], k2) == pytest.approx(0.8, rel=1e-6)
+    assert getattr(got[1], k1) is None
