@@ -21,7 +21,7 @@ Each output-constraint row is divided by its norm. The unscaled optimum does not
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -36,17 +36,38 @@ __all__ = ["MPCQP", "QPResult"]
 _BOUND_TOL = 1e-6  # allowed bound violation of the solver's x, in scaled units, before clipping
 
 
-@dataclass(frozen=True, eq=False)
 class QPResult:
-    """One MPC solve. Inputs in the model's input units, outputs in its output units."""
+    """One MPC solve. Inputs in the model's input units, outputs in its output units.
 
-    U: np.ndarray        # (Hu*nu,) optimal moves, clipped into [u_min, u_max]
-    u0: np.ndarray       # (nu,) first move, the one to apply
-    Z: np.ndarray        # (Hp*nz,) predicted outputs Px x0 + Pu U + d
-    cost: float          # J(U), unscaled, without the regularization
-    status: Any          # piqp.Status
-    iterations: int
-    solve_time_s: float  # update + solve wall time [s]
+    ``Z`` (predicted outputs Px x0 + Pu U + d) and ``cost`` (J(U), unscaled, without the
+    regularization) are computed when first read: a controller applies ``u0`` and needs neither.
+    """
+
+    __slots__ = ("U", "u0", "status", "iterations", "solve_time_s", "_qp", "_data", "_Z", "_cost")
+
+    def __init__(self, U: np.ndarray, u0: np.ndarray, status: Any, iterations: int, solve_time_s: float,
+                 qp: "MPCQP", data: tuple):
+        self.U, self.u0 = U, u0              # (Hu*nu,) optimal moves clipped into bounds; (nu,) first move
+        self.status, self.iterations = status, iterations   # piqp.Status, interior-point iterations
+        self.solve_time_s = solve_time_s     # update + solve wall time [s]
+        self._qp, self._data = qp, data      # (x0, r, d, u_prev) of the solve
+        self._Z = self._cost = None
+
+    @property
+    def Z(self) -> np.ndarray:
+        """(Hp*nz,) predicted outputs Px x0 + Pu U + d."""
+        if self._Z is None:
+            x0, _, d, _ = self._data
+            self._Z = self._qp._predict(x0, self.U, d)
+        return self._Z
+
+    @property
+    def cost(self) -> float:
+        """J(U) of the module docstring, unscaled, without the regularization."""
+        if self._cost is None:
+            x0, r, _, u_prev = self._data
+            self._cost = self._qp._cost(x0, self.U, self.Z, r, u_prev)
+        return self._cost
 
 
 def _weight(name: str, W: Any, n: int) -> np.ndarray:
@@ -96,7 +117,13 @@ class MPCQP:
         s_z: objective scale (J / s_z^2 goes to the solver); default: max diag of the scaled Hessian = 1.
         s_u: input scales, scalar or (nu,); default from the bounds (scaled bounds +-1).
         reg_rel: regularization threshold, see below.
-        eps_abs, eps_rel, max_iter: PIQP settings (scaled problem).
+        eps_abs, eps_rel, max_iter: PIQP settings (scaled problem; also its duality-gap tolerances).
+            Default eps_abs = 1e-6 / cond(P) within [1e-12, 1e-8] (the solver's V error, about
+            eps_abs * cond(P), stays near 1e-6 of the input range), eps_rel = eps_abs / 10; a
+            well-conditioned P (the paper's cases: cond < 100) gets PIQP's own defaults 1e-8 / 1e-9.
+            On paper70 the closed loop's J_omega is then the same to 7 digits as with 1e-12 (and to 4
+            digits down to 1e-6) for every scheme, at 3.7-3.9 interior-point iterations per solve
+            instead of 5.7-5.9 (``benchmarks/qp_speed.py``).
 
     Regularization: with R = 0 (the paper) H = Pu' Qbar Pu is singular whenever Hp*nz < Hu*nu or an input
     direction does not reach the penalized outputs, and nearly singular for weakly observable moves. The
@@ -106,15 +133,17 @@ class MPCQP:
     units, attribute ``reg_eps``; 0 if H is well conditioned). This bounds cond(P) by ~1/reg_rel = 1e8,
     picks the optimum of smallest scaled norm along flat directions, and changes the scaled objective by
     at most eps/2 |V|^2 <= eps/2 Hu nu (|V| <= 1 with the default s_u). Accuracy: the solver's U error is
-    about its residual (eps_abs = 1e-12) / lambda_min(P): ~1e-9 when cond(P) <= 1e6, up to ~1e-4 (scaled)
-    when cond(P) reaches 1e8 and U is small, in directions that barely change J; raise reg_rel (e.g. 1e-6)
-    if smoother moves matter more than the last digits of J.
+    about its residual (eps_abs) / lambda_min(P): with eps_abs = 1e-12, ~1e-9 when cond(P) <= 1e6, up
+    to ~1e-4 (scaled) when cond(P) reaches 1e8 and U is small, in directions that barely change J (the
+    default 1e-8 gives ~1e-5 at cond 1e6: the paper's cases have cond(P) < 100); raise reg_rel (e.g.
+    1e-6) if smoother moves matter more than the last digits of J, lower eps_abs for a reference solve.
     """
 
     def __init__(self, prediction: Prediction, Q: Any, R: Any = None, u_min: Any = -np.inf,
                  u_max: Any = np.inf, *, z_cons: tuple | None = None,
                  extra: Sequence[tuple] = (), R_delta: Any = None, s_z: float | None = None,
-                 s_u: Any = None, reg_rel: float = 1e-8, eps_abs: float = 1e-12, eps_rel: float = 1e-12,
+                 s_u: Any = None, reg_rel: float = 1e-8, eps_abs: float | None = None,
+                 eps_rel: float | None = None,
                  max_iter: int = 100):
         t0 = time.perf_counter()
         p = self.pred = prediction
@@ -155,12 +184,20 @@ class MPCQP:
 
         s = self._solver = piqp.DenseSolver()
         s.settings.verbose = False
+        if eps_abs is None:
+            eps_abs = min(1e-8, max(1e-12, 1e-6 / self.cond))
+        eps_rel = eps_abs / 10 if eps_rel is None else eps_rel
+        self.eps_abs, self.eps_rel = float(eps_abs), float(eps_rel)
         s.settings.eps_abs, s.settings.eps_rel, s.settings.max_iter = eps_abs, eps_rel, int(max_iter)
         s.settings.eps_duality_gap_abs, s.settings.eps_duality_gap_rel = eps_abs, eps_rel
         self._c = np.zeros(m)
         self._h = (None, None) if self.G is None else (self._zmin_s.copy(), self._zmax_s.copy())
         s.setup(self.P, self._c, A=None, b=None, G=self.G, h_l=self._h[0], h_u=self._h[1],
                 x_l=self._x_l, x_u=self._x_u)
+        self._m_shape, self._nu = (m,), nu
+        self._arg_shapes = ((p.nx,), ((nz,), (Hp * nz,)), (nu,))
+        self.iterations = 0     # interior-point iterations over all solves
+        self.solves = 0         # successful solves
         self.setup_time_s = time.perf_counter() - t0
 
     # ----------------------------------------------------------------------------------- construction
@@ -248,6 +285,17 @@ class MPCQP:
             raise ShapeError(name, [(nz,), (Hp * nz,), (Hp, nz)], a.shape)
         return as_array(name, a, a.shape)
 
+    def _plain(self, x0, r, d, u_prev) -> bool:
+        """True if every argument already is a float64 array of an accepted shape (the controllers'
+        case): :meth:`solve` then skips the conversions and checks finiteness once, on c."""
+        nx_shape, seq_shapes, nu_shape = self._arg_shapes
+        for a, shapes in ((x0, (nx_shape,)), (r, seq_shapes), (d, seq_shapes), (u_prev, (nu_shape,))):
+            if a is None and shapes[0] != nx_shape:
+                continue
+            if type(a) is not np.ndarray or a.dtype != np.float64 or a.shape not in shapes:
+                return False
+        return u_prev is None or self.R_delta is None or math.isfinite(u_prev @ u_prev)
+
     def _data(self, x0, r, d, u_prev):
         x0 = as_array("x0", x0, (self.pred.nx,))
         r = self._seq("r", r)
@@ -256,9 +304,13 @@ class MPCQP:
         return x0, r, d, u_prev
 
     def _linear_term(self, x0, r, d, u_prev) -> np.ndarray:
-        c = self._Kx @ x0 - (self._Kw1 if r.size == self.pred.nz else self._Kw) @ r
-        if d is not None:
-            c += (self._Kw1 if d.size == self.pred.nz else self._Kw) @ d
+        nz = self._arg_shapes[1][0]
+        if d is not None and d.shape == r.shape:                 # one product for d - r
+            c = self._Kx @ x0 + (self._Kw1 if r.shape == nz else self._Kw) @ (d - r)
+        else:
+            c = self._Kx @ x0 - (self._Kw1 if r.shape == nz else self._Kw) @ r
+            if d is not None:
+                c += (self._Kw1 if d.shape == nz else self._Kw) @ d
         if u_prev is not None and self.R_delta is not None:
             c += self._Ku @ u_prev
         return c
@@ -284,14 +336,17 @@ class MPCQP:
         Raises ShapeError / MPCError for bad data (checked before PIQP sees it), QPSolveError if the
         solver fails or returns a point outside the input bounds.
         """
-        x0, r, d, u_prev = self._data(x0, r, d, u_prev)
+        checked = not self._plain(x0, r, d, u_prev)
+        if checked:
+            x0, r, d, u_prev = self._data(x0, r, d, u_prev)
         c = self._linear_term(x0, r, d, u_prev)
-        if not np.isfinite(c).all():
+        if not math.isfinite(c @ c):       # NaN/inf in x0, r or d propagate into c; or |c|^2 overflows
+            if not checked:
+                self._data(x0, r, d, u_prev)                     # names the non-finite input
             raise MPCError("linear term is not finite (data too large)")
         h_l, h_u = (None, None) if self.G is None else self._h_bounds(x0, d)
-        m = self.pred.n_var
-        if c.shape != (m,):                                      # internal guard: PIQP does not check
-            raise ShapeError("c", (m,), c.shape)
+        if c.shape != self._m_shape:                             # internal guard: PIQP does not check
+            raise ShapeError("c", self._m_shape, c.shape)
         if h_l is not None and h_l.shape != (self.G.shape[0],):
             raise ShapeError("h_l", (self.G.shape[0],), h_l.shape)
         s = self._solver
@@ -303,26 +358,26 @@ class MPCQP:
         status = s.solve()
         dt = time.perf_counter() - t0
         self._c, self._h = c, (h_l, h_u)
-        info = s.result.info
+        res = s.result
         if status != piqp.PIQP_SOLVED:
-            raise QPSolveError(status, f"{info.iter} iterations")
-        V = np.array(s.result.x, dtype=np.float64)
-        if V.shape != (m,) or not np.isfinite(V).all():
+            raise QPSolveError(status, f"{res.info.iter} iterations")
+        V = np.array(res.x, dtype=np.float64)
+        if V.shape != self._m_shape or not math.isfinite(V @ V):
             raise QPSolveError(status, "solver returned a malformed x")
         U = self._clip(V)
-        Z = self._predict(x0, U, d)
-        return QPResult(U=U, u0=U[: self.pred.nu].copy(), Z=Z, cost=self._cost(x0, U, Z, r, u_prev),
-                        status=status, iterations=int(info.iter), solve_time_s=dt)
+        self.iterations += res.info.iter
+        self.solves += 1
+        data = (x0.copy(), r.copy(), None if d is None else d.copy(), None if u_prev is None else u_prev.copy())
+        return QPResult(U, U[: self._nu].copy(), status, int(res.info.iter), dt, self, data)
 
     def _clip(self, V: np.ndarray) -> np.ndarray:
         """Unscale and clip into [u_min, u_max]; a violation above 1e-6 (scaled) is a solver failure."""
-        viol = max((self._x_l - V).max(), (V - self._x_u).max())
+        viol = np.maximum(self._x_l - V, V - self._x_u).max()
         if viol > _BOUND_TOL:
             raise QPSolveError(piqp.PIQP_NUMERICS, f"solution violates the input bounds by {viol:.3g} (scaled)")
-        U = np.minimum(np.maximum(self._S * V, self._U_lo), self._U_hi)
-        if (U < self._U_lo).any() or (U > self._U_hi).any():
-            raise QPSolveError(piqp.PIQP_NUMERICS, "clipped solution outside the input bounds")
-        return U
+        U = self._S * V
+        np.maximum(U, self._U_lo, out=U)
+        return np.minimum(U, self._U_hi, out=U)              # V finite: U stays inside
 
     # ----------------------------------------------------------------------------------- diagnostics
     def cost(self, U: np.ndarray, x0: np.ndarray, r: np.ndarray, d: np.ndarray | None = None,

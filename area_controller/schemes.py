@@ -38,6 +38,14 @@ log = logging.getLogger(__name__)
 SCHEMES = ("none", "central", "implicit", "coord1", "coord2")
 
 
+def _finite(*arrays) -> bool:
+    """True if no array (None skipped) holds NaN or inf."""
+    for a in arrays:
+        if a is not None and not np.isfinite(a).all():
+            return False
+    return True
+
+
 @dataclass
 class MPCSettings:
     dt: float = 0.1              # control period [s]
@@ -114,6 +122,7 @@ class MPCController:
         pred = condense(m.Ad, m.Bd, Cz, s.Hp, s.Hu)
         q = np.r_[np.full(ny, s.q_speed), np.full(nt, s.r_tie * s.q_speed)] if self.use_ties else np.full(ny, s.q_speed)
         self.nz = Cz.shape[0]
+        self._Cz = Cz
         R = s.r_input * s.q_speed if s.r_input > 0 else None
         self.qp = MPCQP(pred, q, R=R, u_min=-s.u_max, u_max=s.u_max)
         self._zero = np.zeros(m.nu)
@@ -186,18 +195,16 @@ class MPCController:
         """The output-error term d at the first step of the horizon, or None."""
         if self.feedback is None:
             return None
-        m = self.model
-        z_meas = np.r_[y, p] if self.use_ties else y
+        z_meas = np.concatenate((y, p)) if self.use_ties else y
         if self.feedback == "paper":
             # the paper's printed form: y_r - y(t), with y_r the reference (zero deviation)
             return -z_meas
         if self._prev is None:
             return np.zeros(self.nz)
         x1 = self.predicted_state()
-        z_pred = np.r_[m.Cy @ x1, m.Ct @ x1] if self.use_ties else m.Cy @ x1
-        d = z_meas - z_pred
+        d = z_meas - self._Cz @ x1
         if self.settings.demean:
-            ny = m.Cy.shape[0]
+            ny = self.model.Cy.shape[0]
             d[:ny] -= d[:ny].mean()
         return d
 
@@ -210,7 +217,7 @@ class MPCController:
         t = self._k * s.dt if t is None else t
         self._k += 1
         self.stats["solves"] += 1
-        if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(y)) and (p is None or np.all(np.isfinite(p)))):
+        if not _finite(x_hat, y, p):
             self.stats["nonfinite"] += 1
             self._prev = None
             return self._fallback("non-finite state or measurement", t=t)
@@ -225,7 +232,7 @@ class MPCController:
         dt_s = time.perf_counter() - t0
         self.solve_times.append(dt_s)
         u = res.u0
-        if not np.all(np.isfinite(u)):
+        if not _finite(u):
             self.stats["nonfinite"] += 1
             return self._fallback("non-finite solution", x_hat, t)
         if s.deadline is not None and dt_s > s.deadline:

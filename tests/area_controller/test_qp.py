@@ -7,12 +7,20 @@ from scipy.optimize import lsq_linear, minimize
 from area_controller.discretize import zoh
 from area_controller.errors import MPCError, QPSolveError, ShapeError
 from area_controller.prediction import condense
-from area_controller.qp import MPCQP
+from area_controller.qp import MPCQP as _MPCQP
 
 HP, HU, UMAX = 15, 3, 0.1
 # (seed, n, nu, nz): 10-30 states, 2-8 inputs, Hp*nz >= Hu*nu so H is nonsingular (cond <= 1e6 checked)
 INSTANCES = [(10, 10, 2, 3), (11, 16, 4, 4), (12, 20, 6, 6), (13, 30, 8, 8), (14, 24, 3, 5)]
 U_TOL = 1e-5 * UMAX   # "1e-5 relative" to the input range; PIQP reaches ~1e-9 here (eps 1e-12)
+REF_EPS = dict(eps_abs=1e-12, eps_rel=1e-12)
+
+
+def MPCQP(*args, **kw):
+    """The QP at a reference tolerance (these random instances reach cond(P) ~ 1e5, where PIQP's error
+    grows with eps * cond): the oracle comparisons check the formulation; the controllers' default
+    tolerance is checked on its own (test_default_tolerance)."""
+    return _MPCQP(*args, **(REF_EPS | kw))
 
 
 def make(seed, n, nu, nz):
@@ -335,3 +343,22 @@ def test_constructor_validation(small, kwargs, err, match):
     args = dict(Q=np.ones(3), u_min=-UMAX, u_max=UMAX) | kwargs
     with pytest.raises(err, match=match):
         MPCQP(p, **args)
+
+
+@pytest.mark.parametrize("peak", [0.05, 0.4], ids=["bounds-inactive", "bounds-active"])
+def test_default_tolerance(peak):
+    """Default eps_abs = 1e-6 / cond(P) in [1e-12, 1e-8]: PIQP's own 1e-8 on a well-conditioned P,
+    tighter on an ill-conditioned one; the moves stay within 1e-5 of the input range of bvls's."""
+    for seed, n, nu, nz in INSTANCES[:2]:
+        Ad, Bd, Cz, rng = make(seed, n, nu, nz)
+        p = condense(Ad, Bd, Cz, HP, HU)
+        Q = rng.uniform(0.5, 2.0, p.nz)
+        ref, qp = MPCQP(p, Q, 1e-3, -UMAX, UMAX), _MPCQP(p, Q, 1e-3, -UMAX, UMAX)
+        assert qp.eps_abs == pytest.approx(min(1e-8, max(1e-12, 1e-6 / qp.cond)))
+        assert qp.eps_rel == pytest.approx(qp.eps_abs / 10)
+        x0, r = x0_for(qp, rng, peak), np.zeros(p.nz)
+        res, res_ref = qp.solve(x0, r), ref.solve(x0, r)
+        np.testing.assert_allclose(res.U, reference(p, x0, r, Q, 1e-3 * np.eye(p.nu)), rtol=0, atol=U_TOL)
+        assert res.iterations < res_ref.iterations
+        assert qp.iterations == res.iterations and qp.solves == 1
+    assert _MPCQP(p, Q, 1e-3, -UMAX, UMAX, eps_abs=1e-9).eps_rel == pytest.approx(1e-10)
