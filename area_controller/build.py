@@ -49,13 +49,16 @@ def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None 
     settings = (settings or MPCSettings()).validate()
     if scheme == "none":
         return []
+    delta = settings.euler_delta if settings.discretization == "euler" else None
     if scheme == "central":
         area = central_area(ps)
-        return [_bundle(ps, area, build_model(ps, area, ps, dt=settings.dt, method=settings.discretization,
-                                              delta=settings.euler_delta if settings.discretization == "euler" else None),
-                        settings, feedback=None, use_ties=False)]
+        model = _cached(ps, ("central", settings.dt, settings.discretization, delta),
+                        lambda: (None, build_model(ps, area, ps, dt=settings.dt, method=settings.discretization,
+                                                   delta=delta)))[1]
+        return [_bundle(ps, area, model, settings, feedback=None, use_ties=False)]
     if areas is None:
         raise SettingsError("distributed schemes need an area configuration")
+    key_areas = areas if isinstance(areas, str) else ("object", id(areas))
     if isinstance(areas, str):
         areas = load_areas(areas, ps)
     feedback = None if scheme == "implicit" else settings.feedback
@@ -63,12 +66,26 @@ def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None 
     for area in areas.areas:
         if only is not None and area.name != only:
             continue
-        ac = build_area_case(ps, areas, area.name, inertia_mode=equivalent)
-        model = build_model(ac.ps, area, ps, ac, dt=settings.dt, method=settings.discretization,
-                            delta=settings.euler_delta if settings.discretization == "euler" else None)
+
+        def make(area=area):
+            ac = build_area_case(ps, areas, area.name, inertia_mode=equivalent)
+            return ac, build_model(ac.ps, area, ps, ac, dt=settings.dt, method=settings.discretization, delta=delta)
+
+        ac, model = _cached(ps, (key_areas, area.name, equivalent, settings.dt, settings.discretization, delta), make,
+                            keep=areas)
         est = BoundaryEstimator(model, ac, ps.state_names, ps.x0, ps.omega_b) if estimator == "boundary" else None
         out.append(_bundle(ps, area, model, settings, feedback=feedback, use_ties=(scheme == "coord2"), est=est))
     return out
+
+
+def _cached(ps: PowerSystem, key: tuple, make, keep=None):
+    """(area case, model) for ``key``, built once per plant: the schemes of a comparison share their
+    area models (linearization and discretization), only the MPCs and estimators are new. An area
+    configuration given as an object is keyed by identity (and kept alive by the cache)."""
+    cache = ps.__dict__.setdefault("_area_model_cache", {})
+    if key not in cache:
+        cache[key] = (keep, make())
+    return cache[key][1]
 
 
 def _bundle(ps, area, model, settings, feedback, use_ties, est=None) -> ControllerBundle:
