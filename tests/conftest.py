@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import gridmpc  # noqa: F401,I001  first: BLAS single-threaded as in every gridmpc process (gridmpc/__init__.py)
 import numpy as np
 import pytest
 
