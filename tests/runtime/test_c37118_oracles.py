@@ -189,6 +189,79 @@ def test_tshark_reads_a_capture_of_the_server(tmp_path, fmt):
         assert math.remainder(deg - math.degrees(math.atan2(w.imag, w.real)), 360) == pytest.approx(0, abs=0.01)
 
 
+def _live_capture(path, port):
+    """tshark capturing port ``port`` on lo into ``path``; None if it cannot capture here."""
+    exe = shutil.which("tshark")
+    proc = subprocess.Popen([exe, "-i", "lo", "-f", f"port {port}", "-w", str(path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    err = []
+    end = time.monotonic() + 60
+    while time.monotonic() < end:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        err.append(line)
+        if "Capturing on" in line:
+            time.sleep(1.0)              # the filter and the ring buffer are set up just after this line
+            return proc
+    proc.kill()
+    proc.wait()
+    return None
+
+
+@pytest.mark.skipif(shutil.which("tshark") is None,
+                    reason="tshark is not installed (Debian package tshark; .ci/run installs it)")
+def test_tshark_reads_a_live_loopback_capture(tmp_path):
+    """The real packets on lo, TCP and UDP, captured by tshark while gridmpc's server streams."""
+    port = _free_port()
+    pcap = tmp_path / "live.pcapng"
+    cap = _live_capture(pcap, port)
+    if cap is None:
+        pytest.skip("tshark cannot capture on the loopback interface here (no capture permission)")
+    st = StreamSettings(idcode=4, epoch=EPOCH, rate=50)
+    enc = StreamEncoder(PMUS, IDS, st)
+    sent = []
+    try:
+        with C37Server(enc, "127.0.0.1", port) as srv, socket.create_connection(("127.0.0.1", port)) as s, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
+            s.sendall(c.pack_command(4, c.CMD_SEND_CFG2, EPOCH, 0))
+            _recv_frames(s, 1)
+            u.settimeout(20)
+            u.sendto(c.pack_command(4, c.CMD_SEND_CFG2, EPOCH, 0), ("127.0.0.1", port))
+            u.recvfrom(65536)
+            s.sendall(c.pack_command(4, c.CMD_DATA_ON, EPOCH, 0))
+            u.sendto(c.pack_command(4, c.CMD_DATA_ON, EPOCH, 0), ("127.0.0.1", port))
+            end = time.monotonic() + 20
+            while not (any(cl.data_on for cl in srv.clients.values()) and srv.udp_peers) and time.monotonic() < end:
+                time.sleep(0.01)
+            for k in range(1, 6):
+                rs = readings(k)
+                sent.append(rs)
+                srv.publish_readings(rs)
+                time.sleep(0.02)
+            _recv_frames(s, 5)
+            for _ in range(5):
+                u.recvfrom(65536)
+        time.sleep(1.0)
+    finally:
+        cap.terminate()
+        cap.wait(timeout=30)
+    exe = shutil.which("tshark")
+    r = subprocess.run([exe, "-r", str(pcap), "-d", f"tcp.port=={port},synphasor", "-d", f"udp.port=={port},synphasor",
+                        "-T", "json", "--no-duplicate-keys"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    pk = json.loads(r.stdout)
+    assert "_ws.malformed" not in json.dumps(pk)
+    types = [int(x, 0) for x in _walk(pk, "synphasor.frtype")]
+    status = list(_walk(pk, "synphasor.checksum.status"))
+    # per transport: 2 commands, CFG-2, 5 data frames
+    assert sorted(types) == sorted([c.COMMAND] * 4 + [c.CFG2] * 2 + [c.DATA] * 10)
+    assert len(status) == len(types) and set(status) == {"1"}
+    freqs = [float(x) for x in _walk(pk, "synphasor.actual_frequency_value")]
+    want = [r.freq for rs in sent for r in rs]
+    assert sorted(freqs) == pytest.approx(sorted(want * 2), abs=1e-4)
+
+
 # ---------------------------------------------------------------------------------------------- pyc37
 def _need_pyc37():
     pytest.importorskip("pyc37.pdc", reason="pyc37 is not installed (the test extra: pip install -e '.[test]')")
