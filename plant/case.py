@@ -161,6 +161,28 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("G", "pu", "real", None),
         ("B", "pu", "real", None),
     ],
+    # static VAr compensators (PST svc_con): B limits on the SVC's own base; Tc/Tb the optional lead-lag
+    "svc": [
+        ("id", "-", "id", None),
+        ("bus", "-", "bus", None),
+        ("mva", "MVA", "pos", None),
+        ("Bmax", "pu svc base", "real", None),
+        ("Bmin", "pu svc base", "real", None),
+        ("K", "pu", "pos", None),
+        ("T", "s", "pos", None),
+        ("Tc", "s", "time", 0.0),
+        ("Tb", "s", "time", 0.0),
+    ],
+    # active load modulation (PST lmod_con): a controlled conductance at a bus
+    "lmod": [
+        ("id", "-", "id", None),
+        ("bus", "-", "bus", None),
+        ("mva", "MVA", "pos", None),
+        ("Gmax", "pu lmod base", "real", None),
+        ("Gmin", "pu lmod base", "real", None),
+        ("K", "pu", "real", None),
+        ("T", "s", "pos", None),
+    ],
     "tcsc": [
         ("id", "-", "id", None),
         ("from", "-", "bus", None),

@@ -173,9 +173,20 @@ class ReducedNetwork:
         J[n + k, n + k] -= d22
         return J
 
+    def nodes_of(self, buses: np.ndarray) -> np.ndarray:
+        """Retained-node index of each bus index in ``buses`` (-1 where the bus is not a node)."""
+        key = tuple(int(b) for b in buses)
+        cache = self.__dict__.setdefault("_nodes_of", {})
+        if key not in cache:
+            pos = {int(b): k for k, b in enumerate(self.nc_bus)}
+            cache[key] = np.array([pos.get(b, -1) for b in key], int)
+        return cache[key]
+
     def solve(self, psi: np.ndarray, B: np.ndarray, V0: np.ndarray, tol: float = 1e-9,
-              max_iter: int = 40, ref: float = 0.0, anchor=None, slot: int | None = None) -> np.ndarray:
-        """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu].
+              max_iter: int = 40, ref: float = 0.0, anchor=None, slot: int | None = None,
+              shunt: np.ndarray | None = None) -> np.ndarray:
+        """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu] and
+        ``shunt``, admittances [pu] added at the retained nodes (SVCs, load modulation; None: none).
 
         Chord Newton in a frame rotated by ``ref`` [rad] (pass the mean machine angle: the loads are
         rotation-equivariant, so a Jacobian kept from earlier calls stays accurate while the whole
@@ -198,6 +209,8 @@ class ReducedNetwork:
         self.last_c = c_net
         c_psi = c_net * rot
         Y = self._effective_Y22(B)
+        if shunt is not None:
+            Y = Y + np.diag(shunt)
         V_pred = None
         if anchor is not None and self._Jinv is not None and anchor[1].shape == (n,):
             V = V_pred = anchor[1] * rot - (self._Jinv @ ((c_net - anchor[0]) * rot).view(np.float64)).view(np.complex128)
@@ -334,6 +347,9 @@ class NetworkModel:
         self.tcsc_f = np.array([self.idx[int(b)] for b in tcsc[:, 1]], dtype=int)
         self.tcsc_t = np.array([self.idx[int(b)] for b in tcsc[:, 2]], dtype=int)
         ret = set(self.idx[int(b)] for b in load[:, 0]) | set(self.tcsc_f.tolist()) | set(self.tcsc_t.tolist())
+        for t in ("svc", "lmod"):   # controlled shunts are network nodes too (PST: non-conforming loads)
+            if t in case.tables:
+                ret |= set(self.idx[int(b)] for b in case.tables[t][:, 1])
         self.retained = np.array(sorted(ret), dtype=int)
         self._cache: dict[Topology, ReducedNetwork] = {}
 

@@ -35,14 +35,13 @@ from .errors import CaseError, ScenarioError
 from .scenario import Event, Scenario, make_event, validate_step_schedule
 
 # PST tables this reader maps onto the project's tables
-NEEDED = ("bus", "line", "mac_con", "exc_con", "pss_con", "load_con", "tg_con", "tcsc_con", "sw_con")
+NEEDED = ("bus", "line", "mac_con", "exc_con", "pss_con", "load_con", "tg_con", "tcsc_con", "sw_con", "svc_con",
+          "lmod_con")
 REQUIRED = ("bus", "line", "mac_con")
 # PST tables that change the dynamics but have no model here: non-empty -> CaseError
 UNSUPPORTED = {
-    "svc_con": "static VAr compensators",
     "svc_dc": "SVC damping controllers",
     "tcsc_dc": "TCSC damping controllers",
-    "lmod_con": "active load modulation",
     "rlmod_con": "reactive load modulation",
     "ind_con": "induction motors",
     "igen_con": "induction generators",
@@ -899,6 +898,12 @@ def _governors(f: _PstFile) -> np.ndarray:
     return a[:, :10]
 
 
+def _table(f: _PstFile, name: str, min_cols: int, cols: int) -> np.ndarray:
+    """A device table with at least ``min_cols`` PST columns, cut or filled with zeros to ``cols``."""
+    a = _get(f, name, min_cols)
+    return np.zeros((0, cols)) if a is None else _fit(a, [0.0] * cols)
+
+
 def _monitored(f: _PstFile, line: np.ndarray) -> list[str] | None:
     """PST's lmon_con (line rows, 1-based) as 'from-to' names, measured at the from bus as PST does."""
     m = f.mats.get("lmon_con")
@@ -950,6 +955,8 @@ def read_pst_case(path: str | Path) -> Case:
         "load": np.zeros((0, 5)) if load is None else load[:, :5],
         "governor": _governors(f),
         "tcsc": np.zeros((0, 7)) if tcsc is None else tcsc[:, :7],
+        "svc": _table(f, "svc_con", 7, 9),
+        "lmod": _table(f, "lmod_con", 7, 7),
     }
     head = next((ln.strip().lstrip("%").strip() for ln in f.text.splitlines() if ln.strip().startswith("%")), "")
     from .case import SCHEMAS

@@ -23,7 +23,9 @@ from .errors import CaseError
 from .models import exciter as exc
 from .models import governor as gov
 from .models import machine as mac
+from .models import lmod as lmodm
 from .models import pss as pssm
+from .models import svc as svcm
 from .models import tcsc as tcscm
 from .models.fused import FusedDynamics
 from .network import NetworkModel, ReducedNetwork, Topology, bus_index_map
@@ -88,16 +90,20 @@ class PowerSystem:
         self.pss = pssm.pss_params(case, gen_idx)
         self.gov = gov.governor_params(case, gen_idx)
         self.tcsc = tcscm.tcsc_params(case)
+        self.svc = svcm.svc_params(case, self.bus_idx)
+        self.lmod = lmodm.lmod_params(case, self.bus_idx)
         self._layout()
         self._inv_ng = 1.0 / m.n
         self._zero1 = np.zeros(1)
         self._zero_pss = np.zeros(0)
         self._pss_ext = np.zeros(1)
         self._initialise()
-        fused = FusedDynamics(self)
-        self._fused = fused if fused.ok else None   # None: the device modules one at a time
+        self._has_shunts = bool(self.svc.n or self.lmod.n)
+        # None: the device modules one at a time (also with SVCs or load modulation, which it lacks)
+        fused = None if self._has_shunts else FusedDynamics(self)
+        self._fused = fused if fused is not None and fused.ok else None
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat,
-                                    Sg0=self.pf.Pg + 1j * self.pf.Qg, lv_load=self.lv_load)
+                                    Sg0=self._netgen_S(), lv_load=self.lv_load)
         self.topology0 = Topology()
         net0 = self.network.reduced(self.topology0)
         self.Vn0 = self.pf.V[net0.nc_bus].copy()
@@ -122,6 +128,14 @@ class PowerSystem:
             raise CaseError(f"{self.case.name}: the initial state is not at rest: max |dx/dt| = {r:.3g} at "
                             f"{name} (tolerance {tol:g}); the dynamic model does not reproduce the load flow")
 
+    def _netgen_S(self) -> np.ndarray:
+        """Load-flow generation per bus as the network keeps it at buses without a machine: the
+        reactive part at an SVC's bus is the SVC's (PST's svc takes it out of the bus)."""
+        S = self.pf.Pg + 1j * self.pf.Qg
+        if self.svc.n:
+            S[self.svc.bus] = S[self.svc.bus].real
+        return S
+
     # ------------------------------------------------------------------ layout
     def _layout(self):
         blocks = [("mac", 6, self.mac.n, mac.STATE_NAMES, [f"G{g}" for g in self.mac.mac], self.mac.active),
@@ -134,7 +148,10 @@ class PowerSystem:
                   ("gov", 3, self.gov.n, gov.STATE_NAMES, [f"GOV_G{self.mac.mac[g]}" for g in self.gov.gen],
                    np.ones((3, self.gov.n), bool)),
                   ("tcsc", 1, self.tcsc.n, tcscm.STATE_NAMES, [f"TCSC{i}" for i in self.tcsc.id],
-                   np.ones((1, self.tcsc.n), bool))]
+                   np.ones((1, self.tcsc.n), bool)),
+                  ("svc", 2, self.svc.n, svcm.STATE_NAMES, [f"SVC{i}" for i in self.svc.id], self.svc.active),
+                  ("lmod", 1, self.lmod.n, lmodm.STATE_NAMES, [f"LMOD{i}" for i in self.lmod.id],
+                   np.ones((1, self.lmod.n), bool))]
         self.slices: dict[str, slice] = {}
         self.shapes: dict[str, tuple[int, int]] = {}
         names, active = [], []
@@ -155,13 +172,17 @@ class PowerSystem:
         exc_gens = np.sort(np.concatenate([self.sexc.gen, self.dexc.gen])).astype(int)
         self.exc_gens = exc_gens
         self.input_names = ([f"exc_G{self.mac.mac[g]}" for g in exc_gens] + [f"tcsc_{i}" for i in self.tcsc.id]
-                            + [f"gov_G{self.mac.mac[g]}" for g in self.gov.gen])
+                            + [f"gov_G{self.mac.mac[g]}" for g in self.gov.gen]
+                            + [f"svc_{i}" for i in self.svc.id] + [f"lmod_{i}" for i in self.lmod.id])
         self.input_index = {n: i for i, n in enumerate(self.input_names)}
         self.n_inputs = len(self.input_names)
         ne, nt = exc_gens.size, self.tcsc.n
         self._u_exc = slice(0, ne)
         self._u_tcsc = slice(ne, ne + nt)
         self._u_gov = slice(ne + nt, ne + nt + self.gov.n)
+        o = ne + nt + self.gov.n
+        self._u_svc = slice(o, o + self.svc.n)
+        self._u_lmod = slice(o + self.svc.n, o + self.svc.n + self.lmod.n)
         # gathers for the hot path: each exciter's input in u, the PSS on its machine (or a 0 slot)
         pos_in_u = {int(g): k for k, g in enumerate(exc_gens)}
         self._sexc_u = np.array([pos_in_u[int(g)] for g in self.sexc.gen], int)
@@ -208,6 +229,16 @@ class PowerSystem:
         except ValueError as e:
             raise CaseError(f"{self.case.name}: {e}") from None
         self.view(x, "gov")[:] = xg
+        names = [f"SVC{i}" for i in self.svc.id]
+        for k, b in enumerate(self.svc.bus):
+            if b in set(m.bus.tolist()):
+                raise CaseError(f"{self.case.name}: SVC{self.svc.id[k]} is at bus {self.bus_numbers[b]}, which "
+                                f"has a machine; an SVC bus takes the bus's reactive generation (PST svc)")
+        try:
+            xs, self.vref_svc = svcm.svc_init(self.svc, np.abs(pf.V[self.svc.bus]), pf.Qg[self.svc.bus], names)
+        except ValueError as e:
+            raise CaseError(f"{self.case.name}: {e}") from None
+        self.view(x, "svc")[:] = xs
         self.x0 = x
         self.u0 = np.zeros(self.n_inputs)
 
@@ -231,8 +262,9 @@ class PowerSystem:
         xt = self.view(x, "tcsc")
         B = np.minimum(np.maximum(xt[0], self.tcsc.Bmin), self.tcsc.Bmax) if self.tcsc.n else xt[0]
         ref = float(np.add.reduce(xm[0])) * self._inv_ng if net.ref_w is None else float(net.ref_w @ xm[0])
+        shunt = self._shunts(x, net) if self._has_shunts else None
         Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=ref,
-                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn), slot=slot)
+                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn), slot=slot, shunt=shunt)
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
         fc = self._fused
@@ -241,9 +273,31 @@ class PowerSystem:
         else:
             vex, pm, pss_out = self._controls(x, u, xm, alg, pss_field, dx)
             mac.machine_rhs(m, xm, alg, vex, pm, self.sat_on, self.view(dx, "mac"))
+        if self._has_shunts:
+            self._shunt_rhs(x, u, net, Vn, dx)
         if frozen is not None:
             dx[frozen] = 0.0
         return dx, Evaluation(Vn=Vn, psi=psi, Ig=Ig, alg=alg, vex=vex, pm=pm, pss_out=pss_out, B=B, c_net=net.last_c)
+
+    def _shunts(self, x: np.ndarray, net: ReducedNetwork) -> np.ndarray:
+        """Admittance [pu] of the controlled shunts (SVC susceptances, modulated conductances) at the
+        retained nodes of ``net``."""
+        y = np.zeros(net.n, complex)
+        if self.svc.n:
+            k = net.nodes_of(self.svc.bus)
+            np.add.at(y, k[k >= 0], 1j * svcm.svc_susceptance(self.svc, self.view(x, "svc"))[k >= 0])
+        if self.lmod.n:
+            k = net.nodes_of(self.lmod.bus)
+            np.add.at(y, k[k >= 0], lmodm.lmod_conductance(self.lmod, self.view(x, "lmod"))[k >= 0])
+        return y
+
+    def _shunt_rhs(self, x, u, net, Vn, dx) -> None:
+        if self.svc.n:
+            k = net.nodes_of(self.svc.bus)
+            Vm = np.where(k >= 0, np.abs(Vn[np.maximum(k, 0)]) if Vn.size else 0.0, 0.0)
+            svcm.svc_step(self.svc, self.view(x, "svc"), self.vref_svc, u[self._u_svc], Vm, self.view(dx, "svc"))
+        if self.lmod.n:
+            lmodm.lmod_step(self.lmod, self.view(x, "lmod"), u[self._u_lmod], self.view(dx, "lmod"))
 
     def _controls(self, x, u, xm, alg, pss_field, dx):
         """The control devices one module at a time (their defining equations, limits included):

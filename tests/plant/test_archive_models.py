@@ -39,3 +39,114 @@ def test_hydro_governor_with_negative_time_constant():
     s = 1j * w
     exact = 1 / (1 + s * Ts) * (1 + s * T3) / (1 + s * Tc) * (1 + s * T4) / (1 + s * T5)
     np.testing.assert_allclose(_lin_response(f, 3, w), exact, rtol=1e-5, atol=1e-9)
+
+
+# -------------------------------------------------------------------------------- SVC, load modulation
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+from plant.case import col_index, load_case  # noqa: E402
+from plant.models import lmod as lmodm  # noqa: E402
+from plant.models import svc as svcm  # noqa: E402
+from plant.models.machine import rotor_phasors  # noqa: E402
+from plant.simulator import Simulator  # noqa: E402
+from plant.system import PowerSystem  # noqa: E402
+
+# swing machine at bus 1, load at bus 2, an SVC at PV bus 3 (no machine: its Qg is the SVC's), load
+# modulation at bus 2 (both buses in load_con, as PST requires)
+SHUNTS = """\
+bus = [1 1.02 0 0   0 0   0   0 0 1;
+       2 1.0  0 0   0 1.2 0.5 0 0 3;
+       3 1.01 0 0   0 0   0   0 0 2];
+line = [1 2 0.01 0.1 0.02;
+        3 2 0.01 0.08 0.0];
+mac_con = [1 1 100 0.1 0 1.0 0.3 0.25 5 0.05 0.9 0.5 0.25 1 0.05 5];
+load_con = [2 0 0 0 0; 3 0 0 0 0];
+svc_con = [1 3 100 2 -1 20 0.05 0.2 1.0];
+lmod_con = [1 2 100 0.2 -0.2 1 0.1];
+"""
+
+
+def _shunt_case(tmp_path: Path, text: str = SHUNTS):
+    p = tmp_path / "shunts.m"
+    p.write_text(text)
+    return load_case(p)
+
+
+def test_svc_regulator_transfer_function():
+    """PST svc: B_cv/err = K (1 + s Tc)/(1 + s Tb) / (1 + s T)."""
+    K, T, Tc, Tb = 20.0, 0.05, 0.2, 1.0
+    p = svcm.SVCParams(id=np.array([1]), bus=np.array([0]), Bmax=np.array([9.0]), Bmin=np.array([-9.0]),
+                       K=np.array([K]), T=np.array([T]), ll=np.array([Tc / Tb]), Tb=np.array([Tb]),
+                       has_ll=np.array([True]))
+
+    def f(dx, u):
+        x = dx.reshape(2, 1).copy()
+        out = np.zeros((2, 1))
+        svcm.svc_step(p, x, np.array([1.0]), np.array([u]), np.array([1.0]), out)
+        return out.ravel(), x[0, 0]
+
+    w = np.array([0.05, 1.0, 5.0, 40.0])
+    s = 1j * w
+    np.testing.assert_allclose(_lin_response(f, 2, w), K * (1 + s * Tc) / (1 + s * Tb) / (1 + s * T), rtol=1e-5)
+
+
+def test_load_modulation_transfer_function_and_limits():
+    p = lmodm.LmodParams(id=np.array([1]), bus=np.array([0]), Gmax=np.array([0.2]), Gmin=np.array([-0.2]),
+                         K=np.array([2.0]), T=np.array([0.1]))
+    out = np.zeros((1, 1))
+    x = np.zeros((1, 1))
+    lmodm.lmod_step(p, x, np.array([0.05]), out)
+    assert out[0, 0] == pytest.approx(2.0 * 0.05 / 0.1)          # T G' = K u - G
+    x = np.array([[0.3]])
+    lmodm.lmod_step(p, x, np.array([1.0]), out)
+    assert x[0, 0] == 0.2 and out[0, 0] == 0.0                   # clamped, outward derivative zeroed
+
+
+def test_svc_and_load_modulation_in_the_network(tmp_path):
+    """Starts at rest with B_cv0 = Qg0/V0^2; an SVC susceptance B and a modulated conductance G give
+    the network solution of the same case with fixed shunts G + jB at those buses (an independent
+    route: the case's own bus shunts, Kron-reduced)."""
+    case = _shunt_case(tmp_path)
+    ps = PowerSystem(case)
+    assert ps.rest_residual()[0] < 1e-9
+    x0 = ps.view(ps.x0, "svc")
+    assert x0[0, 0] == pytest.approx(ps.pf.Qg[2] / abs(ps.pf.V[2]) ** 2)
+    x = ps.x0.copy()
+    ps.view(x, "svc")[0, 0] = B = 0.7
+    ps.view(x, "lmod")[0, 0] = G = 0.15
+    net = ps.network.reduced(ps.topology0)
+    _, ev = ps.evaluate(x, ps.u0, net, ps.Vn0, tol=1e-12)
+    V = net.bus_voltages(ev.psi, ev.Vn)[:3]
+    ref = case.copy()
+    b = ref.tables["bus"]
+    b[1, col_index("bus", "Gsh")] += G
+    b[2, col_index("bus", "Bsh")] += B
+    ref.tables["svc"] = np.zeros((0, 9))
+    ref.tables["lmod"] = np.zeros((0, 7))
+    import copy
+    pf = copy.copy(ps.pf)
+    pf.Qg = pf.Qg.copy()
+    pf.Qg[2] = 0.0            # without the SVC nothing generates at bus 3 but its (kept) P = 0
+    ps_ref = PowerSystem(ref, pf=pf, check_rest=False)
+    net_ref = ps_ref.network.reduced(ps_ref.topology0)
+    psi = rotor_phasors(ps.mac, ps.view(x, "mac"))[3]
+    Vn_ref = net_ref.solve(psi, np.zeros(0), ps_ref.Vn0, tol=1e-12)
+    np.testing.assert_allclose(V, net_ref.bus_voltages(psi, Vn_ref)[:3], atol=1e-10)
+
+
+def test_svc_holds_its_droop_after_a_reference_step(tmp_path):
+    """A 0.01 pu step on the SVC's input: at the new steady state the bus voltage sits on the
+    regulator's droop line V = V_ref + u - B_cv/K, above its initial value."""
+    ps = PowerSystem(_shunt_case(tmp_path))
+    sim = Simulator(ps, None, step=0.005, monitor=[])
+    sim.advance(0.2)
+    sim.set_inputs(ps.input_vector({"svc_1": 0.01}))
+    sim.advance(6.0)
+    sim.finish()
+    V = np.abs(sim.rec.V[-1, 2])
+    B = sim.rec.state("SVC1.B_cv")[-1]
+    assert V == pytest.approx(ps.vref_svc[0] + 0.01 - B / 20.0, abs=2e-5)
+    assert V > abs(ps.pf.V[2]) + 1e-4 and B > ps.view(ps.x0, "svc")[0, 0]

@@ -182,7 +182,7 @@ def test_dc_exciter_and_extra_columns(tmp_path):
     ("line = [1 2 0.01 0.1 0.0];", "line = lines_data;", r"table 'line' \(line 4\): 'lines_data' cannot be "
                                                         r"read: unknown name 'lines_data'"),
     ("line = [", "if 1\nline = [", r"table 'line'.*inside an if/for/while block"),
-    ("% tiny", "svc_con = [1 2 100 1 -1 10 0.05];", r"table svc_con \(static VAr compensators\) is not supported"),
+    ("% tiny", "rlmod_con = [1 2 100 1 -1 10 0.05];", r"table rlmod_con \(reactive load modulation\) is not supported"),
     ("% tiny", "tcsc_dc{1, 1} = ctrl;", r"table tcsc_dc .*is not supported"),
     ("% tiny", "bus = [1 2]; bus(:, 1:2) = [1 2 3];", r"statement 'bus\(:, 1:2\) = \[1 2 3\]' cannot be "
                                                      r"read \(1x3 values for a 1x2 block\)"),
