@@ -194,20 +194,22 @@ def plot_comparison(path: Path, runs: list[tuple[str, dict]], title: str, areas=
     styles = ["-", "--"]
     for (name, cols), ls in zip(runs, styles):
         colour = SCHEME_COLOURS.get(name, "k")
-        ax[0].plot(cols["t"], cols[line], ls, color=colour, lw=1.2, label=name)
+        if line is not None:
+            ax[0].plot(cols["t"], cols[line], ls, color=colour, lw=1.2, label=name)
         groups = groups_of(cols, areas)
         W = {a: np.column_stack([cols[f"omega_G{g}"] for g in gens]) @ (_inertia(ps, gens) / _inertia(ps, gens).sum())
              for a, gens in groups.items()}
         for i, (a, w) in enumerate(W.items()):
             ax[1].plot(cols["t"], w, ls, color=AREA_COLOURS[i % len(AREA_COLOURS)], lw=1.2,
                        label=f"{name}: {a} centre of inertia")
-    ax[0].set_ylabel(line_label(line))
+    ax[0].set_ylabel(line_label(line) if line else "no monitored line")
     ax[1].set_ylabel("speed [pu]")
     if two:
         (na, a), (nb, b) = runs
         n = min(a["t"].size, b["t"].size)
         t = a["t"][:n]
-        ax[2].plot(t, a[line][:n] - b[line][:n], color="k", lw=1.0, label=f"{line_label(line)[:-5]}: {na} - {nb}")
+        if line is not None:
+            ax[2].plot(t, a[line][:n] - b[line][:n], color="k", lw=1.0, label=f"{line_label(line)[:-5]}: {na} - {nb}")
         ax[2].set_ylabel(f"difference [pu]")
         axw = ax[2].twinx()
         for i, (ga, gens) in enumerate(groups_of(a, areas).items()):
@@ -243,7 +245,10 @@ def plot_modes(path: Path, runs: list[tuple[str, dict, dict]], title: str = "", 
     for name, cols, s in runs:
         colour = SCHEME_COLOURS.get(name, "k")
         line = monitored_line(cols)
-        ax[0].plot(cols["t"], cols[line], color=colour, lw=1.1, label=name)
+        if line is None:     # no tie flow recorded: the first signal the mode meter had
+            line = next((m["signal"] for m in s.get("modes_measured", [])), None)
+        if line is not None and line in cols:
+            ax[0].plot(cols["t"], cols[line], color=colour, lw=1.1, label=name)
         mm = [m for m in s.get("modes_measured", []) if m["signal"] == line]
         for m in mm:
             if m["window"] == "disturbance" and len(runs) == 1:
@@ -259,7 +264,8 @@ def plot_modes(path: Path, runs: list[tuple[str, dict, dict]], title: str = "", 
         if bad:
             ax[1].scatter([m["freq_hz"] for m in bad], [100 * m["damping"] for m in bad], s=20, marker="x",
                           color=colour, alpha=0.45, label=f"{name}: not valid (validity < 0.5)")
-    ax[0].set_ylabel(line_label(monitored_line(runs[0][1])))
+    first = monitored_line(runs[0][1])
+    ax[0].set_ylabel(line_label(first) if first else "signal")
     ax[0].set_xlabel("t [s]")
     ax[1].axhline(100 * threshold, color="k", ls="--", lw=0.8, label=f"{100 * threshold:g} % threshold")
     ax[1].set_xlabel("frequency [Hz]")

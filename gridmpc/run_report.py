@@ -116,8 +116,9 @@ def plot_faults(path: Path, cols: dict, s: dict, title: str) -> None:
     fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     line = monitored_line(cols)
     t = cols["t"]
-    ax[0].plot(t, cols[line], color="k", lw=1.0)
-    ax[0].set_ylabel(line_label(line))
+    if line is not None:
+        ax[0].plot(t, cols[line], color="k", lw=1.0)
+    ax[0].set_ylabel(line_label(line) if line else "no monitored line")
     W = np.column_stack([cols[c] for c in cols if c.startswith("omega_G")])
     ax[1].plot(t, 1e3 * (W.max(axis=1) - W.min(axis=1)), color="tab:purple", lw=1.0, label="speed spread (max - min)")
     ax[1].set_ylabel("speed spread [1e-3 pu]")
