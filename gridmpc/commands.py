@@ -259,7 +259,10 @@ def cmd_launch(args) -> int:
         w.pmu_rate = args.pmu_rate
     cfg.mpc.update(_mpc_kw(args))
     cfg.validate()
-    rc = launch(cfg, progress=not args.quiet)
+    if args.dashboard is not None:
+        check_port(args.dashboard)
+        print(f"launch: dashboard on http://127.0.0.1:{args.dashboard}/", flush=True)
+    rc = launch(cfg, progress=not args.quiet, dashboard=args.dashboard)
     if rc == 0:
         import json
 
@@ -282,6 +285,38 @@ def _launch_report(out: Path) -> None:
         print(f"launch: no report ({exc})", file=sys.stderr)
     except Exception as exc:  # noqa: BLE001 - a figure must never turn a finished run into a crash
         print(f"launch: the report failed ({type(exc).__name__}: {exc})", file=sys.stderr)
+
+
+def check_port(port: int) -> None:
+    """GridMPCError unless port is a free TCP port on 127.0.0.1."""
+    import socket
+
+    from plant.errors import GridMPCError
+
+    if not 1 <= port <= 65535:
+        raise GridMPCError(f"--port must be 1-65535, got {port}")
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise GridMPCError(f"port {port} on 127.0.0.1 is not free ({exc.strerror})") from None
+
+
+def cmd_dashboard(args) -> int:
+    """The live operator view (gridmpc.dashboard) of the run configured by --config."""
+    from plant.errors import GridMPCError
+
+    if not 1.0 <= args.rate <= 10.0:
+        raise GridMPCError(f"--rate must be 1-10 updates per second, got {args.rate:g}")
+    if not 0.0 < args.threshold < 1.0:
+        raise GridMPCError(f"--threshold must be a damping ratio between 0 and 1, got {args.threshold:g}")
+    check_port(args.port)
+    cfg = _proc_config(args)
+    from .context import setup_process
+    from .dashboard import serve
+
+    log = setup_process("dashboard", getattr(args, "verbose", False))
+    return serve(cfg, args.port, args.rate, args.threshold, log)
 
 
 def _param_value(v: str):
@@ -438,7 +473,21 @@ def register_processes(sub) -> None:
                     help="phasor and frequency format of the served stream (default float-polar)")
     la.add_argument("--pmu-rate", dest="pmu_rate", type=float, default=None,
                     help=f"PMU frames per second (default {WamsSection().pmu_rate:g})")
+    la.add_argument("--dashboard", type=int, default=None, metavar="PORT",
+                    help="also serve the live operator view (gridmpc dashboard) on http://127.0.0.1:PORT/ "
+                         "(default: none)")
     la.set_defaults(func=cmd_launch)
+    db = sub.add_parser("dashboard", help="the live operator view of a running launch, a web page on 127.0.0.1",
+                        description="Serve the live operator view of the run configured by DIR/run.toml: tie flows, "
+                                    "angle differences and speeds as strip charts, the mode meter's inter-area modes "
+                                    "with a damping alarm, each controller's state, faults and events. It only "
+                                    "listens to the bus: the run does not wait for it.")
+    db.add_argument("--config", help="the run's run.toml (default: $GRIDMPC_CONFIG)")
+    db.add_argument("--port", type=int, default=8050, help="TCP port on 127.0.0.1")
+    db.add_argument("--rate", type=float, default=5.0, help="page updates per second (1-10)")
+    db.add_argument("--threshold", type=float, default=0.05,
+                    help="damping ratio below which a valid inter-area mode raises the alarm")
+    db.set_defaults(func=cmd_dashboard)
     from .faults import kinds_help
 
     inj = sub.add_parser("inject", help="inject a fault into a running distributed run",

@@ -70,8 +70,10 @@ def prepare(cfg: RunConfig) -> Path:
     return path
 
 
-def command(proc: str, cfg_path: Path) -> list[str]:
+def command(proc: str, cfg_path: Path, port: int | None = None) -> list[str]:
     base = [sys.executable, "-m", "gridmpc.cli"]
+    if proc == "dashboard":     # the live view: a listener, nobody waits for it
+        return base + ["dashboard", "--config", str(cfg_path), "--port", str(port)]
     if proc in ("plant", "wams", "recorder"):
         return base + [proc, "--config", str(cfg_path)]
     return base + ["area", "--area", proc, "--config", str(cfg_path)]
@@ -87,6 +89,7 @@ class Supervisor:
         self.logs = {}
         self.starts: dict[str, int] = {}
         self.terminated: set[str] = set()   # still running when the launcher stopped everything
+        self.dashboard_port: int | None = None
 
     def start(self, name: str) -> subprocess.Popen:
         if name in self.logs and not self.logs[name].closed:
@@ -94,7 +97,7 @@ class Supervisor:
         log = open(Path(self.cfg.run.out) / "logs" / f"{name}.log", "ab")
         self.logs[name] = log
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        p = subprocess.Popen(command(name, self.cfg_path), stdout=log, stderr=subprocess.STDOUT,
+        p = subprocess.Popen(command(name, self.cfg_path, self.dashboard_port), stdout=log, stderr=subprocess.STDOUT,
                              start_new_session=True, env=env)
         self.children[name] = p
         self.starts[name] = self.starts.get(name, 0) + 1
@@ -344,9 +347,11 @@ class Supervision:
         self.bus.close()
 
 
-def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = None) -> int:
+def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = None,
+           dashboard: int | None = None) -> int:
     """Run the distributed system; returns 0 on success (3: timeout, 2: the plant, WAMS or recorder
-    failed, 4: the scenario's fault schedule was refused)."""
+    failed, 4: the scenario's fault schedule was refused). ``dashboard``: a port on 127.0.0.1 to serve
+    the live operator view on (:mod:`gridmpc.dashboard`, a child like the others, stopped at the end)."""
     from plant.scenario import load_scenario
 
     from .context import check_run
@@ -365,6 +370,9 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
     sv = None
     try:
         sup.start_all()
+        if dashboard is not None:      # the live view (gridmpc dashboard): started, never waited for
+            sup.dashboard_port = int(dashboard)
+            sup.start("dashboard")
         sv = Supervision(cfg, sup, progress)
         problems = sv.inject_schedule(specs)
         if problems:
@@ -394,7 +402,9 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                           f"its inputs to zero (see {cfg.run.out}/logs/{n}.log)", file=sys.stderr)
             if plant == 0 and rec == 0:
                 # controllers and WAMS stop on the plant's stop tick
-                for p in sup.children.values():
+                for name, p in sup.children.items():
+                    if name == "dashboard":    # serves until the launcher stops it
+                        continue
                     try:
                         p.wait(timeout=GRACE_S)
                     except subprocess.TimeoutExpired:
