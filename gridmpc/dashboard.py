@@ -195,9 +195,9 @@ class LiveView:
             if not BAND[0] <= m.freq_hz <= BAND[1]:
                 continue
             c = int(np.argmax(m.amplitude))
-            modes.append({"freq_hz": m.freq_hz, "damping": m.damping, "validity": m.validity,
-                          "valid": m.validity >= VALID, "amplitude": float(m.amplitude[c]), "signal": names[c],
-                          "alarm": m.validity >= VALID and m.damping < self.threshold})
+            modes.append({"freq_hz": float(m.freq_hz), "damping": float(m.damping), "validity": float(m.validity),
+                          "valid": bool(m.validity >= VALID), "amplitude": float(m.amplitude[c]), "signal": names[c],
+                          "alarm": bool(m.validity >= VALID and m.damping < self.threshold)})
         modes.sort(key=lambda m: (not m["valid"], -m["amplitude"]))
         with self.lock:
             self.modes = modes[:6]
@@ -318,12 +318,14 @@ def make_app(view: LiveView, rate: float = 5.0, title: str = "gridmpc"):
 
 
 def _clean(obj):
-    """NaN and inf -> None (JSON has neither)."""
+    """NaN and inf -> None (JSON has neither); numpy scalars -> Python's."""
+    if isinstance(obj, np.generic):
+        obj = obj.item()
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
         return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
+    if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     return obj
 
@@ -380,7 +382,7 @@ def serve(cfg, port: int = 8050, rate: float = 5.0, threshold: float = THRESHOLD
     feeder.start()
     app = make_app(_CleanView(view), rate, f"gridmpc {cfg.run.scheme} / {cfg.run.scenario} (run {cfg.run.id})")
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=int(port), log_level="warning",
-                                           ws="websockets", lifespan="off"))
+                                           ws="websockets-sansio", lifespan="off"))
     if log is not None:
         log.warning("dashboard of run %s on http://127.0.0.1:%d/", cfg.run.id, port)
     print(f"dashboard: http://127.0.0.1:{port}/", flush=True)

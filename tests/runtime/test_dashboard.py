@@ -1,0 +1,264 @@
+"""The live operator view: what it makes of the bus's messages (no bus: messages built here), its
+web server (page, plotly from the installed package, state, websocket), and a real browser
+(headless Chromium driven by selenium) on the page of a running launch, checked against the bus."""
+import json
+import math
+import shutil
+import socket
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus_schemas import ControlCommand, FaultAck, FaultCommand, Status, Trace
+from gridmpc.dashboard import LiveView, _CleanView, make_app, plotly_js
+
+GENS = list(range(1, 17))
+COLS = ["t"] + [f"omega_G{g}" for g in GENS] + [f"delta_G{g}" for g in GENS] + ["P_1_2", "Q_1_2", "P_9_8", "P_1_27"]
+
+
+def swing_rows(t, zeta=0.02, f=0.5):
+    """Plant rows: A2 (G1-G9) swinging against A1 at f Hz with damping zeta; P_1_2 follows."""
+    wn = 2 * np.pi * f / np.sqrt(1 - zeta ** 2)
+    x = np.exp(-zeta * wn * t) * np.sin(2 * np.pi * f * t)
+    rows = np.zeros((t.size, len(COLS)))
+    rows[:, 0] = t
+    a2 = np.array([g <= 9 for g in GENS])
+    rows[:, 1:17] = 1.0 + 1e-3 * np.where(a2, x[:, None], -x[:, None])
+    rows[:, 17:33] = 0.1 * np.where(a2, x[:, None], -x[:, None])
+    rows[:, 33] = -1.0 + 0.3 * x
+    rows[:, 35] = 0.1 * x
+    rows[:, 36] = 0.05
+    return rows
+
+
+def feed_trace(view, t0, t1, **kw):
+    seq = 0
+    for a in np.arange(t0, t1 - 1e-9, 0.1):
+        t = np.round(a + np.arange(1, 21) * 0.005, 6)
+        rows = swing_rows(t, **kw)
+        seq += 1
+        view.on_message("trace", Trace(sender="plant", seq=seq, t_meas=float(t[-1]), t_send=float(t[-1]),
+                                       columns=tuple(COLS), data=rows.ravel()))
+
+
+def cmd(area, t, mode):
+    return ControlCommand(sender=area, seq=int(t * 10) + 1, t_meas=t, t_send=t, area=area, u=np.zeros(2),
+                          input_names=("exc_G1", "exc_G2"), mode=mode, answers=t)
+
+
+@pytest.fixture(scope="module")
+def view(ps70):
+    from area_controller.areas import load_areas
+    from plant.scenario import load_scenario
+
+    v = LiveView(ps70, load_areas("paper70-2areas", ps70), load_scenario("fault-bus1"), ["A1", "A2"])
+    feed_trace(v, 0.0, 12.0)
+    for k in range(120):
+        t = round(k * 0.1, 6)
+        v.on_message("ctrl", cmd("A1", t, "mpc"))
+        if t <= 6.0:
+            v.on_message("ctrl", cmd("A2", t, "predicting" if t > 5.0 else "mpc"))
+    v.on_message("status", Status(sender="A1", seq=1, t_meas=11.9, t_send=1.0, process="A1", state="running",
+                                  counters={"qp_us_median": 420, "qp_us_p99": 900, "est_rejected": 2}, note=""))
+    v.on_message("fault", FaultCommand(sender="injector", seq=1, t_meas=3.0, t_send=1.0, fault_id="x1",
+                                       kind="pmu_dropout", params={"area": "A2", "pmu": "B2", "duration": 1.0}))
+    v.on_message("fault_ack", FaultAck(sender="wams", seq=1, t_meas=3.2, t_send=1.0, fault_id="x1", accepted=True,
+                                       reason="ok"))
+    v.run_meter()
+    return v
+
+
+def test_the_view_shows_the_latest_values_and_the_controllers_states(view):
+    s = view.snapshot()
+    assert s["t"] == pytest.approx(12.0)
+    assert set(s["strip"]["signals"]) == {"P_1_2", "P_9_8", "P_1_27", "dtheta_A1_A2"}
+    assert s["latest"]["t"] == pytest.approx(12.0, abs=0.11)
+    want = swing_rows(np.array([s["latest"]["t"]]))[0]
+    assert s["latest"]["P_1_2"] == pytest.approx(want[33], abs=1e-9)
+    # A1 answered every instant; A2 predicted, then stopped answering at 6 s: silent
+    st = {c["name"]: c for c in s["controllers"]}
+    assert st["A1"]["state"] == "ok" and st["A1"]["qp_ms"] == pytest.approx(0.42)
+    assert st["A1"]["estimator"] == {"est_rejected": 2}
+    assert st["A2"]["state"] == "silent" and st["A2"]["mode"] == "predicting"
+    # the fault sent for "now" gets its owner's time; the scenario's events are on the timeline
+    f = [e for e in s["timeline"] if e["kind"] == "fault"]
+    assert f[0]["t"] == pytest.approx(3.2) and f[0]["accepted"] is True
+    assert [e["t"] for e in s["timeline"] if e["kind"] == "event"] == [0.1, 0.15]
+    from gridmpc.dashboard import _clean
+
+    json.dumps(_clean(s), allow_nan=False)
+
+
+def test_the_mode_meter_raises_the_alarm_on_a_lightly_damped_swing(view):
+    s = view.snapshot()
+    m = [x for x in s["modes"] if x["valid"]][0]
+    assert m["freq_hz"] == pytest.approx(0.5, rel=0.01) and m["damping"] == pytest.approx(0.02, abs=0.003)
+    assert m["alarm"] and s["alarm"]
+    ok = LiveView(view.ps, view.areas, None, ["A1"], threshold=0.01)
+    feed_trace(ok, 0.0, 12.0)
+    ok.run_meter()
+    assert not ok.snapshot()["alarm"] and ok.snapshot()["modes"][0]["valid"]
+
+
+def test_a_predicting_controller_and_one_in_fallback():
+    v = LiveView(None, None, None, ["A1", "A2"])
+    feed_trace(v, 0.0, 1.5)
+    v.on_message("ctrl", cmd("A1", 1.5, "predicting"))
+    v.on_message("ctrl", cmd("A2", 1.5, "fallback"))
+    v.on_message("ctrl", cmd("A2", 1.0, "mpc"))            # an older command does not override
+    st = {c["name"]: c["state"] for c in v.snapshot()["controllers"]}
+    assert st == {"A1": "predicting", "A2": "fallback"}
+    assert v.snapshot()["strip"]["speeds"].keys() == {"omega_coi_all"}
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_the_server_sends_the_page_plotly_the_state_and_live_snapshots(view):
+    import uvicorn
+    from websockets.sync.client import connect
+
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(make_app(_CleanView(view), rate=10.0), host="127.0.0.1", port=port,
+                                           log_level="warning", ws="websockets-sansio", lifespan="off"))
+    th = threading.Thread(target=server.run, daemon=True)
+    th.start()
+    try:
+        base = f"http://127.0.0.1:{port}"
+        for _ in range(200):
+            try:
+                page = urllib.request.urlopen(base + "/", timeout=5).read().decode()
+                break
+            except OSError:
+                time.sleep(0.05)
+        assert '<script src="/plotly.min.js">' in page and "chart-ties" in page
+        js = urllib.request.urlopen(base + "/plotly.min.js", timeout=10).read()
+        assert js == plotly_js().read_bytes()           # the installed package's file, not a copy
+        state = json.loads(urllib.request.urlopen(base + "/api/state", timeout=5).read())
+        assert state["latest"]["P_1_2"] == pytest.approx(view.snapshot()["latest"]["P_1_2"])
+        with connect(f"ws://127.0.0.1:{port}/ws") as ws:
+            a, b = json.loads(ws.recv(timeout=10)), json.loads(ws.recv(timeout=10))
+        assert a["t"] == b["t"] == pytest.approx(12.0) and b["controllers"]
+    finally:
+        server.should_exit = True
+        th.join(timeout=10)
+
+
+def _chromium():
+    """(chromium, chromedriver) paths, or a reason to skip."""
+    pytest.importorskip("selenium", reason="selenium is a test-only dependency: pip install -e '.[test]'")
+    c = shutil.which("chromium") or shutil.which("chromium-browser")
+    d = shutil.which("chromedriver")
+    if not c or not d:
+        pytest.skip("headless Chromium is not installed (Debian: apt-get install -y chromium chromium-driver; "
+                    ".ci/run installs them)")
+    return c, d
+
+
+@pytest.mark.bus
+@pytest.mark.slow
+def test_a_browser_shows_what_the_bus_carries(tmp_path):
+    """During a short launch (held to real time) Chromium loads the page; once it shows live data,
+    the tie flow it shows equals the Trace row of that time on the bus, and a controller's mode the
+    ControlCommand of that time; a screenshot is saved."""
+    chromium, driver = _chromium()
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+
+    from gridmpc.bus import Bus
+    from gridmpc.launcher import launch
+    from gridmpc.runconfig import RunConfig, load_run_config
+
+    port = free_port()
+    cfg = RunConfig()
+    cfg.run.out = str(tmp_path / "run")
+    cfg.run.duration = 14.0
+    cfg.run.max_speed = 1.0
+    res = {}
+    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False, dashboard=port)))
+    th.start()
+    run_toml = tmp_path / "run" / "run.toml"
+    for _ in range(600):
+        if run_toml.exists():
+            break
+        time.sleep(0.05)
+    rows, modes = {}, {}
+    stop = threading.Event()
+
+    def listen():
+        with Bus(load_run_config(run_toml), "tester") as bus:
+            bus.subscribe(bus.keys.trace())
+            bus.subscribe(bus.keys.ctrl_all())
+            while not stop.is_set():
+                got = bus.recv(timeout=0.1)
+                if got is None:
+                    continue
+                kind, _k, msg, _tw = got
+                if kind == "trace":
+                    i = msg.columns.index("P_1_2")
+                    for r in msg.rows:
+                        rows[round(float(r[0]), 6)] = float(r[i])
+                elif kind == "ctrl":
+                    modes[(msg.area, round(msg.t_meas, 6))] = msg.mode
+    lt = threading.Thread(target=listen, daemon=True)
+    lt.start()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1400,1300"):
+        opts.add_argument(a)
+    browser = webdriver.Chrome(service=Service(driver), options=opts)
+    try:
+        seen = None
+        loaded = False
+        end = time.monotonic() + 90
+        while time.monotonic() < end and th.is_alive():
+            if not loaded:           # the dashboard process may not be serving yet
+                try:
+                    browser.get(f"http://127.0.0.1:{port}/")
+                    loaded = bool(browser.find_elements(By.ID, "chart-ties"))
+                except Exception:  # noqa: BLE001 - connection refused: try again
+                    loaded = False
+                if not loaded:
+                    time.sleep(0.5)
+                    continue
+            # read the cells in one script: the page rewrites its tables at every update
+            got = browser.execute_script("""
+                const c = document.getElementById("val-P_1_2"), m = document.getElementById("ctrl-A1-mode"),
+                      st = document.getElementById("ctrl-A1-state");
+                if (!c || !m || !st) return null;
+                return [c.dataset.t, c.dataset.value, c.textContent, m.dataset.t, m.textContent, st.textContent];""")
+            if got and all(x not in (None, "", "undefined", "null") for x in got) and float(got[0]) > 2.0:
+                seen = (float(got[0]), float(got[1]), got[2], float(got[3]), got[4], got[5])
+                break
+            time.sleep(0.3)
+        browser.save_screenshot(str(tmp_path / "dashboard.png"))
+        if seen is None:
+            log = (tmp_path / "run" / "logs" / "dashboard.log")
+            why = log.read_text()[-2000:] if log.exists() else "no dashboard log"
+            conn = browser.find_elements(By.ID, "conn")
+            pytest.fail(f"the page showed no live data (loaded: {loaded}; "
+                        f"page says: {conn[0].text if conn else '-'}; dashboard log: {why})")
+        t_shown, value, text, t_cmd, mode_text, state = seen
+        assert (tmp_path / "dashboard.png").stat().st_size > 10_000
+    finally:
+        browser.quit()
+        th.join(timeout=120)
+        stop.set()
+        lt.join(timeout=10)
+    assert res.get("rc") == 0
+    # what the page showed is what the bus carried at that time
+    t_key = round(t_shown, 6)
+    assert t_key in rows, f"t={t_shown} not among the Trace rows on the bus"
+    assert value == pytest.approx(rows[t_key], abs=1e-6)
+    assert float(text.split()[0]) == pytest.approx(rows[t_key], abs=1e-5)
+    assert modes[("A1", round(t_cmd, 6))] == mode_text
+    assert state in ("ok", "predicting", "fallback", "silent", "stopped")
+    assert not math.isnan(value)
