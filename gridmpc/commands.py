@@ -288,10 +288,15 @@ def _launch_report(out: Path) -> None:
 
 
 def check_port(port: int) -> None:
-    """GridMPCError unless port is a free TCP port on 127.0.0.1."""
+    """GridMPCError unless port is a free TCP port on 127.0.0.1 and the dashboard can run."""
     import socket
 
     from plant.errors import GridMPCError
+
+    from .dashboard import missing_packages
+
+    if missing_packages():
+        raise GridMPCError(f"the dashboard needs {', '.join(missing_packages())}: pip install -e '.[dashboard]'")
 
     if not 1 <= port <= 65535:
         raise GridMPCError(f"--port must be 1-65535, got {port}")
@@ -426,7 +431,7 @@ def register_processes(sub) -> None:
     k.add_argument("--scheme", default="coord2", choices=SCHEMES)
     k.add_argument("--areas", default="paper70-2areas")
     k.add_argument("--process", action="append", help="a process to make keys for (repeat; default: every "
-                   "process of the scheme, the launcher and the injector)")
+                   "process of the scheme, the launcher, the injector and the dashboard)")
     k.set_defaults(func=cmd_keys)
     for name in ("plant", "wams", "recorder"):
         p = sub.add_parser(name, help=f"internal: the {name} process of a distributed run (started by launch)")

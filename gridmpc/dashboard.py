@@ -271,6 +271,13 @@ class LiveView:
 # ---------------------------------------------------------------------------------------- serving
 
 
+def missing_packages() -> list[str]:
+    """The dashboard's packages that are not installed (pip install -e '.[dashboard]')."""
+    import importlib.util
+
+    return [m for m in ("starlette", "uvicorn", "websockets", "plotly") if importlib.util.find_spec(m) is None]
+
+
 def plotly_js() -> Path:
     """plotly.min.js of the installed plotly package."""
     import plotly

@@ -283,8 +283,9 @@ class RunConfig:
             raise SettingsError(f"bus max_queue must be an integer >= 1, got {b.max_queue!r}")
 
     def principals(self) -> list[str]:
-        """Every process that signs or verifies on this run's bus (one key file each)."""
-        return self.processes() + ["launcher", "injector"]
+        """Every process that signs or verifies on this run's bus (one key file each); the
+        dashboard (the live view, a listener) has its key too, so it can verify what it shows."""
+        return self.processes() + ["launcher", "injector", "dashboard"]
 
     def to_toml(self) -> str:
         lines = []

@@ -194,7 +194,7 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     stop = threading.Event()
 
     def listen():
-        with Bus(load_run_config(run_toml), "tester") as bus:
+        with Bus(load_run_config(run_toml), "injector") as bus:     # a listener with the injector's key
             bus.subscribe(bus.keys.trace())
             bus.subscribe(bus.keys.ctrl_all())
             while not stop.is_set():
