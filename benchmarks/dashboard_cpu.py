@@ -59,7 +59,7 @@ def main() -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     launch = subprocess.Popen([sys.executable, "-m", "gridmpc.cli", "launch", "-q", "--duration", str(args.duration),
                                "--max-speed", "1", "--dashboard", str(port), "--out", str(out)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=open(out / "launch.err", "w"))
     cfg = out / "run.toml"
     pid = None
     for _ in range(600):
@@ -68,7 +68,7 @@ def main() -> None:
             break
         time.sleep(0.1)
     if pid is None:
-        sys.exit("no dashboard process found")
+        sys.exit(f"no dashboard process found ({(out / 'launch.err').read_text()[-800:]})")
     frames, t_first, c_first, last = 0, None, None, None
     stop = threading.Event()
     while launch.poll() is None and not stop.is_set():
@@ -88,7 +88,8 @@ def main() -> None:
             time.sleep(0.2)
     launch.wait(timeout=120)
     if t_first is None or last is None:
-        sys.exit("the dashboard never showed live data")
+        sys.exit(f"the dashboard never showed live data (launch exit {launch.returncode}: "
+                 f"{(out / 'launch.err').read_text()[-800:]})")
     wall = last[0] - t_first
     cpu = last[1] - c_first
     print(f"dashboard CPU over {wall:.1f} s of a live 2-area run (coord2, paper70/fault-bus1, lockstep at real time): "
