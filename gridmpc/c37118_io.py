@@ -83,14 +83,16 @@ def idcodes_of(ctx) -> dict[str, int]:
     return out
 
 
-def summary_of(cfg) -> dict:
-    """What summary.json says about the run's C37.118 streams."""
+def summary_of(cfg, plant_counters: dict | None = None) -> dict:
+    """What summary.json says about the run's C37.118 streams (``epoch``: the real-time plant's
+    clock start where it reported one, else the configured epoch)."""
     w = cfg.wams
     if not (w.c37118_serve or w.source == "c37118"):
         return {}
+    epoch = (plant_counters or {}).get("c37118_epoch", w.c37118_epoch)
     return {"source": w.source, "serve": w.c37118_serve, "sources": list(w.c37118_source),
             "stream_idcode": w.c37118_idcode, "pmu_idcodes": dict(w.c37118_idcodes), "format": w.c37118_format,
-            "epoch": w.c37118_epoch, "base_kv": w.c37118_base_kv, "rate": w.pmu_rate}
+            "epoch": epoch, "base_kv": w.c37118_base_kv, "rate": w.pmu_rate}
 
 
 # ============================================================================================ server
@@ -389,7 +391,8 @@ class C37Source:
     ``(wall arrival time, [PMUReading, ...])``."""
 
     def __init__(self, endpoint: str, pmus, idcodes, settings: StreamSettings, out: queue.SimpleQueue, *,
-                 silent_s: float = 2.0, cfg_timeout_s: float = 2.0, max_queue: int = 10000):
+                 silent_s: float = 2.0, cfg_timeout_s: float = 2.0, max_queue: int = 10000,
+                 wait_epoch: bool = False):
         self.proto, self.host, self.port, idc = parse_endpoint(endpoint)
         self.endpoint = endpoint
         self.idcode = idc or settings.idcode
@@ -402,6 +405,15 @@ class C37Source:
         self._thread = None
         self.sock = None
         self.connected = threading.Event()    # set while data flows (a decoder is in place)
+        # wait_epoch: the run's clock (simulation time 0 as a UNIX second) is not known yet; data
+        # frames are dropped (``before_epoch``) until ``set_epoch``
+        self.epoch: int | None = None if wait_epoch else settings.epoch
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+        dec = self.decoder
+        if dec is not None:
+            dec.epoch = self.epoch
 
     def start(self) -> "C37Source":
         self._thread = threading.Thread(target=self._run, name=f"c37118-{self.endpoint}", daemon=True)
@@ -449,7 +461,7 @@ class C37Source:
                     self.sock = None
             if self._stop.wait(backoff):
                 return
-            backoff = min(2.0, backoff * 2)
+            backoff = min(0.5, backoff * 2)
 
     def _session(self) -> None:
         fam = socket.AF_INET6 if ":" in self.host else socket.AF_INET
@@ -524,6 +536,9 @@ class C37Source:
             if self.decoder is None:
                 self.counters["data_before_cfg"] += 1
                 return None
+            if self.epoch is None:
+                self.counters["before_epoch"] += 1
+                return None
             try:
                 _t, readings = self.decoder.decode(f, head)
             except c.C37Error as exc:
@@ -544,6 +559,8 @@ class C37Source:
                 self.counters["bad_config"] += 1
                 log.warning("C37.118 source %s: configuration refused: %s", self.endpoint, exc)
                 return None
+            if self.epoch is not None:
+                dec.epoch = self.epoch
             if self.decoder is not None:
                 dec.last_t = self.decoder.last_t        # order is kept across a new configuration
                 self.counters["cfg_changes"] += 1
@@ -569,6 +586,13 @@ class Ingest:
     def __init__(self, endpoints, pmus, idcodes, settings: StreamSettings, **kw):
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.sources = [C37Source(e, pmus, idcodes, settings, self.q, **kw) for e in endpoints]
+        self.epoch = None if kw.get("wait_epoch") else settings.epoch
+
+    def set_epoch(self, epoch: int) -> None:
+        """The run's clock: simulation time 0 as a UNIX second (from the real-time plant's first tick)."""
+        self.epoch = int(epoch)
+        for s in self.sources:
+            s.set_epoch(epoch)
 
     def start(self) -> "Ingest":
         for s in self.sources:
@@ -578,6 +602,14 @@ class Ingest:
     def stop(self) -> None:
         for s in self.sources:
             s.stop()
+
+    def wait_connected(self, timeout: float) -> bool:
+        """Wait until every source has its configuration (data can flow); False on timeout."""
+        end = time.monotonic() + timeout
+        for s in self.sources:
+            if not s.connected.wait(max(0.0, end - time.monotonic())):
+                return False
+        return True
 
     def drain(self, limit: int = 1000) -> list:
         out = []
@@ -603,7 +635,13 @@ class Ingest:
 
 
 def ingest_for(ctx) -> Ingest:
-    return Ingest(ctx.cfg.wams.c37118_source, run_pmus(ctx), idcodes_of(ctx), settings_of(ctx.cfg))
+    """The WAMS's ingest. In real time the epoch comes from the plant's clock (``set_epoch``)."""
+    return Ingest(ctx.cfg.wams.c37118_source, run_pmus(ctx), idcodes_of(ctx), settings_of(ctx.cfg),
+                  wait_epoch=ctx.cfg.run.clock == "realtime")
+
+
+def uses_c37118(cfg) -> bool:
+    return bool(cfg.wams.c37118_serve) or cfg.wams.source == "c37118"
 
 
 def prepare_config(cfg) -> None:

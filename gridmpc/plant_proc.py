@@ -98,6 +98,22 @@ class PlantProcess:
         self.pending_notes: list[str] = []
         self.auth = bool(self.cfg.bus.auth)
         self.c37 = None                                       # C37.118 server of the PMUs (c37118_serve)
+        from .c37118_io import uses_c37118
+        self.c37_clock = uses_c37118(self.cfg)                # real time: start the clock on a UTC second
+        self.c37_epoch: int | None = None
+
+    def _start_on_a_second(self, bus: Bus) -> None:
+        """Real time with C37.118 streams: simulation time 0 is the next whole UTC second (the
+        streams' SOC = that second + simulation time, so a UTC-stamped PMU lines up with the run;
+        the WAMS reads the second from the first ClockTick)."""
+        t0 = math.floor(time.time()) + 1
+        while time.time() < t0 - 0.002:
+            self.drain(bus, timeout=min(0.05, max(0.0, t0 - time.time() - 0.002)))
+        while time.time() < t0:
+            pass
+        self.c37_epoch = t0
+        if self.c37 is not None:
+            self.c37.enc.set_epoch(t0)
 
     def _frames(self, bus: Bus, readings, t_send: float) -> None:
         if self.c37 is not None and readings:
@@ -315,6 +331,8 @@ class PlantProcess:
         c["applied_inputs"] = self.driver.applied
         if self.c37 is not None:
             c.update({f"c37serve_{k}": v for k, v in self.c37.counters.items()})
+        if self.c37_epoch is not None:
+            c["c37118_epoch"] = self.c37_epoch
         bus.publish(bus.keys.status("plant"), Status(sender="plant", seq=bus.next_seq(), t_meas=self.driver.sim.t,
                                                      t_send=time.time(), process="plant", state=state,
                                                      counters={k: int(v) for k, v in c.items()}, note=note))
@@ -328,6 +346,8 @@ class PlantProcess:
         lockstep = cfg.run.clock == "lockstep"
         expected = set(self.answered)
         self.was_alive = {a for a in expected if a in bus.alive}
+        if not lockstep and self.c37_clock:
+            self._start_on_a_second(bus)
         wall0 = time.monotonic()
         t_pace = wall0
         for k in range(n + 1):

@@ -160,7 +160,7 @@ class RecorderProcess:
                       "loss": self.ctx.cfg.wams.loss}}
         from .c37118_io import summary_of
         if summary_of(self.ctx.cfg):
-            s["c37118"] = summary_of(self.ctx.cfg)
+            s["c37118"] = summary_of(self.ctx.cfg, self.status.get("plant"))
         if self.rows:
             data = np.vstack(self.rows)
             col = {c: data[:, i] for i, c in enumerate(self.cols)}

@@ -424,6 +424,9 @@ class WamsProcess:
         elif kind == "fault":
             self.on_fault(bus, msg)
         elif kind == "clock" and msg.sender == "plant":
+            if self.ingest is not None and self.ingest.epoch is None:
+                # the real-time plant started its clock on a whole UTC second: the streams' epoch
+                self.ingest.set_epoch(round(msg.t_send - msg.t_meas / self.cfg.run.speed))
             if self.lockstep:
                 self.on_tick(bus, msg)
             if msg.phase == "stop":
@@ -456,6 +459,9 @@ def main(ctx: RunContext, log) -> int:
     if c37:
         from .c37118_io import ingest_for
         proc.ingest = ingest_for(ctx).start()
+        # ready (alive on the bus, so the plant may start) once every stream has sent its configuration
+        if not proc.ingest.wait_connected(max(1.0, ctx.cfg.run.startup_s - 5.0)):
+            log.warning("C37.118 sources not connected yet: %s", proc.ingest.stats())
     try:
         with Bus(ctx.cfg, "wams", ctx.registry()) as bus:
             k = bus.keys

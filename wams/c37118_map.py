@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -165,6 +165,11 @@ class StreamEncoder:
         self._ig_owner = np.array(self._gen if GEN_OUTPUT else [], dtype=np.intp)
         self._nan_lines = [np.full(n, math.nan) for n in self._n_lines]
 
+    def set_epoch(self, epoch: int) -> None:
+        """Time stamps from now on are ``epoch`` + simulation time (the real-time plant sets the
+        whole UTC second its clock started at)."""
+        self.st = replace(self.st, epoch=int(epoch))
+
     def config_frame(self, kind: int = c.CFG2, t: float | None = None) -> bytes:
         soc, frac = self.split(t) if t is not None else (self.st.epoch, 0)
         return self.cfg.with_kind(kind, soc, frac).pack()
@@ -294,6 +299,7 @@ class StreamDecoder:
         self.pmu_ids = frozenset(mapped)
         self.last_t: dict[str, float] = {}
         self.cfg_change = False          # the last frame announced a configuration change (STAT bit 10)
+        self.epoch = settings.epoch      # UNIX second of simulation time 0
         ac = cfg.arrays
         self._st_idx = np.array([i for i, sl in enumerate(self.slots) if sl is not None], dtype=np.intp)
         kept = [sl for sl in self.slots if sl is not None]
@@ -347,7 +353,7 @@ class StreamDecoder:
 
     def time_of(self, head: c.FrameHead) -> float:
         """Simulation time [s] of a frame's time stamp (snapped to the reporting grid)."""
-        t = (head.soc - self.st.epoch) + head.fracsec / self._tb
+        t = (head.soc - self.epoch) + head.fracsec / self._tb
         if self._grid:
             k = round(t * self._grid)
             if abs(t - k / self._grid) <= 2.0 / self._tb:
