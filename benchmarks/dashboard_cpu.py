@@ -1,13 +1,14 @@
 """CPU of the live operator view (gridmpc dashboard) during a 2-area run: prints the dashboard
 process's CPU time over the wall time while the run is live, as a share of one core.
 
-A `gridmpc launch` of coord2 on paper70 / fault-bus1 (lockstep held to real time, --max-speed 1,
-so the view is fed at the rate an operator would watch it) with --dashboard; a websocket client
+A launch (gridmpc.launcher.launch, as `gridmpc launch --dashboard PORT --max-speed 1` does) of
+coord2 on paper70 / fault-bus1, lockstep held to real time so that the view is fed at the rate an
+operator would watch it; a websocket client
 (standing in for the browser) takes every snapshot the server sends at its default 5 per second.
 CPU from /proc/<pid>/stat (user + system) of the dashboard process, from its first live snapshot
 to the end of the run.
 
-    python benchmarks/dashboard_cpu.py [--duration 30] [--rate 5]
+    python benchmarks/dashboard_cpu.py [--duration 30]
 """
 from __future__ import annotations
 
@@ -15,7 +16,6 @@ import argparse
 import json
 import os
 import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -48,7 +48,6 @@ def find_dashboard(cfg: Path) -> int | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=30.0)
-    ap.add_argument("--rate", type=float, default=5.0, help="(informative: the launch's dashboard uses its default)")
     args = ap.parse_args()
     from websockets.sync.client import connect
 
@@ -56,10 +55,29 @@ def main() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     out = Path(tempfile.mkdtemp(prefix="dashcpu-"))
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    launch = subprocess.Popen([sys.executable, "-m", "gridmpc.cli", "launch", "-q", "--duration", str(args.duration),
-                               "--max-speed", "1", "--dashboard", str(port), "--out", str(out)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=open(out / "launch.err", "w"))
+    sys.path.insert(0, str(ROOT))
+    from gridmpc.launcher import launch as run_launch
+    from gridmpc.runconfig import RunConfig
+
+    rc = RunConfig()
+    rc.run.out, rc.run.duration, rc.run.max_speed = str(out), args.duration, 1.0
+    rc.run.startup_s = 180.0          # a loaded machine starts the processes slowly
+    res = {}
+    th = threading.Thread(target=lambda: res.setdefault("rc", run_launch(rc.validate(), progress=False,
+                                                                        dashboard=port)))
+    th.start()
+
+    class _Launch:                    # what the loop below asks of the launch
+        returncode = None
+
+        def poll(self):
+            return None if th.is_alive() else res.get("rc")
+
+        def wait(self, timeout=None):
+            th.join(timeout)
+            self.returncode = res.get("rc")
+    launch = _Launch()
+    (out / "launch.err").write_text("")
     cfg = out / "run.toml"
     pid = None
     for _ in range(600):
@@ -76,9 +94,9 @@ def main() -> None:
             with connect(f"ws://127.0.0.1:{port}/ws", open_timeout=2) as ws:
                 while launch.poll() is None:
                     s = json.loads(ws.recv(timeout=5))
-                    frames += 1
                     if s["t"] > 0 and t_first is None:
                         t_first, c_first = time.monotonic(), cpu_s(pid)
+                    frames += t_first is not None      # the live part only
                     if s["stopped"]:
                         last = (time.monotonic(), cpu_s(pid), s["t"], s["counts"])
                         stop.set()

@@ -108,7 +108,7 @@ def inputs_panel(ax, cols: dict, groups: dict) -> bool:
 def _finish(fig, ax, path, title):
     for a in np.atleast_1d(ax):
         a.grid(alpha=0.3)
-        if a.get_legend_handles_labels()[0]:
+        if a.get_legend() is None and a.get_legend_handles_labels()[0]:   # keep a legend made already
             a.legend(loc="upper right", fontsize=7)
     if title:
         np.atleast_1d(ax)[0].set_title(title)
