@@ -122,6 +122,29 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("KF", "pu", "nonneg", 0.0),
         ("TF", "s", "pos", None),
     ],
+    # IEEE ST3 exciters (PST exc_con type 3, all 20 columns)
+    "exciter_st3": [
+        ("type", "-", "int", None),
+        ("gen", "-", "gen", None),
+        ("TR", "s", "time", 0.0),
+        ("KA", "pu", "nonneg", None),
+        ("TA", "s", "pos", None),
+        ("TB", "s", "time", 0.0),
+        ("TC", "s", "time", 0.0),
+        ("VRmax", "pu", "real", None),
+        ("VRmin", "pu", "real", None),
+        ("VImax", "pu", "real", None),
+        ("VImin", "pu", "real", None),
+        ("KJ", "pu", "pos", None),
+        ("KP", "pu", "real", None),
+        ("thetaP", "deg", "real", 0.0),
+        ("KI", "pu", "real", 0.0),
+        ("XL", "pu", "real", 0.0),
+        ("KC", "pu", "nonneg", 0.0),
+        ("Efd_max", "pu", "real", None),
+        ("KG", "pu", "nonneg", 0.0),
+        ("VGmax", "pu", "real", 0.0),
+    ],
     "pss": [
         ("type", "-", "int", None),
         ("gen", "-", "gen", None),
@@ -402,7 +425,8 @@ def _check_semantics(case: Case, org: str) -> None:
                 raise _fail(org, t, i, 0, f"DC exciter type {row[0]:g} must be 1 or 2")
             if t == "exciter_dc" and row[c(t, "E2")] == 0 and row[c(t, "SE1")] != 0 and row[c(t, "SE2")] < 0:
                 raise _fail(org, t, i, c(t, "SE2"), "saturation exponent must be >= 0")
-    exc_gens = np.concatenate([case.tables["exciter_static"][:, 0], case.tables["exciter_dc"][:, 1]])
+    exc_gens = np.concatenate([case.tables["exciter_static"][:, 0], case.tables["exciter_dc"][:, 1],
+                               case.tables["exciter_st3"][:, 1]])
     uniq, counts = np.unique(exc_gens, return_counts=True)
     if np.any(counts > 1):
         g = int(uniq[counts > 1][0])

@@ -837,25 +837,27 @@ def _model_type(f: _PstFile, table: str, a: np.ndarray, i: int) -> int:
     return int(v)
 
 
-def _exciters(f: _PstFile) -> tuple[np.ndarray, np.ndarray]:
-    """exc_con split by col 1: type 0 -> exciter_static, types 1/2 -> exciter_dc."""
+def _exciters(f: _PstFile) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """exc_con split by col 1: type 0 -> exciter_static, types 1/2 -> exciter_dc, 3 -> exciter_st3."""
     a = _get(f, "exc_con", 9)
-    static, dc = np.zeros((0, 8)), np.zeros((0, 17))
+    static, dc, st3 = np.zeros((0, 8)), np.zeros((0, 17)), np.zeros((0, 20))
     if a is None:
-        return static, dc
-    types = [_model_type(f, "exc_con", a, i) for i in range(a.shape[0])]
+        return static, dc, st3
+    types = np.array([_model_type(f, "exc_con", a, i) for i in range(a.shape[0])])
     for i, t in enumerate(types):
-        if t not in (0, 1, 2):
+        if t not in (0, 1, 2, 3):
             what = f"({EXC_TYPES[t]}) is not supported" if t in EXC_TYPES else "is unknown (PST has 0-4)"
             raise CaseError(f"{f.where('exc_con', i + 1, 1, f.mats['exc_con'].lines[i])}: exciter type {t} {what}")
-    is_dc = np.array(types) > 0
-    if is_dc.any() and a.shape[1] < 17:
-        raise CaseError(f"{f.origin}: table 'exc_con' has {a.shape[1]} columns; PST needs at least 17 "
-                        f"for DC exciters (type 1/2)")
-    static = a[~is_dc][:, 1:9]
-    if is_dc.any():
-        dc = a[is_dc][:, :17]
-    return static, dc
+    for kinds, need, what in (((1, 2), 17, "DC exciters (type 1/2)"), ((3,), 20, "ST3 exciters (type 3)")):
+        if np.isin(types, kinds).any() and a.shape[1] < need:
+            raise CaseError(f"{f.origin}: table 'exc_con' has {a.shape[1]} columns; PST needs at least {need} "
+                            f"for {what}")
+    static = a[types == 0][:, 1:9]
+    if np.isin(types, (1, 2)).any():
+        dc = a[np.isin(types, (1, 2))][:, :17]
+    if (types == 3).any():
+        st3 = a[types == 3][:, :20]
+    return static, dc, st3
 
 
 def _bus(f: _PstFile) -> np.ndarray:
@@ -942,7 +944,7 @@ def read_pst_case(path: str | Path) -> Case:
         if not f.mats[name].rows:
             raise CaseError(f"{f.origin}: required table '{name}' is empty")
     _check_unsupported(f)
-    static, dc = _exciters(f)
+    static, dc, st3 = _exciters(f)
     load = _get(f, "load_con", 5)
     tcsc = _get(f, "tcsc_con", 7)
     tables = {
@@ -951,6 +953,7 @@ def read_pst_case(path: str | Path) -> Case:
         "machine": _machines(f),
         "exciter_static": static,
         "exciter_dc": dc,
+        "exciter_st3": st3,
         "pss": _pss(f),
         "load": np.zeros((0, 5)) if load is None else load[:, :5],
         "governor": _governors(f),

@@ -21,6 +21,7 @@ from .case import Case
 from .case import col_index as case_col
 from .errors import CaseError
 from .models import exciter as exc
+from .models import exciter_st3 as st3m
 from .models import governor as gov
 from .models import machine as mac
 from .models import lmod as lmodm
@@ -87,6 +88,7 @@ class PowerSystem:
         self.gen_idx = gen_idx
         self.sexc = exc.static_params(case, gen_idx)
         self.dexc = exc.dc_params(case, gen_idx)
+        self.st3 = st3m.st3_params(case, gen_idx)
         self.pss = pssm.pss_params(case, gen_idx)
         self.gov = gov.governor_params(case, gen_idx)
         self.tcsc = tcscm.tcsc_params(case)
@@ -99,8 +101,9 @@ class PowerSystem:
         self._pss_ext = np.zeros(1)
         self._initialise()
         self._has_shunts = bool(self.svc.n or self.lmod.n)
-        # None: the device modules one at a time (also with SVCs or load modulation, which it lacks)
-        fused = None if self._has_shunts else FusedDynamics(self)
+        # None: the device modules one at a time (also with SVCs, load modulation or ST3 exciters,
+        # which it lacks)
+        fused = None if self._has_shunts or self.st3.n else FusedDynamics(self)
         self._fused = fused if fused is not None and fused.ok else None
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat,
                                     Sg0=self._netgen_S(), lv_load=self.lv_load)
@@ -143,6 +146,8 @@ class PowerSystem:
                    self.sexc.active),
                   ("dexc", 5, self.dexc.n, exc.DC_STATES, [f"EXC_G{self.mac.mac[g]}" for g in self.dexc.gen],
                    self.dexc.active),
+                  ("st3", 3, self.st3.n, st3m.STATE_NAMES, [f"EXC_G{self.mac.mac[g]}" for g in self.st3.gen],
+                   self.st3.active),
                   ("pss", 3, self.pss.n, pssm.STATE_NAMES, [f"PSS_G{self.mac.mac[g]}" for g in self.pss.gen],
                    self.pss.active),
                   ("gov", 3, self.gov.n, gov.STATE_NAMES, [f"GOV_G{self.mac.mac[g]}" for g in self.gov.gen],
@@ -169,7 +174,7 @@ class PowerSystem:
         self.active = np.array(active, bool)
         self.state_index = {n: i for i, n in enumerate(names)}
         # inputs: one per exciter (ordered by generator), per TCSC, per governor
-        exc_gens = np.sort(np.concatenate([self.sexc.gen, self.dexc.gen])).astype(int)
+        exc_gens = np.sort(np.concatenate([self.sexc.gen, self.dexc.gen, self.st3.gen])).astype(int)
         self.exc_gens = exc_gens
         self.input_names = ([f"exc_G{self.mac.mac[g]}" for g in exc_gens] + [f"tcsc_{i}" for i in self.tcsc.id]
                             + [f"gov_G{self.mac.mac[g]}" for g in self.gov.gen]
@@ -190,6 +195,8 @@ class PowerSystem:
         pss_of = {int(g): k for k, g in enumerate(self.pss.gen)}
         self._sexc_pss = np.array([pss_of.get(int(g), self.pss.n) for g in self.sexc.gen], int)
         self._dexc_pss = np.array([pss_of.get(int(g), self.pss.n) for g in self.dexc.gen], int)
+        self._st3_u = np.array([pos_in_u[int(g)] for g in self.st3.gen], int)
+        self._st3_pss = np.array([pss_of.get(int(g), self.pss.n) for g in self.st3.gen], int)
         self._pss_speed_only = not bool(np.any(self.pss.power_input))
         self._gov_all = bool(np.array_equal(self.gov.gen, np.arange(self.mac.n)))
         self._exc_all = bool(np.array_equal(exc_gens, np.arange(self.mac.n)))
@@ -220,6 +227,17 @@ class PowerSystem:
         except ValueError as e:
             raise CaseError(f"{self.case.name}: {e}") from None
         self.view(x, "dexc")[:] = xd
+        if self.st3.n:
+            g = self.st3.gen
+            Vt = pf.V[m.bus[g]]
+            It = np.conj((pf.Pg[m.bus[g]] * m.p_share[g] + 1j * pf.Qg[m.bus[g]] * m.q_share[g]) / Vt) * m.s[g]
+            try:
+                x3, self.vref_st3 = st3m.st3_init(self.st3, mi.vex[g], Vt, It, names=[f"G{m.mac[k]}" for k in g])
+            except ValueError as e:
+                raise CaseError(f"{self.case.name}: {e}") from None
+            self.view(x, "st3")[:] = x3
+        else:
+            self.vref_st3 = np.zeros(0)
         pe_m = pf.Pg[m.bus] * m.p_share * m.s
         u0 = np.where(self.pss.power_input, pe_m[self.pss.gen], 1.0)
         self.view(x, "pss")[:] = pssm.pss_init(self.pss, u0)
@@ -326,6 +344,13 @@ class PowerSystem:
             g = self.dexc.gen
             vex[g] = exc.dc_step(self.dexc, self.view(x, "dexc"), self.vref_d, u[self._dexc_u],
                                  pss_ext[self._dexc_pss], alg.eterm[g], self.view(dx, "dexc"))
+        if self.st3.n:
+            g = self.st3.gen
+            Vt = alg.eq[g] - 1j * alg.ed[g]            # rotor frame, machine base
+            It = alg.iqg[g] - 1j * alg.idg[g]
+            ifd = mac.field_current(m, xm, alg.idg, self.sat_on)[g]
+            vex[g] = st3m.st3_step(self.st3, self.view(x, "st3"), self.vref_st3, u[self._st3_u],
+                                   pss_ext[self._st3_pss], Vt, It, ifd, self.view(dx, "st3"))
         pm = self.pm0
         if self.gov.n:
             xg = self.view(x, "gov")

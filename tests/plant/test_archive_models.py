@@ -150,3 +150,58 @@ def test_svc_holds_its_droop_after_a_reference_step(tmp_path):
     B = sim.rec.state("SVC1.B_cv")[-1]
     assert V == pytest.approx(ps.vref_svc[0] + 0.01 - B / 20.0, abs=2e-5)
     assert V > abs(ps.pf.V[2]) + 1e-4 and B > ps.view(ps.x0, "svc")[0, 0]
+
+
+# -------------------------------------------------------------------------------- ST3 exciter
+
+from plant.models import exciter_st3 as st3m  # noqa: E402
+
+
+def _st3(KG=1.0, TB=6.67, TC=1.0, TR=0.02):
+    c = lambda v: np.array([v], float)  # noqa: E731
+    return st3m.ST3Params(gen=np.array([0]), TR=c(TR), KA=c(7.04), TA=c(0.4), TB=c(TB), pot=c(TC / TB),
+                          VRmax=c(7.57), VRmin=c(0.0), VImax=c(0.2), VImin=c(-0.2), KJ=c(200.0),
+                          KP=np.array([4.365 * np.exp(1j * np.radians(20.0))]), KI=c(4.83), XL=c(0.091), KC=c(1.096),
+                          Efd_max=c(6.53), KG=c(KG), VGmax=c(6.53), has_TR=np.array([True]),
+                          has_TB=np.array([True]))
+
+
+def test_st3_rectifier_regulation_is_continuous():
+    """IEEE 421.5's three rectifier modes meet at I_N = 0.433 and 0.75 (to the 3 digits of its
+    constants); F_EX falls monotonically from 1 to 0 at I_N = 1."""
+    f = st3m.rectifier_regulation
+    for b in (0.433, 0.75):
+        assert abs(f(np.array([b - 1e-9]))[0] - f(np.array([b + 1e-9]))[0]) < 2e-3
+    IN = np.linspace(0, 1.2, 241)
+    F = f(IN)
+    assert F[0] == 1.0 and np.all(np.diff(F) <= 1e-12) and F[-1] == 0.0 and f(np.array([1.0]))[0] == 0.0
+
+
+def test_st3_equilibrium_and_regulator_transfer_function():
+    """At its initial state the model is at rest and gives back E_fd0; with the supply V_B held
+    (V_t, I_t, I_fd fixed) E_fd/u = KJ (1 + s TC)/(1 + s TB) KA V_B / (1 + s TA + KA KG V_B)."""
+    p = _st3()
+    Vt, It, efd0 = np.array([1.0 + 0.1j]), np.array([0.8 - 0.3j]), np.array([2.0])
+    x0, vref = st3m.st3_init(p, efd0, Vt, It)
+    out = np.zeros((3, 1))
+    efd = st3m.st3_step(p, x0.copy(), vref, np.zeros(1), np.zeros(1), Vt, It, efd0, out)
+    assert np.max(np.abs(out)) < 1e-12 and efd[0] == pytest.approx(2.0, abs=1e-12)
+    VB = st3m.supply_voltage(p, Vt, It)[0] * st3m.rectifier_regulation(p.KC * efd0 / st3m.supply_voltage(p, Vt, It))[0]
+
+    def f(dx, u):
+        x = x0 + dx.reshape(3, 1)
+        o = np.zeros((3, 1))
+        e = st3m.st3_step(p, x, vref, np.array([u]), np.zeros(1), Vt, It, efd0, o)
+        return o.ravel(), e[0]
+
+    w = np.array([0.05, 0.5, 3.0, 20.0])
+    s = 1j * w
+    KA, TA, KJ, TB, TC = 7.04, 0.4, 200.0, 6.67, 1.0
+    exact = KJ * (1 + s * TC) / (1 + s * TB) * KA * VB / (1 + s * TA + KA * 1.0 * VB)
+    np.testing.assert_allclose(_lin_response(f, 3, w, eps=1e-8), exact, rtol=1e-4)
+
+
+def test_st3_initialisation_errors_name_the_unit():
+    p = _st3()
+    with pytest.raises(ValueError, match=r"exciter of G7 \(IEEE ST3\): initial E_fd = 7 pu exceeds EFDmax = 6\.53"):
+        st3m.st3_init(p, np.array([7.0]), np.array([1.0 + 0j]), np.array([0.5 + 0j]), names=["G7"])

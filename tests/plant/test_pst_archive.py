@@ -20,19 +20,13 @@ REFUSED = {
     "d2a_vs.m": r"required table 'mac_con' is missing",                       # a load-flow case only
     "datane.m": r"exciter of G2 \(IEEE DC1\): initial V_R = 5\.\d+ pu exceeds its upper limit",  # as PST
     "d_testdc.m": r"dcsp_con \(HVDC converters\) is not supported",
-    "d2a_pflf.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
     "d2aload2.m": r"ind_con \(induction motors\) is not supported",
-    "data2a.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
-    "datasmib_svc.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
     "d2aload.m": r"ind_con \(induction motors\) is not supported",
     "da3m9bst.m": r"ind_con \(induction motors\) is not supported",
     "data3m9b.m": r"ind_con \(induction motors\) is not supported",
     "data3mIg.m": r"ind_con \(induction motors\) is not supported",
-    "d2a_pssd.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
-    "datasmib.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
-    "datasmib_tcsc.m": r"exciter type 3 \(IEEE ST3, exc_st3\) is not supported",
 }
-AT_REST_MIN = 32   # files of the archive that must run at rest
+AT_REST_MIN = 38   # files of the archive that must run at rest
 
 
 def _outcome(name: str):

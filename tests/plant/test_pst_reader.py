@@ -197,7 +197,7 @@ def test_malformed_files(tmp_path, old, new, match):
 
 @pytest.mark.parametrize("extra, match", [
     ("exc_con = [0 1 0.01 200 0 0 0 5 -5;\n 3 1 0 1 1 1 1 1 1];",
-     r"table 'exc_con' row 2 column 1 \(line 7\): exciter type 3 \(IEEE ST3, exc_st3\) is not supported"),
+     r"table 'exc_con' has 9 columns; PST needs at least 20 for ST3 exciters \(type 3\)"),
     ("exc_con = [4 1 0.01 200 0 0 0 5 -5];", r"table 'exc_con' row 1 column 1 .*type 4 .*smppi.* not supported"),
     ("exc_con = [7 1 0.01 200 0 0 0 5 -5];", r"table 'exc_con' row 1 column 1 .*exciter type 7 is unknown"),
     ("exc_con = [1 1 0.01 200 0 0 0 5 -5];", r"table 'exc_con' has 9 columns; PST needs at least 17 for DC"),
