@@ -10,6 +10,10 @@ frequency in Hz (60 Hz nominal). Every random element is seeded (``numpy.random.
   sets at once and partial ones after a wait window, in time order.
 * :mod:`wams.pmu` -- PMU frames from plant quantities: angle-based frequency and ROCOF, noise,
   measurement faults, placement from config data.
+* :mod:`wams.c37118` -- IEEE C37.118.2 frames (data, CFG-1/2/3, header, command), CRC-CCITT, the
+  STAT word and the frame flags, a streaming frame splitter (no sockets).
+* :mod:`wams.c37118_map` -- the PMUs' readings as a C37.118.2 stream and back (stations, units,
+  IDCODEs, time stamps).
 """
 from .channel import GilbertElliott, Link, LinkConfig
 from .pdc import PDC, AlignedSet
