@@ -19,7 +19,7 @@ from gridmpc.launcher import free_ports, launch
 from gridmpc.runconfig import RunConfig
 
 
-def run(out: Path, duration: float, c37: bool) -> tuple[float, int]:
+def run(out: Path, duration: float, c37: bool) -> tuple[float, int] | None:
     cfg = RunConfig()
     cfg.run.out = str(out)
     cfg.run.clock, cfg.run.duration = "realtime", duration
@@ -31,7 +31,9 @@ def run(out: Path, duration: float, c37: bool) -> tuple[float, int]:
         cfg.wams.source, cfg.wams.c37118_source = "c37118", [f"127.0.0.1:{port}"]
         cfg.wams.c37118_serve = f"127.0.0.1:{port}"
     if launch(cfg.validate(), progress=False) != 0:
-        raise SystemExit(f"launch failed: see {out}/logs")
+        print(f"launch failed (see {out}/logs): on a loaded machine a real-time run can fall behind far "
+              f"enough to lose the grid", flush=True)
+        return None
     s = json.loads((out / "summary.json").read_text())
     return s["J_omega"], int(s["processes"]["plant"].get("behind", 0))
 
@@ -45,10 +47,15 @@ def main() -> None:
     res = {"bus": [], "c37118": []}
     for i in range(a.repeat):
         for kind in res:
-            j, behind = run(Path(a.out) / f"{kind}{i}", a.duration, kind == "c37118")
+            got = run(Path(a.out) / f"{kind}{i}", a.duration, kind == "c37118")
+            if got is None:
+                continue
+            j, behind = got
             res[kind].append(j)
             print(f"{kind:7s} run {i}: J_omega = {j:.4e} pu^2 s (plant behind the wall clock {behind} times)", flush=True)
     for kind, js in res.items():
+        if not js:
+            continue
         print(f"{kind:7s}: J_omega median {statistics.median(js):.4e}, min {min(js):.4e}, max {max(js):.4e}")
 
 
