@@ -6,7 +6,10 @@ times each, and prints J_omega of every run with the plant's "behind" count (PMU
 could not keep up with the wall clock: a run with many of them measures the machine's load, not the
 stream).
 
-    python benchmarks/c37118_closed_loop.py [--duration 20] [--repeat 2] [--out out/c37bench]
+    python benchmarks/c37118_closed_loop.py [--duration 20] [--repeat 2] [--speed 1] [--out out/c37bench]
+
+For reference, the lockstep run (no real-time noise) of the same case: ``gridmpc launch`` (coord2,
+fault-bus1) gives the J_omega of ``gridmpc run``.
 """
 from __future__ import annotations
 
@@ -19,10 +22,10 @@ from gridmpc.launcher import free_ports, launch
 from gridmpc.runconfig import RunConfig
 
 
-def run(out: Path, duration: float, c37: bool) -> tuple[float, int] | None:
+def run(out: Path, duration: float, c37: bool, speed: float = 1.0) -> tuple[float, int] | None:
     cfg = RunConfig()
     cfg.run.out = str(out)
-    cfg.run.clock, cfg.run.duration = "realtime", duration
+    cfg.run.clock, cfg.run.duration, cfg.run.speed = "realtime", duration, speed
     if c37:
         # the stream's port and the bus endpoints from one batch: distinct ports
         names = cfg.processes() + ["launcher"]
@@ -43,11 +46,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--out", default="out/c37bench")
+    ap.add_argument("--speed", type=float, default=1.0,
+                    help="simulated seconds per wall second (below 1 on a loaded machine keeps the plant on time)")
     a = ap.parse_args()
     res = {"bus": [], "c37118": []}
     for i in range(a.repeat):
         for kind in res:
-            got = run(Path(a.out) / f"{kind}{i}", a.duration, kind == "c37118")
+            got = run(Path(a.out) / f"{kind}{i}", a.duration, kind == "c37118", a.speed)
             if got is None:
                 continue
             j, behind = got
