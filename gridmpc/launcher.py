@@ -213,8 +213,9 @@ class Supervision:
         owners = {"plant", "wams", "recorder"}   # the recorder lists every fault it sees
         end = time.monotonic() + self.cfg.run.startup_s
         while not owners <= bus.alive:
-            if self.sup.exited():
-                raise ChildExit(self.sup)
+            gone = [n for n in self.sup.exited() if n != "dashboard"]   # the live view cannot stop a run
+            if gone:
+                raise ChildExit(self.sup, gone)
             if time.monotonic() > end:
                 return [f"{sorted(owners - bus.alive)} did not join within {self.cfg.run.startup_s:g} s"]
             time.sleep(0.02)
@@ -379,6 +380,8 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
             for p in problems:
                 print(f"launch: fault schedule: {p}", file=sys.stderr)
             return 4
+        if dashboard is not None:
+            _wait_for_dashboard(sup, int(dashboard), cfg.run.startup_s)
         sv.start()
         limit = wall_limit or (cfg.run.startup_s + 60 + cfg.run.duration * (30.0 if cfg.run.clock == "lockstep"
                                                                             else 2.0 / cfg.run.speed))
@@ -391,9 +394,14 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
             exited = sup.exited()
             # a core process that fails ends the run; any process whose input was refused (exit 2) too
             bad = [n for n, c in exited.items() if c != 0 and (n in ("plant", "wams", "recorder")
-                                                              or (c == 2 and n not in sv.expected_exit))]
+                                                              or (c == 2 and n not in sv.expected_exit))
+                   and n != "dashboard"]
             if bad:
                 raise ChildExit(sup, bad)
+            if "dashboard" in exited and "dashboard" not in reported:
+                reported.add("dashboard")
+                print(f"launch: the dashboard exited with code {exited['dashboard']}: "
+                      f"{sup.error_line('dashboard') or 'no output'}; the run goes on", file=sys.stderr)
             for n in cfg.controllers():
                 code = sup.children[n].poll()
                 if code not in (None, 0) and n not in sv.expected_exit and (n, sup.starts[n]) not in reported:
@@ -430,6 +438,22 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
         sup.stop_all()
         _write_report(cfg, sup, sv, rc)
     return rc
+
+
+def _wait_for_dashboard(sup: Supervisor, port: int, timeout: float) -> None:
+    """Before the first step, wait (at most ``timeout`` s) for the live view to serve, so that it
+    shows the run from its start; once the run goes, nothing waits for it."""
+    end = time.monotonic() + timeout
+    p = sup.children.get("dashboard")
+    while time.monotonic() < end and p is not None and p.poll() is None:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    why = f"exited with code {p.poll()}" if p is not None and p.poll() is not None else f"not serving after {timeout:g} s"
+    print(f"launch: dashboard {why}; the run goes on without it (log: {sup.cfg.run.out}/logs/dashboard.log)",
+          file=sys.stderr)
 
 
 def _write_report(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:

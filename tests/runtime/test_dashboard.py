@@ -182,6 +182,7 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     cfg.run.out = str(tmp_path / "run")
     cfg.run.duration = 14.0
     cfg.run.max_speed = 1.0
+    cfg.run.startup_s = 120.0       # the processes start slowly on a busy machine
     res = {}
     th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False, dashboard=port)))
     th.start()
@@ -218,7 +219,7 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     try:
         seen = None
         loaded = False
-        end = time.monotonic() + 90
+        end = time.monotonic() + 300
         while time.monotonic() < end and th.is_alive():
             if not loaded:           # the dashboard process may not be serving yet
                 try:
