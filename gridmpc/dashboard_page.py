@@ -74,6 +74,7 @@ function update(s){
   Plotly.react("chart-speeds", tr, ls, cfg);
   const mh = s.mode_history;
   const lm = layout("damping [%]");
+  if (T.length) lm.xaxis.range = [T[0], T[T.length - 1]];      // the strip charts' time span
   lm.shapes = [{type:"line", xref:"paper", x0:0, x1:1, y0:100*s.threshold, y1:100*s.threshold, line:{color:"#c62828", dash:"dash"}}];
   Plotly.react("chart-modes", [{x:mh.map(h => h[0]), y:mh.map(h => 100*h[2]), text:mh.map(h => h[1].toFixed(2)+" Hz"),
      mode:"lines+markers", name:"least-damped valid mode", line:{color:"#37474f"}}], lm, cfg);

@@ -241,7 +241,7 @@ def plot_modes(path: Path, runs: list[tuple[str, dict, dict]], title: str = "", 
     the measured modes (disturbance windows: filled, sliding windows: open; invalid ones left out),
     with the damping threshold."""
     plt = _plt()
-    fig, ax = plt.subplots(2, 1, figsize=(8, 7))
+    fig, ax = plt.subplots(2, 1, figsize=(10.5, 7))
     for name, cols, s in runs:
         colour = SCHEME_COLOURS.get(name, "k")
         line = monitored_line(cols)
@@ -273,4 +273,6 @@ def plot_modes(path: Path, runs: list[tuple[str, dict, dict]], title: str = "", 
     ax[1].set_xlim(BAND_LO, BAND_HI)
     lo, hi = ax[1].get_ylim()
     ax[1].set_ylim(min(0.0, lo), max(hi, 10.0))
+    ax[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)   # off the points
+    ax[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     _finish(fig, ax, path, title or "inter-area modes measured on the tie flow (mode meter)")
