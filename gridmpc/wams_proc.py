@@ -35,7 +35,7 @@ from collections import Counter
 
 import numpy as np
 
-from bus_schemas import AreaState, ControlCommand, Delivery, FaultAck, MeasurementSet, Status
+from bus_schemas import AreaState, ControlCommand, Delivery, FaultAck, MeasurementSet, SchemaError, Status
 from wams.channel import Link, LinkConfig
 from wams.pdc import PDC
 from wams.tamper import MeasurementFaults
@@ -407,7 +407,12 @@ class WamsProcess:
 
         for wall, readings in self.ingest.drain():
             for r in readings:
-                self.on_frame(bus, frame_of(r, "wams", bus.next_seq(), wall))
+                try:
+                    f = frame_of(r, "wams", bus.next_seq(), wall)
+                except SchemaError:                  # a value no PMUFrame may carry: dropped, counted
+                    self.counters["c37_rejected"] += 1
+                    continue
+                self.on_frame(bus, f)
 
     def dispatch(self, bus: Bus, got) -> str | None:
         kind, _key, msg, _tw = got
