@@ -1,4 +1,4 @@
-"""C37.118.2 stream costs for the run's PMUs (paper70, paper70-2areas: 22 PMUs in one stream).
+"""C37.118.2 stream costs for the run's PMUs (paper70, paper70-2areas: every PMU of the run in one stream).
 
 Prints, per data frame (one frame = one measurement set of every PMU), in CPU time of this process
 (``time.process_time``: less sensitive to other load on the machine than wall time):

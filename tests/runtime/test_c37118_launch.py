@@ -27,11 +27,12 @@ def test_realtime_closed_loop_fed_by_a_c37118_stream(tmp_path):
     out = tmp_path / "c37"
     back = load_run_config(out / "run.toml", env={})
     codes = back.wams.c37118_idcodes
-    assert len(codes) == 22 and sorted(codes.values()) == list(range(1001, 1023)) and back.wams.c37118_epoch > 0
+    assert codes and sorted(codes.values()) == list(range(1001, 1001 + len(codes))) and back.wams.c37118_epoch > 0
     s = json.loads((out / "summary.json").read_text())
     assert s["c37118"]["pmu_idcodes"] == codes and s["c37118"]["source"] == "c37118"
+    assert s["c37118"]["epoch"] == s["processes"]["plant"]["c37118_epoch"] >= back.wams.c37118_epoch
     w = s["processes"]["wams"]
-    n = int(round(3.0 * 50)) + 1
+    n = int(round(3.0 * cfg.wams.pmu_rate)) + 1
     assert w["c37_0_data_frames"] == w["c37_0_decode_frames"] >= n - 2      # the stream carried every instant
     assert not any(k.startswith("c37_0_bad") or k.endswith(("_crc", "oversize", "truncated")) for k in w)
     assert "rx_pmub" not in w                                             # nothing from the bus
