@@ -63,6 +63,24 @@ def parse_endpoint(s: str) -> tuple[str, str, int, int | None]:
     return proto, host.strip("[]"), int(port), idc
 
 
+def parse_idcodes(text: str) -> dict[str, int]:
+    """``"B1=1001,G3=17"`` -> {"B1": 1001, "G3": 17}; SettingsError naming the bad item."""
+    from plant.errors import SettingsError
+
+    out: dict[str, int] = {}
+    for item in (x.strip() for x in str(text).split(",")):
+        if not item:
+            continue
+        pid, sep, code = item.partition("=")
+        pid, code = pid.strip(), code.strip()
+        if not sep or not pid or not code.isdigit() or not 1 <= int(code) <= 65534:
+            raise SettingsError(f"--c37118-idcodes: {item!r} must be PMU=IDCODE with IDCODE in 1..65534")
+        if pid in out:
+            raise SettingsError(f"--c37118-idcodes: PMU {pid!r} given twice")
+        out[pid] = int(code)
+    return out
+
+
 def settings_of(cfg) -> StreamSettings:
     """The stream settings of a run configuration ([wams] c37118_* fields)."""
     w = cfg.wams
@@ -655,4 +673,13 @@ def prepare_config(cfg) -> None:
     from .context import build_context
 
     ctx = build_context(cfg)
+    known = {p.pmu_id for p in run_pmus(ctx)}
+    unknown = sorted(set(w.c37118_idcodes or {}) - known)
+    if unknown:
+        from plant.errors import SettingsError
+        raise SettingsError(f"c37118_idcodes: the run has no PMU {', '.join(unknown)} (its PMUs: {', '.join(sorted(known))})")
     w.c37118_idcodes = idcodes_of(ctx)
+    if len(set(w.c37118_idcodes.values())) != len(w.c37118_idcodes):
+        from plant.errors import SettingsError
+        raise SettingsError("c37118_idcodes: an IDCODE given collides with a default one (1001, 1002, ...): "
+                            "give every PMU's IDCODE or none that collide")

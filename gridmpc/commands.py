@@ -255,6 +255,9 @@ def cmd_launch(args) -> int:
         w.source, w.c37118_source = "c37118", [e for e in args.c37118_source.split(",") if e.strip()]
     if args.c37118_format:
         w.c37118_format = args.c37118_format
+    if args.c37118_idcodes:
+        from .c37118_io import parse_idcodes
+        w.c37118_idcodes = parse_idcodes(args.c37118_idcodes)
     if args.pmu_rate is not None:
         w.pmu_rate = args.pmu_rate
     cfg.mpc.update(_mpc_kw(args))
@@ -476,6 +479,9 @@ def register_processes(sub) -> None:
     la.add_argument("--c37118-format", dest="c37118_format", default=None,
                     choices=("float-polar", "float-rect", "int-polar", "int-rect"),
                     help="phasor and frequency format of the served stream (default float-polar)")
+    la.add_argument("--c37118-idcodes", dest="c37118_idcodes", metavar="PMU=IDCODE[,...]", default=None,
+                    help="IDCODEs of the PMU blocks (served stream, or an external stream's stations); the others "
+                         "get 1001, 1002, ... in placement order")
     la.add_argument("--pmu-rate", dest="pmu_rate", type=float, default=None,
                     help=f"PMU frames per second (default {WamsSection().pmu_rate:g})")
     la.add_argument("--dashboard", type=int, default=None, metavar="PORT",

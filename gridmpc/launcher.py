@@ -52,6 +52,9 @@ def prepare(cfg: RunConfig) -> Path:
     names = cfg.processes() + ["launcher"]
     if cfg.bus.mode == "peer" and not cfg.bus.endpoints:
         cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+    from .c37118_io import prepare_config
+
+    prepare_config(cfg)          # C37.118 streams: epoch and PMU IDCODEs into run.toml (refused before any write)
     out = Path(cfg.run.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     if cfg.bus.auth and not cfg.bus.keys_dir and not cfg.bus.key_file:
@@ -62,9 +65,6 @@ def prepare(cfg: RunConfig) -> Path:
         write_keyrings(generate_keyrings(cfg.principals()), keys)
         cfg.bus.keys_dir = str(keys.resolve())
     cfg.validate()
-    from .c37118_io import prepare_config
-
-    prepare_config(cfg)          # C37.118 streams: epoch and PMU IDCODEs into run.toml
     path = out / "run.toml"
     cfg.write(path)
     return path

@@ -331,3 +331,18 @@ def test_ingest_waits_for_the_run_clock(server):
         assert rs[0].t == pytest.approx(10.04)
     finally:
         src.stop()
+
+
+def test_launch_idcodes_option_and_its_errors(tmp_path, capsys):
+    from gridmpc.c37118_io import parse_idcodes
+    from gridmpc.cli import main
+
+    assert parse_idcodes("B1=1001, G3=17") == {"B1": 1001, "G3": 17}
+    for bad, why in [("B1=5,B1=6", "given twice"), ("B1", "must be PMU=IDCODE"), ("B1=0", "must be PMU=IDCODE"),
+                     ("ZZ=7", "the run has no PMU ZZ")]:
+        out = tmp_path / f"o{abs(hash(bad))}"
+        rc = main(["launch", "--clock", "realtime", "--duration", "1", "--c37118-serve", "127.0.0.1:4799",
+                   "--c37118-idcodes", bad, "--out", str(out), "-q"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and why in err[0], err
+        assert not out.exists()                       # refused before anything is written
