@@ -184,9 +184,11 @@ class ReducedNetwork:
 
     def solve(self, psi: np.ndarray, B: np.ndarray, V0: np.ndarray, tol: float = 1e-9,
               max_iter: int = 40, ref: float = 0.0, anchor=None, slot: int | None = None,
-              shunt: np.ndarray | None = None) -> np.ndarray:
+              shunt: np.ndarray | None = None, inj: np.ndarray | None = None) -> np.ndarray:
         """Retained-node voltages V_n for internal voltages psi, TCSC susceptances B [pu] and
-        ``shunt``, admittances [pu] added at the retained nodes (SVCs, load modulation; None: none).
+        ``shunt``, admittances [pu] added at the retained nodes (SVCs, load modulation, motors' stator
+        admittances; None: none), and ``inj``, currents [pu] injected at them by sources behind those
+        admittances (motors: y v'), which join Y21 psi (and its linear prediction).
 
         Chord Newton in a frame rotated by ``ref`` [rad] (pass the mean machine angle: the loads are
         rotation-equivariant, so a Jacobian kept from earlier calls stays accurate while the whole
@@ -206,6 +208,8 @@ class ReducedNetwork:
             return np.zeros(0, complex)
         rot = complex(math.cos(ref), -math.sin(ref))
         c_net = self.Y21 @ psi
+        if inj is not None:
+            c_net = c_net - inj
         self.last_c = c_net
         c_psi = c_net * rot
         Y = self._effective_Y22(B)
@@ -307,6 +311,7 @@ class NetworkModel:
     case : the case; V0 : load-flow bus voltages (complex, case order)
     y_gen : Norton admittance of each machine (system base); gen_bus : bus index of each machine
     pst_compat : open lines as PST does (X = 1e7, the line charging stays connected at both ends)
+    S_motor : power [pu] the induction motors take at each bus at the load flow, out of its load
     Sg0 : load-flow generation Pg + jQg per bus [pu]; at buses without a machine it is kept, as PST's
           red_ybus keeps it, as a negative constant-impedance load -conj(Sg0)/|V0|^2 (a swing bus
           without a machine, a bus feeding scheduled power into the network), so that the dynamic
@@ -316,7 +321,8 @@ class NetworkModel:
     """
 
     def __init__(self, case: Case, V0: np.ndarray, y_gen: np.ndarray, gen_bus: np.ndarray,
-                 pst_compat: bool = False, Sg0: np.ndarray | None = None, lv_load: str = "pst"):
+                 pst_compat: bool = False, Sg0: np.ndarray | None = None, lv_load: str = "pst",
+                 S_motor: np.ndarray | None = None):
         if lv_load not in LV_LOAD_MODELS:
             raise SimulationError(f"lv_load must be one of {', '.join(LV_LOAD_MODELS)}, got {lv_load!r}")
         self.case = case
@@ -330,6 +336,9 @@ class NetworkModel:
         bus = case.tables["bus"]
         self.Pl = bus[:, col_index("bus", "Pl")].copy()
         self.Ql = bus[:, col_index("bus", "Ql")].copy()
+        if S_motor is not None:   # the motors' share of the bus loads is theirs (PST mac_ind)
+            self.Pl -= S_motor.real
+            self.Ql -= S_motor.imag
         self.shunt = bus[:, col_index("bus", "Gsh")] + 1j * bus[:, col_index("bus", "Bsh")]
         self.netgen = np.zeros(self.nb, complex)   # generation kept as negative load (no machine)
         if Sg0 is not None:
@@ -347,7 +356,7 @@ class NetworkModel:
         self.tcsc_f = np.array([self.idx[int(b)] for b in tcsc[:, 1]], dtype=int)
         self.tcsc_t = np.array([self.idx[int(b)] for b in tcsc[:, 2]], dtype=int)
         ret = set(self.idx[int(b)] for b in load[:, 0]) | set(self.tcsc_f.tolist()) | set(self.tcsc_t.tolist())
-        for t in ("svc", "lmod"):   # controlled shunts are network nodes too (PST: non-conforming loads)
+        for t in ("svc", "lmod", "motor"):   # controlled shunts and motors are network nodes too
             if t in case.tables:
                 ret |= set(self.idx[int(b)] for b in case.tables[t][:, 1])
         self.retained = np.array(sorted(ret), dtype=int)

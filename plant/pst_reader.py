@@ -36,16 +36,14 @@ from .scenario import Event, Scenario, make_event, validate_step_schedule
 
 # PST tables this reader maps onto the project's tables
 NEEDED = ("bus", "line", "mac_con", "exc_con", "pss_con", "load_con", "tg_con", "tcsc_con", "sw_con", "svc_con",
-          "lmod_con")
+          "lmod_con", "ind_con", "mld_con")
 REQUIRED = ("bus", "line", "mac_con")
 # PST tables that change the dynamics but have no model here: non-empty -> CaseError
 UNSUPPORTED = {
     "svc_dc": "SVC damping controllers",
     "tcsc_dc": "TCSC damping controllers",
     "rlmod_con": "reactive load modulation",
-    "ind_con": "induction motors",
     "igen_con": "induction generators",
-    "mld_con": "motor load data",
     "dpw_con": "delta-P/omega filters",
     "dcsp_con": "HVDC converters",
     "dcl_con": "HVDC lines",
@@ -906,6 +904,23 @@ def _table(f: _PstFile, name: str, min_cols: int, cols: int) -> np.ndarray:
     return np.zeros((0, cols)) if a is None else _fit(a, [0.0] * cols)
 
 
+def _motors(f: _PstFile) -> dict[str, np.ndarray]:
+    """ind_con and mld_con; the motor forms PST has beyond the single-cage running motor are refused."""
+    m = _table(f, "ind_con", 9, 15)
+    ld = _table(f, "mld_con", 6, 6)
+    for i, r in enumerate(m):
+        where = f.where("ind_con", i + 1, None, f.mats["ind_con"].lines[i])
+        for col, what in ((10, "double-cage rotor"), (12, "deep-bar rotor"), (13, "leakage saturation")):
+            if r[col - 1] != 0:
+                raise CaseError(f"{where}: motor {int(r[0])} has a {what} (column {col}), which is not supported")
+        if r[14] == 0:
+            raise CaseError(f"{where}: motor {int(r[0])} starts from standstill (column 15, its share of the bus "
+                            f"load, is 0): a motor-starting case does not start at rest; not supported")
+        if int(r[0]) not in set(ld[:, 0].astype(int).tolist()):
+            raise CaseError(f"{where}: motor {int(r[0])} has no load in mld_con (PST needs one per motor)")
+    return {"motor": m, "motor_load": ld}
+
+
 def _monitored(f: _PstFile, line: np.ndarray) -> list[str] | None:
     """PST's lmon_con (line rows, 1-based) as 'from-to' names, measured at the from bus as PST does."""
     m = f.mats.get("lmon_con")
@@ -960,6 +975,7 @@ def read_pst_case(path: str | Path) -> Case:
         "tcsc": np.zeros((0, 7)) if tcsc is None else tcsc[:, :7],
         "svc": _table(f, "svc_con", 7, 9),
         "lmod": _table(f, "lmod_con", 7, 7),
+        **_motors(f),
     }
     head = next((ln.strip().lstrip("%").strip() for ln in f.text.splitlines() if ln.strip().startswith("%")), "")
     from .case import SCHEMAS

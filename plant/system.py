@@ -23,6 +23,7 @@ from .errors import CaseError
 from .models import exciter as exc
 from .models import exciter_st3 as st3m
 from .models import governor as gov
+from .models import induction as indm
 from .models import machine as mac
 from .models import lmod as lmodm
 from .models import pss as pssm
@@ -94,19 +95,24 @@ class PowerSystem:
         self.tcsc = tcscm.tcsc_params(case)
         self.svc = svcm.svc_params(case, self.bus_idx)
         self.lmod = lmodm.lmod_params(case, self.bus_idx)
+        self.mot = indm.motor_params(case, self.bus_idx)
         self._layout()
         self._inv_ng = 1.0 / m.n
         self._zero1 = np.zeros(1)
         self._zero_pss = np.zeros(0)
         self._pss_ext = np.zeros(1)
         self._initialise()
-        self._has_shunts = bool(self.svc.n or self.lmod.n)
+        self._has_shunts = bool(self.svc.n or self.lmod.n or self.mot.n)
         # None: the device modules one at a time (also with SVCs, load modulation or ST3 exciters,
         # which it lacks)
         fused = None if self._has_shunts or self.st3.n else FusedDynamics(self)
         self._fused = fused if fused is not None and fused.ok else None
+        S_mot = None
+        if self.mot.n:
+            S_mot = np.zeros(case.n("bus"), complex)
+            np.add.at(S_mot, self.mot.bus, self.S_mot0)
         self.network = NetworkModel(case, self.pf.V, m.y_sys, m.bus, pst_compat=self.pst_compat,
-                                    Sg0=self._netgen_S(), lv_load=self.lv_load)
+                                    Sg0=self._netgen_S(), lv_load=self.lv_load, S_motor=S_mot)
         self.topology0 = Topology()
         net0 = self.network.reduced(self.topology0)
         self.Vn0 = self.pf.V[net0.nc_bus].copy()
@@ -156,7 +162,9 @@ class PowerSystem:
                    np.ones((1, self.tcsc.n), bool)),
                   ("svc", 2, self.svc.n, svcm.STATE_NAMES, [f"SVC{i}" for i in self.svc.id], self.svc.active),
                   ("lmod", 1, self.lmod.n, lmodm.STATE_NAMES, [f"LMOD{i}" for i in self.lmod.id],
-                   np.ones((1, self.lmod.n), bool))]
+                   np.ones((1, self.lmod.n), bool)),
+                  ("mot", 3, self.mot.n, indm.STATE_NAMES, [f"MOT{i}" for i in self.mot.id],
+                   np.ones((3, self.mot.n), bool))]
         self.slices: dict[str, slice] = {}
         self.shapes: dict[str, tuple[int, int]] = {}
         names, active = [], []
@@ -257,6 +265,13 @@ class PowerSystem:
         except ValueError as e:
             raise CaseError(f"{self.case.name}: {e}") from None
         self.view(x, "svc")[:] = xs
+        names = [f"MOT{i}" for i in self.mot.id]
+        try:
+            xmot, self.mot_f1, self.mot_f2, self.S_mot0 = indm.motor_init(self.mot, pf.V[self.mot.bus],
+                                                                         pf.Pl[self.mot.bus], names)
+        except ValueError as e:
+            raise CaseError(f"{self.case.name}: {e}") from None
+        self.view(x, "mot")[:] = xmot
         self.x0 = x
         self.u0 = np.zeros(self.n_inputs)
 
@@ -280,9 +295,10 @@ class PowerSystem:
         xt = self.view(x, "tcsc")
         B = np.minimum(np.maximum(xt[0], self.tcsc.Bmin), self.tcsc.Bmax) if self.tcsc.n else xt[0]
         ref = float(np.add.reduce(xm[0])) * self._inv_ng if net.ref_w is None else float(net.ref_w @ xm[0])
-        shunt = self._shunts(x, net) if self._has_shunts else None
+        shunt, inj = self._shunts(x, net) if self._has_shunts else (None, None)
         Vn = net.solve(psi, B, Vn_guess, tol=tol, ref=ref,
-                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn), slot=slot, shunt=shunt)
+                       anchor=None if anchor is None else (anchor.c_net, anchor.Vn), slot=slot, shunt=shunt,
+                       inj=inj)
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
         fc = self._fused
@@ -307,7 +323,15 @@ class PowerSystem:
         if self.lmod.n:
             k = net.nodes_of(self.lmod.bus)
             np.add.at(y, k[k >= 0], lmodm.lmod_conductance(self.lmod, self.view(x, "lmod"))[k >= 0])
-        return y
+        inj = None
+        if self.mot.n:   # a motor: v' behind its stator impedance, a shunt 1/z and an injection v'/z
+            k = net.nodes_of(self.mot.bus)
+            xm = self.view(x, "mot")
+            ym = 1.0 / self.mot.z_sys
+            np.add.at(y, k[k >= 0], ym[k >= 0])
+            inj = np.zeros(net.n, complex)
+            np.add.at(inj, k[k >= 0], (ym * (xm[0] + 1j * xm[1]))[k >= 0])
+        return y, inj
 
     def _shunt_rhs(self, x, u, net, Vn, dx) -> None:
         if self.svc.n:
@@ -316,6 +340,12 @@ class PowerSystem:
             svcm.svc_step(self.svc, self.view(x, "svc"), self.vref_svc, u[self._u_svc], Vm, self.view(dx, "svc"))
         if self.lmod.n:
             lmodm.lmod_step(self.lmod, self.view(x, "lmod"), u[self._u_lmod], self.view(dx, "lmod"))
+        if self.mot.n:
+            k = net.nodes_of(self.mot.bus)
+            V = np.where(k >= 0, Vn[np.maximum(k, 0)] if Vn.size else 0.0, 0.0)
+            xm = self.view(x, "mot")
+            indm.motor_step(self.mot, xm, self.mot_f1, self.mot_f2, indm.motor_currents(self.mot, xm, V),
+                            self.view(dx, "mot"))
 
     def _controls(self, x, u, xm, alg, pss_field, dx):
         """The control devices one module at a time (their defining equations, limits included):

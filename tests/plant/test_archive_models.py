@@ -205,3 +205,69 @@ def test_st3_initialisation_errors_name_the_unit():
     p = _st3()
     with pytest.raises(ValueError, match=r"exciter of G7 \(IEEE ST3\): initial E_fd = 7 pu exceeds EFDmax = 6\.53"):
         st3m.st3_init(p, np.array([7.0]), np.array([1.0 + 0j]), np.array([0.5 + 0j]), names=["G7"])
+
+
+# -------------------------------------------------------------------------------- induction motor
+
+from plant.models import induction as indm  # noqa: E402
+
+RS, XS, XM, RR, XR, H = 0.001, 0.1, 4.0, 0.015, 0.1, 0.6   # d2aload's motor (240 MVA)
+
+
+def _motor(f1=0.1, i1=1.0, f2=0.7, i2=5.0):
+    Xr = XR + XM
+    wb = 2 * np.pi * 60
+    c = lambda v: np.array([v], float)  # noqa: E731
+    return indm.MotorParams(id=np.array([1]), bus=np.array([0]), s=c(100 / 240), rs=c(RS), Xsp=c(XS + XM * XR / Xr),
+                            dX=c(XS + XM - (XS + XM * XR / Xr)), iT0=c(wb * RR / Xr), H=c(H), frac=c(0.4),
+                            f1=c(f1), i1=c(i1), f2=c(f2), i2=c(i2), omega_b=wb)
+
+
+def _circuit(s, V=1.0):
+    """Textbook steady-state equivalent circuit: stator current and air-gap torque at slip s."""
+    zr = RR / s + 1j * XR
+    z = RS + 1j * XS + (1j * XM * zr) / (1j * XM + zr)
+    i = V / z
+    ir = i * (1j * XM) / (1j * XM + zr)
+    return i, abs(ir) ** 2 * RR / s
+
+
+def test_induction_motor_initial_point_is_the_equivalent_circuit():
+    """The slip PST's Newton finds carries the motor's share of the bus load, and the transient
+    model's steady state there is the textbook equivalent circuit (stator current, air-gap torque);
+    the states are at rest."""
+    p = _motor()
+    V = np.array([0.98 * np.exp(0.2j)])
+    x0, f1, f2, S = indm.motor_init(p, V, np.array([6.0]))
+    assert S[0].real == pytest.approx(0.4 * 6.0, rel=1e-10)            # 40 % of the bus's 6 pu
+    i_ref, te_ref = _circuit(x0[2, 0], abs(V[0]))
+    i = indm.motor_currents(p, x0, V)
+    assert abs(i[0]) == pytest.approx(abs(i_ref), rel=1e-9)
+    out = np.zeros((3, 1))
+    indm.motor_step(p, x0.copy(), f1, f2, i, out)
+    assert np.max(np.abs(out)) < 1e-9
+    te = (x0[0] * i.real + x0[1] * i.imag)[0]
+    assert te == pytest.approx(te_ref, rel=1e-9)
+
+
+def test_induction_motor_settles_on_the_torque_slip_curve():
+    """A heavier load (f2 x 1.3) at a fixed 1 pu voltage: the motor decelerates to the slip where the
+    equivalent circuit's torque meets the load's, found here by root finding."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import brentq
+
+    p = _motor()
+    V = np.array([1.0 + 0j])
+    x0, f1, f2, _ = indm.motor_init(p, V, np.array([5.0]))
+    f2b = f2 * 1.3
+
+    def rhs(t, y):
+        x = y.reshape(3, 1)
+        out = np.zeros((3, 1))
+        indm.motor_step(p, x.copy(), f1, f2b, indm.motor_currents(p, x, V), out)
+        return out.ravel()
+
+    sol = solve_ivp(rhs, (0, 20), x0.ravel(), rtol=1e-10, atol=1e-12, method="LSODA")
+    s_end = sol.y[2, -1]
+    s_ref = brentq(lambda s: _circuit(s)[1] - (f1[0] * s ** 1.0 + f2b[0] * (1 - s) ** 5.0), 1e-4, 0.2)
+    assert s_end == pytest.approx(s_ref, rel=1e-5) and s_end > x0[2, 0]
