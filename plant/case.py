@@ -222,7 +222,7 @@ SCHEMAS: dict[str, list[tuple[str, str, str, float | None]]] = {
         ("dbf", "-", "real", 0.0),
         ("isat", "pu", "real", 0.0),
         ("col14", "-", "real", 0.0),
-        ("frac", "-", "frac", None),
+        ("frac", "-", "real", None),       # share of the bus P load (an induction generator: of a negative load)
     ],
     "motor_load": [
         ("id", "-", "id", None),

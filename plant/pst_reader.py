@@ -36,14 +36,13 @@ from .scenario import Event, Scenario, make_event, validate_step_schedule
 
 # PST tables this reader maps onto the project's tables
 NEEDED = ("bus", "line", "mac_con", "exc_con", "pss_con", "load_con", "tg_con", "tcsc_con", "sw_con", "svc_con",
-          "lmod_con", "ind_con", "mld_con")
+          "lmod_con", "ind_con", "mld_con", "igen_con")
 REQUIRED = ("bus", "line", "mac_con")
 # PST tables that change the dynamics but have no model here: non-empty -> CaseError
 UNSUPPORTED = {
     "svc_dc": "SVC damping controllers",
     "tcsc_dc": "TCSC damping controllers",
     "rlmod_con": "reactive load modulation",
-    "igen_con": "induction generators",
     "dpw_con": "delta-P/omega filters",
     "dcsp_con": "HVDC converters",
     "dcl_con": "HVDC lines",
@@ -918,6 +917,21 @@ def _motors(f: _PstFile) -> dict[str, np.ndarray]:
                             f"load, is 0): a motor-starting case does not start at rest; not supported")
         if int(r[0]) not in set(ld[:, 0].astype(int).tolist()):
             raise CaseError(f"{where}: motor {int(r[0])} has no load in mld_con (PST needs one per motor)")
+    # induction generators (PST mac_igen): the motor's circuit with a negative share of a negative bus
+    # load and a constant mechanical torque; numbered after the motors
+    g = _table(f, "igen_con", 9, 15)
+    if g.shape[0]:
+        first = int(m[:, 0].max()) + 1 if m.shape[0] else 1
+        for i, r in enumerate(g):
+            if r[14] == 0:
+                raise CaseError(f"{f.where('igen_con', i + 1, 15)}: induction generator {int(r[0])} supplies no "
+                                f"power (column 15 is 0); not supported")
+        g = g.copy()
+        g[:, 0] = first + np.arange(g.shape[0])
+        g[:, 9:14] = 0.0
+        m = np.vstack([m, g])
+        ld = np.vstack([ld, np.column_stack([g[:, 0], g[:, 1], np.zeros(len(g)), np.zeros(len(g)),
+                                             np.ones(len(g)), np.zeros(len(g))])])
     return {"motor": m, "motor_load": ld}
 
 

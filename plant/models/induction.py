@@ -12,6 +12,8 @@ reactive power at that slip is taken out of the bus load too, and the load coeff
 scaled so that T_load(s0) = T_e0 (PST). Tables ``motor`` = ind_con (id, bus, mva, rs, xs, Xm, rr,
 xr, H, then double-cage rr2, xr2, deep-bar factor, saturation current: unsupported unless 0, col 14
 unused, frac) and ``motor_load`` = mld_con (id, bus, f1, i1, f2, i2). States (3, n): vdp, vqp, slip.
+An induction generator (PST mac_igen, the same circuit) is a motor with a negative share of power
+(a negative bus load), a negative slip and a constant mechanical torque (i1 = i2 = 0).
 """
 from __future__ import annotations
 
@@ -82,7 +84,7 @@ def motor_init(p: MotorParams, V: np.ndarray, Pl: np.ndarray, names=None):
         return np.zeros((3, 0)), np.zeros(0), np.zeros(0), np.zeros(0, complex)
     P = Pl * p.frac * p.s                   # demand, motor base
     vm2 = np.abs(V) ** 2
-    slip = np.full(p.n, 0.01)
+    slip = np.where(P < 0, -0.01, 0.01)     # an induction generator (negative load) runs below synchronism
     for _ in range(30):
         y, zr, zi, den = _impedance(p, slip)
         dzr = p.dX * (1 - y * y) / den ** 2
@@ -99,8 +101,9 @@ def motor_init(p: MotorParams, V: np.ndarray, Pl: np.ndarray, names=None):
         k = int(np.argmax(np.abs(new - slip)))
         raise ValueError(f"{names[k] if names else f'motor row {k + 1}'}: the slip for its load does not converge "
                          f"(PST's mac_ind stops too)")
-    if np.any(~np.isfinite(slip)) or np.any(slip <= 0) or np.any(slip >= 1):
-        k = int(np.flatnonzero(~np.isfinite(slip) | (slip <= 0) | (slip >= 1))[0])
+    bad = ~np.isfinite(slip) | (np.abs(slip) >= 1) | (slip * P <= 0)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
         raise ValueError(f"{names[k] if names else f'motor row {k + 1}'}: no running slip in (0, 1) carries its "
                          f"load {P[k] / p.s[k]:.4g} pu (slip {slip[k]:.4g})")
     _, zr, zi, _ = _impedance(p, slip)

@@ -271,3 +271,18 @@ def test_induction_motor_settles_on_the_torque_slip_curve():
     s_end = sol.y[2, -1]
     s_ref = brentq(lambda s: _circuit(s)[1] - (f1[0] * s ** 1.0 + f2b[0] * (1 - s) ** 5.0), 1e-4, 0.2)
     assert s_end == pytest.approx(s_ref, rel=1e-5) and s_end > x0[2, 0]
+
+
+def test_induction_generator_is_the_motor_circuit_below_synchronism():
+    """PST mac_igen: a negative share of power gives a negative slip where the same equivalent
+    circuit delivers the power (air-gap torque negative), at rest with a constant torque."""
+    p = _motor(f1=0.0, i1=0.0, f2=1.0, i2=0.0)
+    V = np.array([1.01 + 0j])
+    x0, f1, f2, S = indm.motor_init(p, V, np.array([-2.0]))      # 40 % of a -2 pu bus load: supplies 0.8
+    assert S[0].real == pytest.approx(-0.8, rel=1e-10) and x0[2, 0] < 0
+    i_ref, te_ref = _circuit(x0[2, 0], 1.01)
+    i = indm.motor_currents(p, x0, V)
+    assert abs(i[0]) == pytest.approx(abs(i_ref), rel=1e-9) and te_ref < 0
+    out = np.zeros((3, 1))
+    indm.motor_step(p, x0.copy(), f1, f2, i, out)
+    assert np.max(np.abs(out)) < 1e-9

@@ -21,9 +21,8 @@ REFUSED = {
     "datane.m": r"exciter of G2 \(IEEE DC1\): initial V_R = 5\.\d+ pu exceeds its upper limit",  # as PST
     "d_testdc.m": r"dcsp_con \(HVDC converters\) is not supported",
     "da3m9bst.m": r"motor 1 starts from standstill .*a motor-starting case does not start at rest",
-    "data3mIg.m": r"igen_con \(induction generators\) is not supported",
 }
-AT_REST_MIN = 41   # files of the archive that must run at rest
+AT_REST_MIN = 42   # files of the archive that must run at rest
 
 
 def _outcome(name: str):
