@@ -117,6 +117,24 @@ def load_areas(name_or_path: str | Path, ps) -> AreaSet:
     return areas_from_dict(doc, ps, org)
 
 
+ESTIMATORS = ("boundary", "coi")
+
+
+def config_estimator(name_or_path: str | Path) -> str | None:
+    """The estimator an area configuration asks for (its top-level ``estimator`` key: "boundary" or
+    "coi"), or None. A configuration whose areas' boundary PMUs cannot observe their neighbour
+    equivalents says ``estimator = "coi"`` (and why, in a comment); an explicit --estimator wins."""
+    path = resolve_config_path(name_or_path)
+    try:
+        with open(path, "rb") as fh:
+            est = tomllib.load(fh).get("estimator")
+    except tomllib.TOMLDecodeError as exc:
+        raise AreaConfigError(f"{path.name}: not valid TOML: {exc}") from None
+    if est is not None and est not in ESTIMATORS:
+        raise AreaConfigError(f"{path.name}: estimator must be one of {', '.join(ESTIMATORS)}, got {est!r}")
+    return est
+
+
 def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
     entries = doc.get("area")
     if not isinstance(entries, list) or not entries:

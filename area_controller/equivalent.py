@@ -103,11 +103,16 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
             M[j, i] += ytf[r]
             M[j, j] += ytt[r]
     bus = full.tables["bus"]
+    mac_buses = {int(full.bus_numbers[b]) for b in ps.mac.bus}
+    c_pl, c_ql = col_index("bus", "Pl"), col_index("bus", "Ql")
     for b in nodes:
         k = idx[b]
         i = pos[b]
         M[i, i] += bus[k, col_index("bus", "Gsh")] + 1j * bus[k, col_index("bus", "Bsh")]
-        M[i, i] += (bus[k, col_index("bus", "Pl")] - 1j * bus[k, col_index("bus", "Ql")]) / abs(V0[k]) ** 2
+        P, Q = bus[k, c_pl], bus[k, c_ql]
+        if b not in mac_buses:          # solved generation without a machine: a negative load (PST red_ybus)
+            P, Q = P - ps.pf.Pg[k], Q - ps.pf.Qg[k]
+        M[i, i] += (P - 1j * Q) / abs(V0[k]) ** 2
     yg = ps.mac.y_sys
     gidx = {int(g): i for i, g in enumerate(ps.gen_numbers)}
     E0 = _internal_voltages(ps)

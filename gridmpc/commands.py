@@ -32,6 +32,15 @@ def _setup(args):
     return ps, sc
 
 
+def _estimator(args) -> str:
+    """--estimator, else the one the area configuration asks for, else "boundary"."""
+    if args.estimator is not None:
+        return args.estimator
+    from area_controller.areas import config_estimator
+
+    return config_estimator(args.areas) or "boundary"
+
+
 def write_run(out: Path, res, title: str = "", areas=None) -> dict:
     """timeseries.csv, summary.json and the run's figures (response, inputs, modes)."""
     from .figures import plot_inputs, plot_modes, plot_response
@@ -64,7 +73,7 @@ def cmd_run(args) -> int:
     settings = _settings(args)
     ps, sc = _setup(args)
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
-                          step=args.step, estimator=args.estimator, progress=_bar(f"{args.scheme}", enabled=not args.quiet),
+                          step=args.step, estimator=_estimator(args), progress=_bar(f"{args.scheme}", enabled=not args.quiet),
                           update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip)
     for u in res.summary.get("model_updates", []):
         print(f"t = {u['t']:.2f} s: {u['note']}")
@@ -112,7 +121,7 @@ def cmd_compare(args) -> int:
         for scheme in SCHEMES:
             bar.set_postfix_str(scheme)
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
-                                  estimator=args.estimator, update_models=not args.no_model_update,
+                                  estimator=_estimator(args), update_models=not args.no_model_update,
                                   after_gen_trip=args.after_gen_trip)
             write_run(out / scheme, res, areas=_areas(args, ps))
             results[scheme] = res
@@ -145,8 +154,9 @@ def closed_loop_options(sp) -> None:
     sp.add_argument("--offset-decay", dest="offset_decay", type=float, default=None,
                     help="coord1/coord2: output-error term decays by this factor per control step "
                          f"over the horizon (default {d.offset_decay:g}: held constant, as in the paper)")
-    sp.add_argument("--estimator", choices=("boundary", "coi"), default="boundary",
-                    help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia")
+    sp.add_argument("--estimator", choices=("boundary", "coi"), default=None,
+                    help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia "
+                         "(default: the area configuration's estimator key, else boundary)")
     sp.add_argument("--no-model-update", dest="no_model_update", action="store_true",
                     help="keep the controllers' models of the initial grid after a line trip (the paper's "
                          "setting; by default they are rebuilt for the new topology)")
@@ -242,7 +252,7 @@ def cmd_launch(args) -> int:
     r.case, r.scenario, r.scheme, r.areas = args.case, args.scenario, args.scheme, args.areas
     r.duration, r.step, r.clock, r.speed, r.seed = args.duration, args.step, args.clock, args.speed, args.seed
     r.out = args.out
-    r.estimator = args.estimator
+    r.estimator = _estimator(args)
     w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
     for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed", "max_speed"):
         if getattr(args, name) is not None:

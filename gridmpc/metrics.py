@@ -39,3 +39,12 @@ def j_tie(t, p, t0) -> float:
     """J_tie = integral of (P - P(0))^2 dt from t0 [pu^2 s]."""
     return integral(t, (p - p[0]) ** 2, t0)
 
+
+
+def tie_column(cols) -> str:
+    """The timeseries column J_tie is measured on: the first monitored line's active power (the
+    case's first monitored line; P_1_2 on the NETS-NYPS cases)."""
+    for c in cols:
+        if c.startswith("P_") and f"Q_{c[2:]}" in cols:
+            return c
+    raise KeyError("no monitored line in the time series: J_tie needs one")

@@ -27,7 +27,7 @@ import numpy as np
 from .bus import Bus
 from .context import RunContext
 from .measured_modes import measured_modes
-from .metrics import integral, j_omega, j_osc, j_tie
+from .metrics import integral, j_omega, j_osc, j_tie, tie_column
 from .results import write_json
 
 FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this window
@@ -167,7 +167,7 @@ class RecorderProcess:
             t = col["t"]
             t0 = max((e.t for e in self.ctx.scenario.events), default=0.0)
             om = np.column_stack([col[c] for c in self.cols if c.startswith("omega_G")])
-            p12 = col["P_1_2"]
+            p12 = col[tie_column(self.cols)]
             u = np.column_stack([col[c] for c in self.cols if c.startswith("u_")])
             M = self.ctx.ps.mac.H / self.ctx.ps.mac.s if om.shape[1] == self.ctx.ps.mac.n else None
             s.update({"duration_s": float(t[-1]), "clearing_time_s": t0, "J_omega": j_omega(t, om, t0),

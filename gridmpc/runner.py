@@ -26,7 +26,7 @@ from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebui
 from .driver import AreaSpec, PlantDriver
 
 from .measured_modes import measured_modes
-from .metrics import j_omega, j_osc, j_tie
+from .metrics import j_omega, j_osc, j_tie, tie_column
 
 log = logging.getLogger(__name__)
 
@@ -149,8 +149,9 @@ def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings, areas="
 
     rec = res.rec
     t0 = clearing_time(scenario)
-    p12 = rec.line("1-2").real
     cols, data = timeseries_table(res.ps, rec)
+    tie = tie_column(cols)
+    p12 = data[:, cols.index(tie)]
     modes = measured_modes({c: data[:, i] for i, c in enumerate(cols)}, [t for t, _ in res.sim.applied],
                            res.ps, load_areas(areas, res.ps) if isinstance(areas, str) else areas)
     times = np.concatenate([np.asarray(b.mpc.solve_times) for b in res.bundles]) if res.bundles else np.zeros(0)
@@ -160,7 +161,7 @@ def summarize(res: RunResult, scenario: Scenario, settings: MPCSettings, areas="
         "case": res.ps.case.name, "scenario": scenario.name, "scheme": res.scheme,
         "areas": areas if isinstance(areas, str) else getattr(areas, "name", None),
         "duration_s": float(rec.t[-1]), "clearing_time_s": t0,
-        "J_omega": j_omega(rec.t, rec.omega(), t0), "J_tie": j_tie(rec.t, p12, t0),
+        "J_omega": j_omega(rec.t, rec.omega(), t0), "J_tie": j_tie(rec.t, p12, t0), "tie_line": tie[2:].replace("_", "-"),
         "J_osc": j_osc(rec.t, rec.omega(), t0, res.ps.mac.H / res.ps.mac.s),
         "modes_measured": modes,
         "u_max_abs": float(np.max(np.abs(u_all))) if u_all.size else 0.0,
