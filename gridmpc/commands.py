@@ -438,7 +438,39 @@ def cmd_keys(args) -> int:
     return 0
 
 
+def cmd_compose(args) -> int:
+    """Write docker-compose.yml, docker/zenohd.json5 (router access control), docker/run.env and
+    docker/auth/ for the run's processes under --out (gridmpc/compose.py)."""
+    from plant.errors import SettingsError
+
+    from .compose import write_deployment
+
+    estimator = args.estimator
+    if estimator is None and args.scheme not in ("none", "central"):
+        from area_controller.areas import config_estimator
+
+        estimator = config_estimator(args.areas)
+    try:
+        paths = write_deployment(Path(args.out), args.case, args.scenario, args.scheme, args.areas, estimator,
+                                 duration=args.duration)
+    except OSError as exc:
+        raise SettingsError(f"cannot write the deployment to {args.out}: {exc}") from None
+    print(f"wrote {len(paths)} files under {args.out}; make the signing keys with "
+          f"`gridmpc keys --scheme {args.scheme} --areas {args.areas} --out {Path(args.out) / 'docker' / 'keys'}`")
+    return 0
+
+
 def register_processes(sub) -> None:
+    cp = sub.add_parser("compose", help="write docker-compose.yml and the router's access control for a run")
+    cp.add_argument("--out", default=".", help="folder for docker-compose.yml and docker/ (default: here)")
+    cp.add_argument("--case", default="paper70")
+    cp.add_argument("--scenario", default="fault-bus1")
+    cp.add_argument("--scheme", default="coord2", choices=SCHEMES)
+    cp.add_argument("--areas", default="paper70-2areas", help="area configuration name or .toml path")
+    cp.add_argument("--estimator", choices=("boundary", "coi"), default=None,
+                    help="default: the area configuration's estimator key, else boundary")
+    cp.add_argument("--duration", type=float, default=20.0)
+    cp.set_defaults(func=cmd_compose)
     k = sub.add_parser("keys", help="generate a run's message-authentication keys (one file per process)")
     k.add_argument("--out", required=True, help="folder for the key files (e.g. docker/keys)")
     k.add_argument("--scheme", default="coord2", choices=SCHEMES)

@@ -424,3 +424,65 @@ def test_a_compose_run_passes_the_access_control(tmp_path):
     assert pr["wams"]["rx_ctrl"] == pr["A1"]["tx_cmd"] + pr["A2"]["tx_cmd"] > 0
     assert pr["plant"]["rx_act"] == pr["wams"]["tx_dlv"] and pr["plant"]["applied"] > 0
     assert all(c["dropped"] == 0 for c in pr.values())
+
+
+# ------------------------------------------------------------- generated deployments (gridmpc compose)
+class GeneratedRouter(Router):
+    """A router of the zenohd.json5 that `gridmpc compose` wrote under ``root``, its users' logins
+    from ``root``/docker/auth, signing keys for ``procs``."""
+
+    def __init__(self, root: Path, procs: list[str]):
+        from bus_schemas.auth import generate_keyrings, write_keyrings
+
+        port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        conf = zenoh.Config.from_file(str(root / "docker" / "zenohd.json5"))
+        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(root / "docker/auth/users.txt")))
+        self.session = zenoh.open(conf)
+        self.buses, self._decl, self.root = {}, [], root
+        self.keys = root / "keys"
+        write_keyrings(generate_keyrings(procs + ["observer"]), self.keys)
+
+    def bus(self, proc: str) -> Bus:
+        if proc not in self.buses:
+            user = "recorder" if proc == "observer" else proc.lower()
+            env = client_env(self.endpoint, user, self.root / "docker" / "auth" / f"{user}.password")
+            env["GRIDMPC_BUS_KEYS_DIR"] = str(self.keys)
+            self.buses[proc] = Bus(load_run_config(env=env), proc)
+        return self.buses[proc]
+
+
+@bus
+@pytest.mark.parametrize("case, areas", [("paper70", "paper70-2areas"), ("paper70", "paper70-5areas"),
+                                         ("npcc48", "npcc48-10areas")])
+def test_generated_rules_give_each_area_its_own_keys(tmp_path, case, areas):
+    """`gridmpc compose` for 2, 5 and 10 areas: every area's controller logs in as its own user and
+    may put on its own command and status keys only, not on another area's."""
+    from area_controller.areas import CONFIG_DIR
+    from gridmpc.compose import write_deployment
+
+    import tomllib
+
+    names = [a["name"] for a in tomllib.loads((CONFIG_DIR / f"{areas}.toml").read_text())["area"]]
+    write_deployment(tmp_path, case, "flat", "coord2", areas)
+    r = GeneratedRouter(tmp_path, ["plant", "wams", "recorder"] + names)
+    try:
+        got = r.collect("observer", "gridmpc/**")
+        for a in names:
+            fence(r, got, a, K.status(a))
+        cases = []
+        for i, a in enumerate(names):
+            other = names[(i + 1) % len(names)]
+            cases += [(a, K.ctrl(a), True), (a, K.ctrl(other), False), (a, K.status(other), False),
+                      (a, K.act(a), False)]
+        for n, (proc, key, _) in enumerate(cases):
+            r.bus(proc).session.put(key, f"gen case {n}".encode())
+        for a in names:
+            fence(r, got, a, K.status(a))
+        arrived = {payload for _, payload in got}
+        wrong = [(p, k) for n, (p, k, ok) in enumerate(cases) if (f"gen case {n}".encode() in arrived) != ok]
+        assert wrong == []
+        assert len(names) == int(areas.split("-")[1].removesuffix("areas"))
+    finally:
+        r.close()

@@ -844,3 +844,48 @@ def test_the_subset_parser_reads_what_compose_means():
     assert parse_yaml_subset(text) == {"name": "x", "services": {"s": {
         "command": ["area", "--area", "A1"], "expose": ["7447"], "init": True, "n": 3,
         "url": "tcp/[::]:7447", "empty": None, "v": "./a:/b:ro"}}}
+
+
+# ------------------------------------------------------------- generated deployments (gridmpc compose)
+def _router_doc(path: Path) -> dict:
+    return json.loads("\n".join(ln for ln in path.read_text().splitlines() if not ln.strip().startswith("//")))
+
+
+@pytest.mark.parametrize("case, areas, n", [("paper70", "paper70-2areas", 2), ("paper70", "paper70-5areas", 5),
+                                            ("npcc48", "npcc48-10areas", 10)])
+def test_generated_compose_passes_every_check(tmp_path, case, areas, n):
+    """`gridmpc compose` for 2, 5 and 10 areas: the compose file, the router's rules, the logins and
+    the run configuration pass every check of the shipped file; one service per area."""
+    from gridmpc.cli import main
+
+    assert main(["compose", "--case", case, "--scenario", "flat", "--areas", areas, "--out", str(tmp_path)]) == 0
+    doc = load_compose((tmp_path / "docker-compose.yml").read_text())
+    assert check_compose(doc, root=tmp_path) == []
+    areas_svc = [s for s in doc["services"] if s not in ("router", "plant", "wams", "recorder")]
+    assert len(areas_svc) == n
+    conf = _router_doc(tmp_path / "docker" / "zenohd.json5")
+    users = {u for s in conf["access_control"]["subjects"] for u in s["usernames"]}
+    assert set(areas_svc) <= users
+    # a second run keeps the passwords (and so the logins of running services)
+    before = (tmp_path / "docker/auth/users.txt").read_text()
+    assert main(["compose", "--case", case, "--scenario", "flat", "--areas", areas, "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "docker/auth/users.txt").read_text() == before
+
+
+def test_the_shipped_deployment_is_what_the_generator_writes(tmp_path):
+    """docker-compose.yml and docker/zenohd.json5 of the repository are `gridmpc compose`'s output for
+    coord2 on paper70-2areas (up to comments and the build context)."""
+    from gridmpc.compose import write_deployment
+
+    write_deployment(tmp_path, "paper70", "fault-bus1", "coord2", "paper70-2areas", repo=tmp_path)
+    gen = load_compose((tmp_path / "docker-compose.yml").read_text())
+    assert gen == load_compose(COMPOSE.read_text())
+    assert _router_doc(tmp_path / "docker/zenohd.json5") == _router_doc(ROOT / "docker/zenohd.json5")
+    assert read_env_file(tmp_path / "docker/run.env") == read_env_file(ROOT / "docker/run.env")
+
+
+def test_compose_refuses_bad_input(tmp_path, capsys):
+    from gridmpc.cli import main
+
+    assert main(["compose", "--areas", "no-such-areas", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith("error: ")
