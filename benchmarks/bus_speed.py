@@ -334,7 +334,8 @@ def print_round_trip(rt: dict) -> None:
 
 # ============================================================================ 3. distributed vs in-process
 
-def run_in_process(duration: float) -> dict:
+def run_in_process(duration: float, case: str = "paper70", areas: str = "paper70-2areas",
+                   scenario: str = "fault-bus1", estimator: str = "boundary", scheme: str = "coord2") -> dict:
     from area_controller.build import build_controllers
     from area_controller.schemes import MPCSettings
     from gridmpc.runner import run_closed_loop
@@ -343,15 +344,16 @@ def run_in_process(duration: float) -> dict:
     from plant.system import PowerSystem
 
     t0 = time.perf_counter()
-    ps = PowerSystem(load_case("paper70"))
-    sc = load_scenario("fault-bus1")
+    ps = PowerSystem(load_case(case))
+    sc = load_scenario(scenario)
     settings = MPCSettings().validate()
-    bundles = build_controllers(ps, "coord2", "paper70-2areas", settings, estimator="boundary")
+    bundles = build_controllers(ps, scheme, areas, settings, estimator=estimator)
     t_setup = time.perf_counter() - t0
-    res = run_closed_loop(ps, sc, "coord2", duration, areas="paper70-2areas", settings=settings,
-                          estimator="boundary", bundles=bundles)
+    res = run_closed_loop(ps, sc, scheme, duration, areas=areas, settings=settings,
+                          estimator=estimator, bundles=bundles)
     total = time.perf_counter() - t0
-    return {"setup_s": t_setup, "loop_s": res.wall_s, "total_s": total, "J_omega": res.summary["J_omega"]}
+    return {"setup_s": t_setup, "loop_s": res.wall_s, "total_s": total, "J_omega": res.summary["J_omega"],
+            "result": res}
 
 
 class _HeartbeatWatcher:
@@ -362,6 +364,8 @@ class _HeartbeatWatcher:
     def __init__(self, cfg: RunConfig):
         self.bus = Bus(cfg, "bench")
         self.bus.subscribe(self.bus.keys.status("plant"))
+        self.samples = self.bytes = 0      # every sample on the run's keys (what the bus carries) and its bytes
+        self._tap = self.bus.session.declare_subscriber(f"gridmpc/{cfg.run.id}/**", self._count)
         self.first_running = None
         self.first_t = None           # sim time of the first heartbeat seen (0 unless one was missed)
         self.stopped = None
@@ -382,9 +386,14 @@ class _HeartbeatWatcher:
             elif msg.state == "stopped" and self.stopped is None:
                 self.stopped = t_arrival
 
+    def _count(self, sample) -> None:
+        self.samples += 1
+        self.bytes += len(sample.payload.to_bytes())
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+        self._tap.undeclare()
         self.bus.close()
 
 
@@ -448,10 +457,11 @@ class _CpuSampler:
         return {n: sum(v.values()) for n, v in self.cpu.items()}
 
 
-def run_distributed(duration: float, out: Path) -> dict:
+def run_distributed(duration: float, out: Path, case: str = "paper70", areas: str = "paper70-2areas",
+                    scenario: str = "fault-bus1", estimator: str = "boundary", scheme: str = "coord2") -> dict:
     cfg = RunConfig()
     r = cfg.run
-    r.case, r.scenario, r.scheme, r.areas, r.estimator = "paper70", "fault-bus1", "coord2", "paper70-2areas", "boundary"
+    r.case, r.scenario, r.scheme, r.areas, r.estimator = case, scenario, scheme, areas, estimator
     r.duration, r.clock, r.out = duration, "lockstep", str(out)
     r.id = "bench" + secrets.token_hex(3)
     cfg.wams.latency_ms = cfg.wams.jitter_ms = cfg.wams.loss = 0.0
@@ -469,6 +479,7 @@ def run_distributed(duration: float, out: Path) -> dict:
         cpu = sampler.close()
         watcher.close()
     res = {"rc": rc, "total_s": t_end - t0, "processes": cfg.processes(), "beats": watcher.beats,
+           "bus_samples": watcher.samples, "bus_bytes": watcher.bytes,
            "startup_s": None, "loop_s": None, "shutdown_s": None, "J_omega": None, "cpu_s": cpu}
     if watcher.first_running is not None and watcher.stopped is not None and watcher.first_t < duration:
         res["startup_s"] = watcher.first_running - t0

@@ -46,6 +46,30 @@ def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
 
 
 @pytest.mark.slow
+def test_lockstep_equals_in_process_on_npcc48_with_five_area_processes(tmp_path):
+    """npcc48 / npcc48-5areas, its own line-to-ground fault (line 111-105 lost at 0.2 s: every area
+    rebuilds), coord2: one OS process per area, lockstep, zero latency, equals the in-process run."""
+    from gridmpc.results import timeseries_table
+    from gridmpc.runner import run_closed_loop
+    from plant.case import load_case
+    from plant.scenario import load_scenario
+    from plant.system import PowerSystem
+
+    cfg = config(tmp_path, "n48", duration=2.0, case="npcc48", areas="npcc48-5areas", estimator="coi",
+                 scenario="npcc48-slg-111")
+    assert cfg.controllers() == ["A1", "A2", "A3", "A4", "A5"]
+    assert launch(cfg, progress=False) == 0
+    dist = read_csv(tmp_path / "n48" / "timeseries.csv")
+    ps = PowerSystem(load_case("npcc48"))
+    res = run_closed_loop(ps, load_scenario("npcc48-slg-111"), "coord2", 2.0, areas="npcc48-5areas", estimator="coi")
+    cols, data = timeseries_table(ps, res.rec, with_inputs=True)
+    assert list(dist) == cols
+    for i, c in enumerate(cols):
+        np.testing.assert_allclose(dist[c], data[:, i], rtol=0, atol=1e-9, err_msg=c)
+    assert np.max(np.abs(data[:, cols.index("u_G1")])) > 1e-5      # the controllers did act
+
+
+@pytest.mark.slow
 def test_controllers_rebuild_after_a_tie_trip_as_in_process(tmp_path, ps70):
     """Loss of tie 8-9 at 0.1 s, distributed: the plant's state snapshots say the line is out, each
     controller rebuilds its model at that instant (a Status note), and the run equals the in-process
