@@ -468,6 +468,11 @@ def run_distributed(duration: float, out: Path, case: str = "paper70", areas: st
     # endpoints assigned here as launcher.prepare would, plus the watcher's
     names = cfg.processes() + ["launcher", "bench"]
     cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+    if cfg.bus.auth:        # one key set for the run and the watcher (as launch makes it, plus "bench")
+        from bus_schemas.auth import generate_keyrings, write_keyrings
+
+        write_keyrings(generate_keyrings(cfg.principals() + ["bench"]), out / "keys")
+        cfg.bus.keys_dir = str((out / "keys").resolve())
     cfg.validate()
     watcher = _HeartbeatWatcher(cfg)
     sampler = _CpuSampler()

@@ -2,7 +2,8 @@
 tie-line flows and inter-area angle differences, after each disturbance and over sliding windows.
 
 Signals (what a WAMS oscillation monitor would watch): the tie flows of timeseries.csv (P_1_2,
-P_9_8, P_1_27 [pu]; a line that is out of service, flat, is left out) and, for every pair of
+P_9_8, P_1_27 [pu], then the case's other monitored lines; a line that is out of service, flat, is
+left out) and, for every pair of
 neighbouring areas, the difference of their centre-of-inertia rotor angles ``dtheta_<a>_<b>``
 [rad]. One set of poles is fitted to all signals of a window together; each signal's entry is the
 mode of largest amplitude on it in the inter-area band (``BAND``), the valid ones first.
@@ -42,7 +43,9 @@ def signals(cols: dict, ps=None, areas=None) -> tuple[list[str], np.ndarray]:
     """The mode meter's channels from timeseries columns: tie flows that carry power, and the
     areas' centre-of-inertia angle differences (``areas``: an AreaSet, with ``ps`` for inertias)."""
     names, data = [], []
-    for c in TIES:
+    flows = [c for c in TIES if c in cols] + [c for c in cols if c.startswith("P_") and c not in TIES
+                                               and f"Q_{c[2:]}" in cols]     # the case's own monitored lines
+    for c in flows:
         if c in cols and np.max(np.abs(cols[c][-max(1, len(cols[c]) // 10):])) > 1e-4:
             names.append(c)
             data.append(cols[c])
