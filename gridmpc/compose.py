@@ -158,7 +158,6 @@ def _service(proc: str, build: str, plant_deps: list[str] | None = None) -> list
 
 
 def compose_text(processes: list[str], build: str, origin: str) -> str:
-    ctrl = [p for p in processes if p not in FIXED]
     head = [
         "# gridmpc under Docker Compose: a Zenoh router and one container per process of the run",
         f"# ({origin}: {', '.join(processes)}), written by `gridmpc compose`; every process is built from",
@@ -203,7 +202,6 @@ def compose_text(processes: list[str], build: str, origin: str) -> str:
     tail = ["secrets:"]
     for p in processes:
         tail += [f"  {user_of(p)}_key:", f"    file: ./docker/keys/{p}.key"]
-    del ctrl
     return "\n".join(head + body + tail) + "\n"
 
 
