@@ -175,13 +175,21 @@ def matrix_pencil(Y: np.ndarray, dt: float, order: int | None = None, L: int | N
     V = Vh[:M].conj().T
     z = np.linalg.eigvals(np.linalg.pinv(V[:-1]) @ V[1:]).astype(complex)
     z = z[np.abs(z) > 1e-8]
-    # residues: least squares on the Vandermonde matrix with its columns scaled to unit norm, so
-    # that a spurious fast-growing pole cannot swamp the others
-    Z = np.power.outer(z, np.arange(N)).T            # N x M
+    return np.log(z) / dt, _residues(z, Y), M
+
+
+def _residues(z: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Residues R (poles x channels) of Y[k, c] ~ sum_i R[i, c] z_i^k by least squares on the
+    Vandermonde matrix with its columns scaled to unit norm, so that a spurious fast-growing pole
+    cannot swamp the others; a pole whose powers overflow over the window gets a zero residue."""
+    N = Y.shape[0]
+    with np.errstate(over="ignore", invalid="ignore"):
+        Z = np.power.outer(z, np.arange(N)).T        # N x M
+    bad = ~np.isfinite(Z).all(axis=0)
+    Z[:, bad] = 0.0
     cn = np.linalg.norm(Z, axis=0)
-    cn[~np.isfinite(cn) | (cn == 0)] = np.inf
-    R = np.linalg.lstsq(Z / cn, Y.astype(complex), rcond=None)[0] / cn[:, None]
-    return np.log(z) / dt, R, M
+    cn[bad | (cn == 0)] = np.inf
+    return np.linalg.lstsq(Z / cn, Y.astype(complex), rcond=None)[0] / cn[:, None]
 
 
 def _consistency(lam: complex, other: np.ndarray) -> float:
@@ -273,8 +281,12 @@ def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | N
     Ys = Yr[:, live] / scale[live]
     dt = 1.0 / fs
     N = Ys.shape[0]
-    lam, R, M = matrix_pencil(Ys, dt, order=order, max_order=max_order)
-    lam2, _, _ = matrix_pencil(Ys, dt, order=M, L=max(M + 2, int(N * 0.45)))
+    try:
+        lam, R, M = matrix_pencil(Ys, dt, order=order, max_order=max_order)
+        lam2, _, _ = matrix_pencil(Ys, dt, order=M, L=max(M + 2, int(N * 0.45)))
+    except np.linalg.LinAlgError as e:      # an ill-posed window gives no estimate, never an error
+        est.note = f"no fit: {e}"
+        return est
     T = tt[-1] - tt[0]
     full = np.zeros(len(channels))
 

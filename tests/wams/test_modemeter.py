@@ -158,3 +158,27 @@ def test_plant_ringdown_matches_the_linearization():
         assert got.freq_hz == pytest.approx(m.freq_hz, rel=0.01)
         assert got.damping == pytest.approx(m.damping, abs=0.005)
         assert got.validity >= VALID
+
+
+def test_a_pole_whose_powers_overflow_gets_no_residue_and_spoils_no_other():
+    """A spurious fast-growing pole (|z| = 1e3 over 400 samples overflows) used to turn the residue
+    fit into NaN and the least squares into LinAlgError (a recorder died of it at the end of a run)."""
+    from wams.modemeter import _residues
+
+    k = np.arange(400)
+    z0 = 0.99 * np.exp(1j * 0.2)
+    Y = np.column_stack([(2.0 * z0 ** k).real, (0.5 * z0 ** k).real])
+    R = _residues(np.array([z0, np.conj(z0), 1e3 + 0j]), Y)
+    assert np.all(np.isfinite(R)) and np.allclose(R[2], 0.0)
+    assert np.allclose(np.abs(R[0]), [1.0, 0.25], rtol=1e-9)
+
+
+def test_an_ill_posed_window_gives_a_note_not_an_exception(monkeypatch):
+    import wams.modemeter as mm
+
+    def fail(*a, **k):
+        raise np.linalg.LinAlgError("SVD did not converge")
+    t, Y, _, _ = two_mode_signals(0.0)
+    monkeypatch.setattr(mm.np.linalg, "svd", fail)
+    est = ringdown(t, Y, ["a", "b", "c"])
+    assert est.modes == [] and est.note.startswith("no fit: SVD did not converge")
