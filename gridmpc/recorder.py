@@ -176,9 +176,13 @@ class RecorderProcess:
                       "u_max_abs": float(np.max(np.abs(u))), "samples": int(t.size)})
             s["faults"] = self.fault_report(t, om, p12)
             s["events"] = self.plant_events(s["faults"], float(t[-1]))
-            if final:     # the mode meter runs once, on the whole record
-                s["modes_measured"] = measured_modes(col, [e["t"] for e in s["events"]], self.ctx.ps,
-                                                     self._areas())
+            if final:     # the mode meter runs once, on the whole record; a figure derived from
+                try:      # the record never costs the summary
+                    s["modes_measured"] = measured_modes(col, [e["t"] for e in s["events"]], self.ctx.ps,
+                                                         self._areas())
+                except Exception as e:  # noqa: BLE001
+                    self.log.error("mode meter failed: %s: %s", type(e).__name__, e)
+                    s["modes_measured"], s["modes_measured_error"] = [], f"{type(e).__name__}: {e}"
         else:
             s["faults"] = self.fault_report(np.zeros(0), None, None)
             s["events"] = []
