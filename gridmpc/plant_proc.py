@@ -46,6 +46,7 @@ from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, PMUF
 from .bus import Bus
 from .context import RunContext
 from .driver import PlantDriver
+from .guard import ActuatorGuard
 from .faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
 from .results import timeseries_table
 
@@ -97,6 +98,9 @@ class PlantProcess:
         self.answering: set[str] = set()                      # rejoined by answering, token or not
         self.pending_notes: list[str] = []
         self.auth = bool(self.cfg.bus.auth)
+        r = self.cfg.run
+        self.guard = ActuatorGuard(ctx.ps, ctx.specs, r.control_period, rate_limit=r.guard_rate_limit,
+                                   growth=r.guard_growth, quiet_s=r.guard_quiet_s, enabled=r.guard)
         self.c37 = None                                       # C37.118 server of the PMUs (c37118_serve)
         from .c37118_io import uses_c37118
         self.c37_clock = uses_c37118(self.cfg)                # real time: start the clock on a UTC second
@@ -187,12 +191,17 @@ class PlantProcess:
             # behind, but in time for its application: it keeps up again, so wait for it
             self._rejoin(d.area, t_now, "caught up")
         before = self.driver.clipped
-        self.driver.schedule(d.area, t_apply, d.u)
+        u = np.asarray(d.u, float)
+        if np.any(np.abs(u) > spec.u_max + 1e-12):
+            self.counters["clipped"] += 1
+        u = np.clip(u, -spec.u_max, spec.u_max)
+        self.driver.schedule(d.area, t_apply, self.guard.admit(d.area, t_apply, d.answers, u))
         self.counters["clipped"] += self.driver.clipped - before
         self.counters["applied"] += 1
         self.t_cmd[d.area] = max(self.t_cmd[d.area], t_apply)
-        self.u_cmd[d.area] = np.clip(np.asarray(d.u, float), -spec.u_max, spec.u_max)
+        self.u_cmd[d.area] = u
         self.ramp[d.area] = 1.0
+        self._guard_notes()
 
     # ------------------------------------------------------------------ silent controllers
     def _note(self, text: str) -> None:
@@ -241,7 +250,7 @@ class PlantProcess:
                     self.counters["ramps"] += 1
                     self._note(f"t={t:.2f}: no command from {a} for {gap:.2f} s: ramping its inputs to zero")
                 self.ramp[a] = f
-                self.driver.schedule(a, t, self.u_cmd[a] * f)
+                self.driver.schedule(a, t, self.guard.apply(a, self.u_cmd[a] * f))
                 if f == 0.0:
                     self._note(f"t={t:.2f}: inputs of {a} at zero")
 
@@ -329,6 +338,7 @@ class PlantProcess:
         c = dict(self.counters)
         c.update(bus.counters())
         c["applied_inputs"] = self.driver.applied
+        c.update(self.guard.counters())
         if self.c37 is not None:
             c.update({f"c37serve_{k}": v for k, v in self.c37.counters.items()})
         if self.c37_epoch is not None:
@@ -395,8 +405,24 @@ class PlantProcess:
             if k % 10 == 0:
                 self.status(bus, "degraded" if any(self.silent.values()) else "running")
             self.hold_and_ramp(t)
+            self.watch_actuators(t)
             self.flush_notes(bus)
         return 0
+
+    def watch_actuators(self, t: float) -> None:
+        """The do-no-harm guard at a control instant (``gridmpc.guard``): energy at each unit, ramps
+        and lock-outs of tripped inputs, re-arming."""
+        d = self.driver
+        omega = d.ps.view(d.sim.x, "mac")[1]
+        applied = {a: d.u[s.input_index] for a, s in d.specs.items()}
+        for a in self.guard.observe(t, omega, applied):
+            d.schedule(a, t, self.guard.apply(a, self.u_cmd[a] * self.ramp[a]))
+        self._guard_notes()
+
+    def _guard_notes(self) -> None:
+        while self.guard.notes:
+            self.counters["guard_notes"] += 1
+            self._note(self.guard.notes.pop(0))
 
     def _advance_lockstep(self, bus: Bus, t_end: float):
         """Advance to t_end one PMU interval at a time, publishing each instant's frames as soon as

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .bus import Bus
+from .guard import parse_note
 from .context import RunContext
 from .measured_modes import measured_modes
 from .metrics import integral, j_omega, j_osc, j_tie, tie_column
@@ -187,6 +188,10 @@ class RecorderProcess:
             s["faults"] = self.fault_report(np.zeros(0), None, None)
             s["events"] = []
         s["process_events"] = sorted(self.events, key=lambda e: e["t"])
+        # the do-no-harm guard's trips and re-arms (the plant's Status notes, gridmpc.guard)
+        guard = [g for g in (parse_note(e["note"]) for e in s["process_events"] if e["process"] == "plant") if g]
+        s["guard_trips"] = [{k: g[k] for k in ("t", "area", "input", "reason")} for g in guard if g["what"] == "tripped"]
+        s["guard_rearms"] = [{k: g[k] for k in ("t", "area", "input", "reason")} for g in guard if g["what"] == "re-armed"]
         ctrl = {k: v for k, v in self.status.items() if k not in ("plant", "wams", "recorder", "launcher")}
         med = [v.get("qp_us_median") for v in ctrl.values() if "qp_us_median" in v]
         p99 = [v.get("qp_us_p99") for v in ctrl.values() if "qp_us_p99" in v]

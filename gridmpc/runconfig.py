@@ -6,7 +6,8 @@ passes them; the launcher uses the file.
 
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
              speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, silent_speed, supervised,
-             stale_margin_s, update_models, after_gen_trip, max_speed
+             stale_margin_s, update_models, after_gen_trip, max_speed, guard, guard_rate_limit,
+             guard_growth, guard_quiet_s
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms, source, c37118_source, c37118_serve, c37118_udp, c37118_idcode,
              c37118_idcodes (a table), c37118_epoch, c37118_format, c37118_base_kv
@@ -58,6 +59,10 @@ class RunSection:
     update_models: bool = True     # controllers rebuild their models when lines go out of service
     after_gen_trip: str = "stop"   # "stop": controllers stop (PSSs only) once a generator trips; "keep"
     max_speed: float = 0.0         # lockstep: at most this many sim seconds per wall second (0: no limit)
+    guard: bool = True             # do-no-harm guard at every actuator (gridmpc/guard.py)
+    guard_rate_limit: float = 1.5  # pu/s: faster input changes are violations (3 in 3 s trip the unit)
+    guard_growth: float = 2.0      # oscillation-energy growth over 2 s that trips a unit driven by its input
+    guard_quiet_s: float = 10.0    # s of simulated time without a violation before a tripped unit re-arms
 
 
 @dataclass
@@ -183,7 +188,10 @@ class RunConfig:
             check_number(name, getattr(r, name), 0, 1e6)
         for name in ("hold_s", "ramp_s", "stale_margin_s"):
             check_number(name, getattr(r, name), 0, 3600, unit=" s")
-        for name in ("supervised", "update_models"):
+        check_number("guard_rate_limit", r.guard_rate_limit, 0, 1e6, lo_open=True, unit=" pu/s")
+        check_number("guard_growth", r.guard_growth, 1, 1e6, lo_open=True)
+        check_number("guard_quiet_s", r.guard_quiet_s, 0, 3600, unit=" s")
+        for name in ("supervised", "update_models", "guard"):
             if not isinstance(getattr(r, name), bool):
                 raise SettingsError(f"{name} must be true or false, got {getattr(r, name)!r}")
         n = r.control_period / r.step

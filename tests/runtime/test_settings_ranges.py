@@ -36,6 +36,10 @@ RUN = {
     "update_models": ([True, False], [0, "yes"]),
     "after_gen_trip": (["stop", "keep"], ["go"]),
     "max_speed": ([0, 4], [-2, NAN, "4"]),
+    "guard": ([True, False], [1, "on"]),
+    "guard_rate_limit": ([0.01, 1.5, 1e6], [0, -1, NAN, True]),
+    "guard_growth": ([1.01, 2.0], [1.0, 0.5, INF]),
+    "guard_quiet_s": ([0, 10, 3600], [-1, 3601, NAN]),
 }
 WAMS = {
     "latency_ms": ([0, 50, 60_000], [-1, 60_001, NAN, "5"]),
