@@ -276,12 +276,17 @@ def cmd_launch(args) -> int:
         check_port(args.dashboard)
         print(f"launch: dashboard on http://127.0.0.1:{args.dashboard}/", flush=True)
     rc = launch(cfg, progress=not args.quiet, dashboard=args.dashboard)
-    if rc == 0:
+    if rc in (0, 5, 6):
         import json
 
-        s = json.loads((Path(args.out) / "summary.json").read_text())
+        try:
+            s = json.loads((Path(args.out) / "summary.json").read_text())
+        except (OSError, ValueError):
+            s = {}
+        tail = {5: f"; DEGRADED: controller(s) {', '.join(s.get('controllers_lost', [])) or '?'} lost (exit code 5)",
+                6: "; the record is INCOMPLETE (a write error, see above; exit code 6)"}.get(rc, "")
         print(f"{args.scheme} ({args.clock}, latency {args.latency_ms:g} ms): J_omega = {s.get('J_omega', float('nan')):.4e}, "
-              f"J_tie = {s.get('J_tie', float('nan')):.4f}; results in {args.out}")
+              f"J_tie = {s.get('J_tie', float('nan')):.4f}; results in {args.out}{tail}")
     _launch_report(Path(args.out))
     return rc
 

@@ -188,7 +188,7 @@ class Supervision:
         self.sup = sup
         self.bus = Bus(cfg, "launcher")
         k = self.bus.keys
-        for key in (k.status("plant"), k.clock(), k.fault(), k.fault_ack()):
+        for key in (k.status("plant"), k.status("recorder"), k.clock(), k.fault(), k.fault_ack()):
             self.bus.subscribe(key)
         self.bus.watch_alive()
         self.bar = None
@@ -203,6 +203,7 @@ class Supervision:
         self.acks: dict[str, list] = {}
         self.expected_exit: set[str] = set()
         self.notes: list[str] = []
+        self.record_problems: list[str] = []   # the recorder's write errors (Status notes)
 
     # ------------------------------------------------------------------ schedule
     def inject_schedule(self, specs, timeout: float = 20.0) -> list[str]:
@@ -263,7 +264,12 @@ class Supervision:
         got = self.bus.recv(timeout=timeout)
         while got is not None:
             kind, _key, msg, _tw = got
-            if kind == "status":
+            if kind == "status" and msg.process == "recorder":
+                if msg.note and msg.note not in self.record_problems:
+                    # a write error of the record: on the console at once (its log may be on the full disk)
+                    self.record_problems.append(msg.note)
+                    print(f"launch: recorder: {msg.note}", file=sys.stderr)
+            elif kind == "status":
                 self.t = max(self.t, msg.t_meas)
                 if self.bar is not None:
                     self.bar.n = min(self.bar.total, msg.t_meas)
@@ -350,9 +356,12 @@ class Supervision:
 
 def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = None,
            dashboard: int | None = None) -> int:
-    """Run the distributed system; returns 0 on success (3: timeout, 2: the plant, WAMS or recorder
-    failed, 4: the scenario's fault schedule was refused). ``dashboard``: a port on 127.0.0.1 to serve
-    the live operator view on (:mod:`gridmpc.dashboard`, a child like the others, stopped at the end)."""
+    """Run the distributed system; returns 0 on success, 5 when the run completed degraded (a
+    controller was lost: it died and was not running at the end), 6 when it completed but the record
+    is incomplete (a write error: full disk, permissions), 3 on a timeout, 2 when the plant, WAMS or
+    recorder failed, 4 when the scenario's fault schedule was refused. ``dashboard``: a port on
+    127.0.0.1 to serve the live operator view on (:mod:`gridmpc.dashboard`, a child like the
+    others, stopped at the end)."""
     from plant.scenario import load_scenario
 
     from .context import check_run
@@ -418,6 +427,12 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                     except subprocess.TimeoutExpired:
                         pass
                 rc = 0
+                sv.poll(0.3)            # the recorder's last status (a write error) may be in flight
+                lost = [n for n in cfg.controllers() if sup.children[n].poll() not in (None, 0)]
+                if lost:
+                    rc = 5
+                elif sv.record_problems:
+                    rc = 6
                 break
             if time.monotonic() > t_end:
                 print(f"launch: timed out after {limit:.0f} s", file=sys.stderr)
@@ -437,6 +452,7 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
             sv.close()
         sup.stop_all()
         _write_report(cfg, sup, sv, rc)
+        _amend_summary(cfg, sup, sv, rc)
     return rc
 
 
@@ -456,6 +472,47 @@ def _wait_for_dashboard(sup: Supervisor, port: int, timeout: float) -> None:
           file=sys.stderr)
 
 
+def lost_and_restarted(cfg: RunConfig, sup: Supervisor) -> tuple[list[str], list[str], dict]:
+    """(controllers lost: died and not running at the end, processes restarted, every process's
+    end: exit code of its last start, starts, whether it died)."""
+    ends = {}
+    for n, p in sup.children.items():
+        code = p.poll()
+        died = code not in (None, 0) and n not in sup.terminated
+        ends[n] = {"exit": code, "starts": sup.starts.get(n, 0), "died": died,
+                   "stopped_by_launcher": n in sup.terminated}
+    lost = [n for n in cfg.controllers() if ends.get(n, {}).get("died")]
+    restarted = [n for n, e in ends.items() if e["starts"] > 1]
+    return lost, restarted, ends
+
+
+def _amend_summary(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
+    """Add to the recorder's summary.json how every process ended (``process_ends``), which
+    processes died (``died``), were restarted (``restarted``), which controllers were lost
+    (``controllers_lost``), ``degraded`` and the launch's ``rc``; or say why there is none."""
+    import json
+
+    from .results import write_json
+
+    path = Path(cfg.run.out) / "summary.json"
+    lost, restarted, ends = lost_and_restarted(cfg, sup)
+    problems = sv.record_problems if sv is not None else []
+    try:
+        s = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        why = "; ".join(problems) or f"{exc}"
+        if rc not in (2, 4, 130):
+            print(f"launch: no summary.json: {why}", file=sys.stderr)
+        return
+    s.update({"rc": rc, "degraded": bool(lost), "controllers_lost": lost, "restarted": restarted,
+              "died": [n for n, e in ends.items() if e["died"]], "process_ends": ends,
+              "record_problems": problems})
+    try:
+        write_json(path, s)
+    except OSError as exc:
+        print(f"launch: could not add the process ends to {path}: {exc.strerror or exc}", file=sys.stderr)
+
+
 def _write_report(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
     """``launcher.json``: how each process ended (exit code of its last start, number of starts,
     whether the launcher had to stop it) and the supervisor's notes; written after every launch."""
@@ -466,5 +523,12 @@ def _write_report(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
     doc = {"rc": rc, "processes": procs, "notes": sv.notes if sv is not None else []}
     path = Path(cfg.run.out) / "launcher.json"
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(doc, indent=1))
+        os.replace(tmp, path)
+    except OSError as exc:      # a full disk, permissions: say so, no traceback, no .tmp left
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        print(f"launch: could not write {path}: {exc.strerror or exc} (exit code {rc})", file=sys.stderr)

@@ -42,7 +42,9 @@ class RecorderProcess:
         self.out = Path(ctx.cfg.run.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.csv = self.out / "timeseries.csv"
-        self.fh = None
+        self.fd = None                 # timeseries.csv, written with whole rows (os.write)
+        self.good = 0                  # its size after the last whole row written
+        self.write_errors: list[str] = []
         self.fmt = None
         self.t_fsync = 0.0
         self.cols = None
@@ -62,9 +64,8 @@ class RecorderProcess:
         rows = tr.rows
         if self.cols is None:
             self.cols = list(tr.columns)
-            self.fh = open(self.csv, "w")
-            self.fh.write(",".join(self.cols) + "\n")
             self.fmt = ",".join(["%.15g"] * len(self.cols))     # as np.savetxt(fmt="%.15g")
+            self._open_csv()
         elif list(tr.columns) != self.cols:
             self.counts["trace_columns_changed"] += 1
             return
@@ -72,15 +73,102 @@ class RecorderProcess:
         rows = rows[keep]
         if not rows.size:
             return
-        fmt = self.fmt
-        self.fh.write("".join([fmt % tuple(r) + "\n" for r in rows.tolist()]))
-        self.fh.flush()
-        now = time.monotonic()
-        if now - self.t_fsync >= FSYNC_S:
-            os.fsync(self.fh.fileno())
-            self.t_fsync = now
         self.t_last = float(rows[-1, 0])
         self.rows.append(rows)
+        if self.fd is None:
+            return                     # the file could not be written: the rows stay for the summary
+        fmt = self.fmt
+        self._write("".join([fmt % tuple(r) + "\n" for r in rows.tolist()]).encode())
+        now = time.monotonic()
+        if self.fd is not None and now - self.t_fsync >= FSYNC_S:
+            try:
+                os.fsync(self.fd)
+            except OSError as exc:
+                self._write_failed(exc)
+            self.t_fsync = now
+
+    # ------------------------------------------------------------------ the record on disk
+    def _open_csv(self) -> None:
+        """Open timeseries.csv: a restarted recorder goes on after the last whole row of the file
+        it finds with the same columns (a torn last row is cut off first); else a new file."""
+        header = (",".join(self.cols) + "\n").encode()
+        try:
+            t_last = repair_csv(self.csv, header)
+            if t_last is not None:
+                self.fd = os.open(self.csv, os.O_WRONLY | os.O_APPEND)
+                self.good = os.fstat(self.fd).st_size
+                self.t_last = t_last
+                self.counts["csv_resumed"] += 1
+                return
+            self.fd = os.open(self.csv, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            self.good = 0
+            self._write(header)
+        except OSError as exc:
+            self._write_failed(exc)
+
+    def _write(self, data: bytes) -> None:
+        """Append whole rows; on an error the file is cut back to its last whole row."""
+        view = memoryview(data)
+        try:
+            while view:
+                n = os.write(self.fd, view)
+                view = view[n:]
+            self.good += len(data)
+        except OSError as exc:
+            try:
+                os.ftruncate(self.fd, self.good)      # shrinking works on a full disk too
+            except OSError:
+                pass
+            self._write_failed(exc)
+
+    def _write_failed(self, exc: OSError) -> None:
+        """Say so first (console of the launch via a Status note, and the log), then go on without
+        the file: the rows stay in memory for the summary."""
+        what = f"cannot write {self.csv}: {exc.strerror or exc} (errno {exc.errno}); the file keeps the rows up to " \
+               f"t={self.t_last:.3f} s, whole; later rows are kept for the summary only"
+        self.write_errors.append(what)
+        self.counts["write_errors"] += 1
+        if self.fd is not None:
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+            self.fd = None
+        self.report("degraded", what)
+        try:
+            self.log.error(what)
+        except Exception:  # noqa: BLE001 - a full disk may take the log too
+            pass
+
+    def report(self, state: str, note: str = "") -> None:
+        """The recorder's Status (its state and notes reach the launcher's console)."""
+        if self.bus is None:
+            return
+        from bus_schemas import Status
+
+        try:
+            self.bus.publish(self.bus.keys.status("recorder"), Status(
+                sender="recorder", seq=self.bus.next_seq(), t_meas=max(self.t_last, 0.0), t_send=time.time(),
+                process="recorder", state=state, counters={k: int(v) for k, v in self.counts.items()},
+                note=note[:4096]))
+        except Exception as exc:  # noqa: BLE001 - the bus going away must not take the record with it
+            self.log.warning("could not publish the recorder's status: %s", exc)
+
+    def write_summary(self, final: bool) -> bool:
+        """summary.json, or (on a write error) the reason on the console and in the log."""
+        try:
+            write_json(self.out / "summary.json", self.summary(final=final))
+            return True
+        except OSError as exc:
+            what = f"cannot write {self.out / 'summary.json'}: {exc.strerror or exc} (errno {exc.errno})"
+            if what not in self.write_errors:
+                self.write_errors.append(what)
+                self.report("degraded", what)
+                try:
+                    self.log.error(what)
+                except Exception:  # noqa: BLE001
+                    pass
+            return False
 
     def on_delivery(self, d, cmd=None) -> None:
         """Command latency is counted only for a delivery of a command its controller signed (auth
@@ -231,21 +319,33 @@ class RecorderProcess:
                     elif kind == "clock" and msg.phase == "stop" and msg.sender == "plant":
                         self.finished = True
                         self._drain(bus, 1.0)
-                        write_json(self.out / "summary.json", self.summary(final=True))
+                        self._close_csv()
+                        ok = self.write_summary(final=True)
+                        self.report("stopped" if ok and not self.write_errors else "degraded",
+                                    "record incomplete: " + "; ".join(self.write_errors) if self.write_errors else "")
+                        time.sleep(0.2)        # let the last status go out
                         return 0
                 if time.monotonic() - last > 3.0:
-                    write_json(self.out / "summary.json", self.summary(final=False))
+                    self.write_summary(final=False)
                     last = time.monotonic()
         finally:
-            if self.fh is not None:
-                self.fh.flush()
-                os.fsync(self.fh.fileno())
-                self.fh.close()
+            self._close_csv()
             if not self.finished:     # stopped early (SIGTERM, crash of the run): keep what we have
                 try:
-                    write_json(self.out / "summary.json", self.summary(final=False))
+                    self.write_summary(final=False)
                 except Exception as exc:  # noqa: BLE001 - never lose the time series over the summary
                     self.log.error("could not write summary.json: %s", exc)
+
+    def _close_csv(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            os.fsync(self.fd)
+        except OSError as exc:
+            self._write_failed(exc)
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
 
     def _drain(self, bus: Bus, seconds: float) -> None:
         """Collect what is still in flight (the last statuses and rows) for a moment."""
@@ -266,6 +366,33 @@ class RecorderProcess:
                 self.on_fault(msg)
             elif kind == "fault_ack":
                 self.on_ack(msg)
+
+
+def repair_csv(path: Path, header: bytes) -> float | None:
+    """Make ``path`` end with a whole row (cut a torn last row off) if it is a time series with this
+    header; returns the time of its last row (-1 when it has none), or None when there is no such
+    file (missing, empty, other columns) and a new one is to be written."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return None
+    if size < len(header):
+        return None
+    with open(path, "rb+") as fh:
+        if fh.read(len(header)) != header:
+            return None
+        tail = min(size - len(header), 1 << 16)
+        fh.seek(size - tail)
+        buf = fh.read(tail)
+        cut = buf.rfind(b"\n")
+        end = size - tail + cut + 1 if cut >= 0 else len(header)
+        if end < size:
+            fh.truncate(end)        # a torn row: back to the last whole one
+        if end == len(header):
+            return -1.0
+        fh.seek(max(len(header), end - (1 << 16)))
+        lines = fh.read(end - fh.tell()).splitlines()
+        return float(lines[-1].split(b",", 1)[0]) if lines and lines[-1] != header.strip() else -1.0
 
 
 def main(ctx: RunContext, log) -> int:

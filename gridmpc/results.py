@@ -116,9 +116,16 @@ def _jsonable(v):
 def write_json(path: Path, obj: dict) -> None:
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(_jsonable(obj), fh, indent=1)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(_jsonable(obj), fh, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        try:                      # no half-written .tmp left behind (a full disk, a signal)
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
 
 
 

@@ -374,6 +374,8 @@ process = "A1"
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
     assert proc["rc"] == 0
+    # the restarted one is named, nobody was lost
+    assert proc["summary"]["restarted"] == ["A1"] and not proc["summary"]["degraded"]
     s = proc["summary"]
     plant = notes(s, "plant")
     t_silent = [t for t, n in plant if "A2 silent" in n]
@@ -420,8 +422,9 @@ at = 1.0
 kind = "proc_kill"
 process = "A1"
 """, 8.0)
-    assert r["rc"] == 0
+    assert r["rc"] == 5                                          # degraded: a controller was lost
     s, ts = r["summary"], r["ts"]
+    assert s["degraded"] and s["controllers_lost"] == ["A1"] and s["died"] == ["A1"]
     assert s["J_omega"] <= none_J(ps70, sc, 8.0)
     assert np.all(inputs(ts, A1_INPUTS)[ts["t"] > 2.05] == 0.0)  # held 0.5 s, ramped 0.5 s
     a2 = s["processes"]["A2"]
@@ -446,7 +449,7 @@ at = 0.0
 kind = "proc_kill"
 process = "A2"
 """, 6.0)
-    assert r["rc"] == 0
+    assert r["rc"] == 5 and sorted(r["summary"]["controllers_lost"]) == ["A1", "A2"]
     ts = r["ts"]
     u = inputs(ts, A1_INPUTS + A2_INPUTS)
     assert np.all(u[ts["t"] > 1.05] == 0.0)
