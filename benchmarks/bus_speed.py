@@ -16,13 +16,16 @@
    control loop and shutdown are split by the plant's status heartbeats (status/plant, one every
    10 control steps), which this script watches with a bus participant of its own; the CPU time
    (user + system) of every process is read from /proc while it runs (Linux). Target:
-   distributed / in-process < 2 (control loop against control loop).
+   distributed / in-process < 2 (control loop against control loop). Message authentication is
+   on, as in ``gridmpc launch`` (``--no-auth``: off).
+4. Authentication (``bus_schemas.auth``): signing and verifying one envelope of each hot-path
+   message [us], and the bytes the envelope adds (7 receivers' tags).
 
 Prints figures only (no pass/fail):
 
     .venv/bin/python benchmarks/bus_speed.py            # 20 000 codec calls, 2000 round trips, 20 s run
     .venv/bin/python benchmarks/bus_speed.py --quick    # 3000 codec calls, 300 round trips, 5 s run
-    .venv/bin/python benchmarks/bus_speed.py --e2e [--duration 20] [--repeat 5]   # part 3 only
+    .venv/bin/python benchmarks/bus_speed.py --e2e [--duration 20] [--repeat 5] [--no-auth]   # part 3 only
 
 On a shared machine the end-to-end figures vary by some 20 % from run to run (both runs are
 CPU-bound): ``--repeat`` runs the comparison several times and prints the median ratio.
@@ -76,6 +79,7 @@ logging.disable(logging.WARNING)
 
 from bus_schemas import (AreaState, ClockTick, ControlCommand, Delivery, MeasurementSet,  # noqa: E402
                          PMUFrame, decode, layout_hash)
+from bus_schemas.auth import Verifier, generate_keyrings, seal, write_keyrings  # noqa: E402
 from gridmpc.bus import Bus  # noqa: E402
 from gridmpc.launcher import free_ports, launch  # noqa: E402
 from gridmpc.runconfig import RunConfig  # noqa: E402
@@ -185,13 +189,53 @@ def print_codec(rows: list[dict], n: int) -> None:
               f"{r['dec'].median:8.1f} {r['dec'].p99:8.1f}")
 
 
+# ============================================================================ 4. authentication
+
+def bench_auth(n: int) -> list[dict]:
+    """Signing (``seal``: one SHA-256 over the message and one HMAC per receiver, 7 receivers as in
+    a 2-area run) and verifying (``Verifier.check`` + ``commit``: the envelope unpacked, one HMAC,
+    the publishing right, the window and the counter) of the hot-path messages [us], and the bytes
+    the envelope adds."""
+    rings = generate_keyrings(["plant", "wams", "recorder", "A1", "A2", "launcher", "injector"])
+    rows = []
+    for label, msg in hot_path_messages():
+        raw = msg.pack()
+        signer = {"cmd": "A1"}.get(msg.TYPE, "wams" if msg.TYPE in ("dlv", "mset") else "plant")
+        kind = {"pmu": "pmu", "mset": "pdc", "state": "state", "cmd": "ctrl", "dlv": "act"}.get(msg.TYPE, "state")
+        key = f"gridmpc/bench/{kind}/A1" + ("/B1" if kind == "pmu" else "")
+        receiver = "A1" if signer == "wams" else "wams" if signer != "wams" else "plant"
+        v = Verifier(rings[receiver if receiver != signer else "plant"], window_s=1e9)
+        ctr = iter(range(1, 10 ** 9))
+        sign = _time_calls(lambda: seal(rings[signer], key, raw, next(ctr), time.time()), n)
+        envs = [seal(rings[signer], key, raw, i, time.time()) for i in range(1, n + 201)]   # + the warm-up
+        it = iter(envs)
+
+        def check():
+            o = v.check(key, kind, "A1", "B1" if kind == "pmu" else None, next(it), time.time())
+            v.commit(key, o)
+        ver = _time_calls(check, n)
+        rows.append({"label": label, "bytes": len(raw), "extra": len(envs[0]) - len(raw),
+                     "sign": Stats.of(sign), "verify": Stats.of(ver)})
+    return rows
+
+
+def print_auth(rows: list[dict], n: int) -> None:
+    print(f"\n4. authentication: seal() (7 receivers) and Verifier.check() + commit(), {n} calls each [us]")
+    print(f"   {'message':28s} {'bytes':>6s} {'+env':>5s} {'sign med':>9s} {'sign p99':>9s} {'ver med':>8s} {'ver p99':>8s}")
+    for r in rows:
+        print(f"   {r['label']:28s} {r['bytes']:6d} {r['extra']:5d} {r['sign'].median:9.1f} {r['sign'].p99:9.1f} "
+              f"{r['verify'].median:8.1f} {r['verify'].p99:8.1f}")
+
+
 # ============================================================================ 2. Zenoh round trip
 
 def _bus_config(run_id: str) -> RunConfig:
-    """Peer mode on loopback, one free tcp port for each of the two processes."""
+    """Peer mode on loopback, one free tcp port for each of the two processes; no message
+    authentication (this part measures the transport; part 4 the signatures)."""
     cfg = RunConfig()
     cfg.run.id = run_id
     cfg.bus.mode = "peer"
+    cfg.bus.auth = False
     cfg.bus.endpoints = {name: f"tcp/127.0.0.1:{port}"
                          for name, port in zip(("plant", "controller"), free_ports(2))}
     return cfg
@@ -458,8 +502,10 @@ class _CpuSampler:
 
 
 def run_distributed(duration: float, out: Path, case: str = "paper70", areas: str = "paper70-2areas",
-                    scenario: str = "fault-bus1", estimator: str = "boundary", scheme: str = "coord2") -> dict:
+                    scenario: str = "fault-bus1", estimator: str = "boundary", scheme: str = "coord2",
+                    auth: bool = True) -> dict:
     cfg = RunConfig()
+    cfg.bus.auth = auth
     r = cfg.run
     r.case, r.scenario, r.scheme, r.areas, r.estimator = case, scenario, scheme, areas, estimator
     r.duration, r.clock, r.out = duration, "lockstep", str(out)
@@ -566,6 +612,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer calls and round trips, a 5 s run")
     ap.add_argument("--e2e", action="store_true", help="only part 3 (end to end)")
     ap.add_argument("--duration", type=float, default=None, help="length of the end-to-end run [s]")
+    ap.add_argument("--no-auth", dest="no_auth", action="store_true",
+                    help="part 3 with message authentication off (bus auth = false), for the ratio without it")
     ap.add_argument("--repeat", type=int, default=1,
                     help="end-to-end comparisons to run (the summary is of the last; the ratios of all)")
     args = ap.parse_args()
@@ -581,6 +629,9 @@ def main() -> None:
         rt = bench_round_trip(n_trips, n_paced)
         print_round_trip(rt)
 
+        auth = bench_auth(n_codec)
+        print_auth(auth, n_codec)
+
     ratios = []
     for i in range(args.repeat):
         if args.repeat > 1:
@@ -588,7 +639,7 @@ def main() -> None:
         inp = run_in_process(duration)
         sys.stdout.flush()      # launch() reports failures on stderr
         with tempfile.TemporaryDirectory(prefix="bus_speed_") as tmp:
-            dist = run_distributed(duration, Path(tmp) / "launch")
+            dist = run_distributed(duration, Path(tmp) / "launch", auth=not args.no_auth)
         print_end_to_end(inp, dist, duration)
         if dist["rc"] == 0 and dist["loop_s"] is not None:
             ratios.append(dist["loop_s"] / inp["loop_s"])

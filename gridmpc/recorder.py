@@ -59,6 +59,7 @@ class RecorderProcess:
         self.faults: dict[str, dict] = {}
         self.events: list[dict] = []
         self.bus = None
+        self.tick_wall: dict[float, float] = {}   # real time: control instant -> wall time of its ClockTick
 
     def on_trace(self, tr) -> None:
         rows = tr.rows
@@ -181,8 +182,23 @@ class RecorderProcess:
             self.no_data[d.area] += 1     # no measurements reached the controller: nothing was sent
         elif d.lost:
             self.lost[d.area] += 1
+        elif self.ctx.cfg.run.clock == "lockstep":
+            self.latency[d.area].append(d.t_apply - d.answers)          # sim time, both
         else:
-            self.latency[d.area].append(d.t_apply - d.answers)
+            # real time: on the wall clock, both ends: the delivery's time (the WAMS's wall clock)
+            # minus the wall time the plant published the instant the command answers
+            w = self.tick_wall.get(round(d.answers, 9))
+            if w is None:
+                self.counts["latency_unmatched"] += 1
+            else:
+                self.latency[d.area].append(d.t_send - w)
+
+    def on_tick(self, tick) -> None:
+        if self.ctx.cfg.run.clock != "lockstep":
+            self.tick_wall[round(tick.t_meas, 9)] = tick.t_send
+            if len(self.tick_wall) > 600:                  # the last minute of instants at 10 Hz
+                for k in sorted(self.tick_wall)[:100]:
+                    del self.tick_wall[k]
 
     def on_fault(self, f) -> None:
         e = self.faults.setdefault(f.fault_id, {"id": f.fault_id, "acks": []})
@@ -316,6 +332,8 @@ class RecorderProcess:
                         self.on_fault(msg)
                     elif kind == "fault_ack":
                         self.on_ack(msg)
+                    elif kind == "clock" and msg.phase != "stop":
+                        self.on_tick(msg)
                     elif kind == "clock" and msg.phase == "stop" and msg.sender == "plant":
                         self.finished = True
                         self._drain(bus, 1.0)

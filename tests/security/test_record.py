@@ -136,3 +136,29 @@ def _cmdline(pid: str) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
         return ""
+
+
+def test_realtime_command_latency_is_measured_on_one_clock(tmp_path):
+    """Real time: a delivery's wall time minus the wall time of the instant it answers (the plant's
+    ClockTick), not wall time minus simulation time (which read ~1.8e12 ms)."""
+    import logging
+    import types
+
+    from bus_schemas import ClockTick, Delivery
+    from gridmpc.recorder import RecorderProcess
+
+    run = types.SimpleNamespace(out=str(tmp_path), clock="realtime")
+    ctx = types.SimpleNamespace(cfg=types.SimpleNamespace(run=run, bus=types.SimpleNamespace(auth=False)))
+    rec = RecorderProcess(ctx, logging.getLogger())
+    wall0 = 1.8e9
+    for k in range(1, 4):
+        t = 0.1 * k
+        rec.on_tick(ClockTick(sender="plant", seq=k, t_meas=t, t_send=wall0 + t, k=k, period=0.1))
+        rec.on_delivery(Delivery(sender="wams", seq=k, t_meas=t, t_send=wall0 + t + 0.004 * k, area="A1", answers=t,
+                                 t_apply=wall0 + t + 0.004 * k, lost=False, origin="A1", origin_seq=k,
+                                 u=np.zeros(1), input_names=("exc_G10",), mode="mpc"))
+    rec.on_delivery(Delivery(sender="wams", seq=9, t_meas=5.0, t_send=wall0 + 5, area="A1", answers=5.0,
+                             t_apply=wall0 + 5, lost=False, origin="A1", origin_seq=9, u=np.zeros(1),
+                             input_names=("exc_G10",), mode="mpc"))           # no tick seen for it: not counted
+    assert np.allclose(rec.latency["A1"], [0.004, 0.008, 0.012], atol=1e-6)
+    assert rec.counts["latency_unmatched"] == 1
