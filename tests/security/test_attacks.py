@@ -10,6 +10,7 @@ process (A2's keys, the WAMS's keys), as an attacker who took over that process 
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -28,7 +29,8 @@ from tests.conftest import observer_config
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
 
 N = 5                 # copies of each forgery
-FLOOD = 4000          # payloads of each flood (pdc/A1 and ctrl/A2)
+FLOOD = 10000         # payloads of each flood (pdc/A1 and ctrl/A2)
+RSS_BOUND_MB = 30     # memory any process of the run may gain under the flood
 DURATION = 20.0       # s of simulated time, held to 2x real time: room for the attacks
 WINDOW = 2.0          # s: the run's auth_window_s
 A1_NAMES = tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",)
@@ -49,6 +51,22 @@ def _state(layout: str, n: int, **kw) -> AreaState:
                      x=np.full(n, 1.02), layout=layout, **kw)
 
 
+def rss_of(run_toml: Path) -> dict[str, float]:
+    """Resident memory [MB] of every process of the run (its command line names run.toml)."""
+    out = {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            if str(run_toml).encode() not in cmd:
+                continue
+            name = cmd[cmd.index(b"--area") + 1].decode() if b"--area" in cmd else cmd[3].decode()
+            rss = [ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines() if ln.startswith("VmRSS:")]
+            out[name] = int(rss[0].split()[1]) / 1024
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
 class Attacker:
     """Joins the run's bus (peer, connected to every process) and sends the forgeries."""
 
@@ -57,6 +75,7 @@ class Attacker:
 
         self.zenoh = zenoh
         self.cfg = load_run_config(run_toml)
+        self.run_toml = run_toml
         self.k = Keys(self.cfg.run.id)
         keys = Path(self.cfg.bus.keys_dir)
         self.a2 = KeyRing.load(keys / "A2.key", "A2")          # a compromised controller
@@ -146,6 +165,7 @@ class Attacker:
         s.put(k.ctrl("A1"), old)
         self.done["window"] = self.plant_t
         # floods: unsigned payloads on ctrl/A2, forged-key sets on pdc/A1
+        self.rss = [rss_of(self.run_toml)]
         bad_set = seal(self.forger["wams"], k.pdc("A1"), b"\x80", 1, now())
         p1 = s.declare_publisher(k.ctrl("A2"), congestion_control=self.zenoh.CongestionControl.BLOCK)
         p2 = s.declare_publisher(k.pdc("A1"), congestion_control=self.zenoh.CongestionControl.BLOCK)
@@ -157,10 +177,12 @@ class Attacker:
         finally:
             p1.undeclare()
             p2.undeclare()
+        self.rss.append(rss_of(self.run_toml))
         t_flood = self.plant_t
         end = time.monotonic() + 30
         while self.plant_t < t_flood + 2.0 and time.monotonic() < end:   # the receivers work through it
             time.sleep(0.05)
+        self.rss.append(rss_of(self.run_toml))
         self.done["flood"] = self.plant_t
 
 
@@ -253,6 +275,16 @@ def test_forged_snapshots_and_sets_are_refused_by_the_controller(attacked):
     assert a1["drop_dstate_auth_not_allowed"] == N       # A2's key
     assert a1["drop_pdc_auth_bad_tag"] == FLOOD          # the flood of forged sets
     assert a1.get("stopped_gen_trip", 0) == 0 and a1["mode_mpc"] == a1["commands"]
+
+
+def test_memory_under_the_flood_stays_bounded(attacked):
+    before, during, after = attacked["attacker"].rss
+    assert set(before) >= {"plant", "wams", "recorder", "A1", "A2"}
+    for name, mb in before.items():
+        assert during.get(name, mb) - mb < RSS_BOUND_MB and after.get(name, mb) - mb < RSS_BOUND_MB, \
+            (name, before, during, after)
+    print("RSS [MB] before / after the flood / 2 s later:",
+          {n: (round(before[n]), round(during.get(n, 0)), round(after.get(n, 0))) for n in before})
 
 
 def test_latency_statistics_count_only_genuine_commands(attacked):
