@@ -13,7 +13,13 @@ A configuration (TOML, ``area_controller/configs/<name>.toml``)::
                                   # grid, one equivalent machine each (default: one per neighbour area)
 
 Every generator and every bus belongs to exactly one area; a generator's terminal bus must be in its
-area. An area's inputs are the supplementary inputs of its generators' exciters (``exc_G<i>``) and its
+area.
+
+PMU placement (``Area.pmus``, derived from the configuration, so that the plant, WAMS and recorder
+know what to publish without building the controllers): a PMU ``G<i>`` at each generator's terminal
+bus measuring the bus voltage phasor and the unit's current phasor (reported as the unit's P, Q);
+a PMU ``B<b>`` at each bus of the area carrying a tie line (its voltage and the flow into each tie
+measured there) or a TCSC branch (the flow into the TCSC branch, fixed capacitor and TCSC together). An area's inputs are the supplementary inputs of its generators' exciters (``exc_G<i>``) and its
 devices; its tie lines are all lines (and TCSC branches) with one end in the area and the other outside,
 measured at the area's end. Any number of areas works.
 """
@@ -26,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from plant.errors import GridMPCError
+from wams.pmu import PMUConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -61,6 +68,7 @@ class Area:
     neighbours: list[str] = field(default_factory=list)
     description: str = ""
     external_groups: list[list[int]] | None = None   # coherent groups of the rest of the grid
+    pmus: tuple[PMUConfig, ...] = ()                 # PMU placement (see the module docstring)
 
     @property
     def outputs(self) -> list[str]:
@@ -248,14 +256,41 @@ def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
             if sorted(flat) != ext:
                 raise AreaConfigError(f"{org}: area {a.name}: external_groups must hold every generator outside "
                                       f"the area exactly once (outside: {ext})")
+    for a in areas:
+        a.pmus = pmu_placement(a, ps)
     return AreaSet(name=str(doc.get("name", org)), case_name=str(doc.get("case", case.name)), areas=areas)
+
+
+def pmu_placement(area: Area, ps) -> tuple[PMUConfig, ...]:
+    """The PMUs of ``area`` (see the module docstring): generator terminals first (in generator
+    order), then the tie and TCSC buses (in bus order)."""
+    case = ps.case
+    out = []
+    for g in area.generators:
+        bus = int(case.bus_numbers[ps.mac.bus[ps.gen_idx[g]]])
+        out.append(PMUConfig(pmu_id=f"G{g}", area=area.name, bus=bus, gen=g))
+    by_bus: dict[int, list] = {}
+    for t in area.ties:
+        by_bus.setdefault(t.bus, []).append((t.bus, t.far))
+    mine = set(area.buses)
+    for row in case.tables["tcsc"]:
+        f, t = int(row[1]), int(row[2])
+        if f in mine and t in mine:
+            for a, b in ((f, t), (t, f)):
+                if (a, b) not in by_bus.setdefault(a, []):
+                    by_bus[a].append((a, b))
+    for bus, lines in sorted(by_bus.items()):
+        out.append(PMUConfig(pmu_id=f"B{bus}", area=area.name, bus=bus, lines=tuple(lines)))
+    return tuple(out)
 
 
 def central_area(ps) -> Area:
     """The whole grid as one area (the centralized MPC)."""
     gens = [int(g) for g in ps.gen_numbers]
     inputs = [n for n in ps.input_names if n.startswith("exc_") or n.startswith("tcsc_")]
-    return Area(name="central", generators=gens, buses=[int(b) for b in ps.case.bus_numbers], inputs=inputs)
+    area = Area(name="central", generators=gens, buses=[int(b) for b in ps.case.bus_numbers], inputs=inputs)
+    area.pmus = pmu_placement(area, ps)
+    return area
 
 
 def inertia(ps) -> np.ndarray:

@@ -113,7 +113,7 @@ def _frame(pmu_id: str, bus: int, t: float, lines: tuple[str, ...] = (), gen: bo
     return PMUFrame(sender="plant", seq=1000 + bus, t_meas=t, t_send=t, pmu_id=pmu_id, area=AREA, bus=bus,
                     vm=1.01, va=0.2786, freq=60.0013, rocof=-0.012, line_ids=lines,
                     p=rng.normal(size=len(lines)), q=rng.normal(size=len(lines)),
-                    gen_speed=1.00002 if gen else None, gen_angle=0.7877 if gen else None)
+                    gen_p=6.5 if gen else None, gen_q=0.7877 if gen else None)
 
 
 def area_frames(t: float = 12.3) -> tuple[PMUFrame, ...]:

@@ -191,7 +191,7 @@ def _dec_array(v):
 
 
 # ---------------------------------------------------------------- frames as columns
-# The frames of a PMUBatch or MeasurementSet (version 2) travel as one map of columns, not as one
+# The frames of a PMUBatch or MeasurementSet (version 2 on) travel as one map of columns, not as one
 # PMUFrame map each: per-frame lists of ids and ints, float64 arrays of the per-frame reals, the
 # lines of all frames concatenated. The frames' area is the message's (a frame of another area
 # cannot be expressed). Decoding checks the columns at once and builds the frames directly when
@@ -199,7 +199,7 @@ def _dec_array(v):
 # builds every frame through PMUFrame's validators, which raise the precise error.
 _COL_LISTS = ("snd", "seq", "id", "bus", "nl", "li", "gen", "fl")
 _COL_FRAME_ARRAYS = ("tm", "ts", "vm", "va", "f", "rf")
-_COL_KEYS = frozenset(_COL_LISTS + _COL_FRAME_ARRAYS + ("p", "q", "ws", "wa"))
+_COL_KEYS = frozenset(_COL_LISTS + _COL_FRAME_ARRAYS + ("p", "q", "gp", "gq"))
 _STRUCTS: dict[int, struct.Struct] = {}
 
 
@@ -215,7 +215,7 @@ def _f8_wire(values: list) -> dict:
 
 def _frames_to_columns(frames) -> dict:
     ds = [f.__dict__ for f in frames]
-    nl, gen, lines, pb, qb, ws, wa = [], [], [], [], [], [], []
+    nl, gen, lines, pb, qb, gp, gq = [], [], [], [], [], [], []
     for d in ds:
         li = d["line_ids"]
         nl.append(len(li))
@@ -223,13 +223,13 @@ def _frames_to_columns(frames) -> dict:
             lines.extend(li)
             pb.append(d["p"].tobytes())
             qb.append(d["q"].tobytes())
-        gs = d["gen_speed"]
-        if gs is None:
+        g_p = d["gen_p"]
+        if g_p is None:
             gen.append(False)
         else:
             gen.append(True)
-            ws.append(gs)
-            wa.append(d["gen_angle"])
+            gp.append(g_p)
+            gq.append(d["gen_q"])
     m = len(lines)
     return {"snd": [d["sender"] for d in ds], "seq": [d["seq"] for d in ds],
             "tm": _f8_wire([d["t_meas"] for d in ds]), "ts": _f8_wire([d["t_send"] for d in ds]),
@@ -238,7 +238,7 @@ def _frames_to_columns(frames) -> dict:
             "f": _f8_wire([d["freq"] for d in ds]), "rf": _f8_wire([d["rocof"] for d in ds]),
             "nl": nl, "li": lines,
             "p": {"dt": "<f8", "sh": [m], "b": b"".join(pb)}, "q": {"dt": "<f8", "sh": [m], "b": b"".join(qb)},
-            "gen": gen, "ws": _f8_wire(ws), "wa": _f8_wire(wa), "fl": [d["flags"] for d in ds]}
+            "gen": gen, "gp": _f8_wire(gp), "gq": _f8_wire(gq), "fl": [d["flags"] for d in ds]}
 
 
 def _f8_list(v, n: int):
@@ -293,8 +293,8 @@ def _frames_from_columns(v, area):
             ng += 1
         elif g is not False:
             return None
-    ws, wa = _f8_list(v["ws"], ng), _f8_list(v["wa"], ng)
-    if ws is None or wa is None or (ng and min(ws) < 0.0):
+    gps, gqs = _f8_list(v["gp"], ng), _f8_list(v["gq"], ng)
+    if gps is None or gqs is None:
         return None
     P, Q = _dec_array(v["p"]), _dec_array(v["q"])
     if P is None or Q is None or P.shape[0] != m or Q.shape[0] != m:
@@ -321,14 +321,14 @@ def _frames_from_columns(v, area):
         else:
             lt, pp, qq = (), np.zeros(0), np.zeros(0)
         if gen[i]:
-            gs, ga = ws[g], wa[g]
+            gs, ga = gps[g], gqs[g]
             g += 1
         else:
             gs = ga = None
         f = new(PMUFrame)
         f.__dict__.update(sender=snd[i], seq=seq[i], t_meas=tm[i], t_send=ts[i], pmu_id=ids[i], area=area,
                           bus=bus[i], vm=vm[i], va=va[i], freq=fq[i], rocof=rf[i], line_ids=lt, p=pp, q=qq,
-                          gen_speed=gs, gen_angle=ga, flags=fl[i])
+                          gen_p=gs, gen_q=ga, flags=fl[i])
         out.append(f)
     return tuple(out)
 
@@ -351,7 +351,7 @@ def _frames_from_columns_checked(where: str, v, area: str) -> tuple:
     n = len(v["id"])
     if n > C.MAX_ITEMS:
         raise SchemaError(f"{where}: {n} frames, more than {C.MAX_ITEMS}", code="size", field=where)
-    arrays = {k: decode_array(f"{where}.{k}", v[k]).tolist() for k in _COL_FRAME_ARRAYS + ("p", "q", "ws", "wa")}
+    arrays = {k: decode_array(f"{where}.{k}", v[k]).tolist() for k in _COL_FRAME_ARRAYS + ("p", "q", "gp", "gq")}
     for k in ("snd", "seq", "bus", "nl", "gen", "fl") + _COL_FRAME_ARRAYS:
         col = v[k] if k in _COL_LISTS else arrays[k]
         if len(col) != n:
@@ -364,7 +364,7 @@ def _frames_from_columns_checked(where: str, v, area: str) -> tuple:
             raise SchemaError(f"{where}.{k}: {len(col)} values for {m} lines", code="shape", field=where)
     gen = [C.boolean(f"{where}.gen", g) for g in v["gen"]]
     ng = sum(gen)
-    for k in ("ws", "wa"):
+    for k in ("gp", "gq"):
         if len(arrays[k]) != ng:
             raise SchemaError(f"{where}.{k}: {len(arrays[k])} values for {ng} generator frames",
                               code="shape", field=where)
@@ -374,13 +374,13 @@ def _frames_from_columns_checked(where: str, v, area: str) -> tuple:
         k = nl[i]
         gs = ga = None
         if gen[i]:
-            gs, ga = arrays["ws"][g], arrays["wa"][g]
+            gs, ga = arrays["gp"][g], arrays["gq"][g]
             g += 1
         out.append(PMUFrame(sender=v["snd"][i], seq=v["seq"][i], t_meas=arrays["tm"][i], t_send=arrays["ts"][i],
                             pmu_id=v["id"][i], area=area, bus=v["bus"][i], vm=arrays["vm"][i], va=arrays["va"][i],
                             freq=arrays["f"][i], rocof=arrays["rf"][i], line_ids=tuple(v["li"][o:o + k]),
                             p=np.array(arrays["p"][o:o + k], dtype=_F8), q=np.array(arrays["q"][o:o + k], dtype=_F8),
-                            gen_speed=gs, gen_angle=ga, flags=v["fl"][i]))
+                            gen_p=gs, gen_q=ga, flags=v["fl"][i]))
         o += k
     return tuple(out)
 
@@ -537,13 +537,14 @@ class PMUFrame(Message):
     """One phasor measurement at one bus and one time stamp (published by the plant).
 
     ``p[i]``, ``q[i]`` [pu on 100 MVA] flow from this bus into line ``line_ids[i]`` ("b-k":
-    measured at bus b = ``bus`` toward bus k). ``gen_speed`` [pu, 1.0 = synchronous] and
-    ``gen_angle`` [rad] are set together, on generator PMUs only. Non-finite values are never sent:
-    an invalid measurement carries placeholders and ``flags & FLAG_INVALID``.
+    measured at bus b = ``bus`` toward bus k). ``gen_p``, ``gen_q`` [pu on 100 MVA] are the output of
+    the unit at this terminal bus (from the PMU's current phasor of the unit, ``V conj(I)``), set
+    together, on generator PMUs only (no PMU measures rotor speed or angle). Non-finite values are
+    never sent: an invalid measurement carries placeholders and ``flags & FLAG_INVALID``.
     """
 
     TYPE: ClassVar[str] = "pmu"
-    SCHEMA: ClassVar[int] = 1
+    SCHEMA: ClassVar[int] = 2        # 2: gen_p, gen_q (the unit's output) instead of gen_speed, gen_angle
 
     pmu_id: str = _w("id")                    #: PMU id, e.g. "B1", "G3"
     area: str = _w("ar")                      #: area of the bus, e.g. "A1"
@@ -555,19 +556,19 @@ class PMUFrame(Message):
     line_ids: tuple[str, ...] = _w("li", "names", default=())    #: lines measured, "b-k"
     p: np.ndarray = _w("p", "array", default_factory=_empty)   #: active power into the lines [pu]
     q: np.ndarray = _w("q", "array", default_factory=_empty)   #: reactive power into the lines [pu]
-    gen_speed: float | None = _w("ws", default=None)   #: generator speed [pu] or None
-    gen_angle: float | None = _w("wa", default=None)   #: generator rotor angle [rad] or None
+    gen_p: float | None = _w("gp", default=None)   #: unit active power output [pu] or None
+    gen_q: float | None = _w("gq", default=None)   #: unit reactive power output [pu] or None
     flags: int = _w("fl", default=0)          #: bit field FLAG_INVALID | FLAG_STALE | FLAG_UNLOCKED
 
     def _fast_ok(self) -> bool:
         d = self.__dict__
-        bus, lines, fl, gs, ga = d["bus"], d["line_ids"], d["flags"], d["gen_speed"], d["gen_angle"]
+        bus, lines, fl, gs, ga = d["bus"], d["line_ids"], d["flags"], d["gen_p"], d["gen_q"]
         return (_header_ok(self) and _is_id(d["pmu_id"]) and _is_id(d["area"])
                 and type(bus) is int and 1 <= bus <= BUS_MAX
                 and _nonneg(d["vm"]) and _real(d["va"]) and type(d["freq"]) is float and 0.0 < d["freq"] < _INF
                 and _real(d["rocof"]) and _lines_ok(bus, lines)
                 and _arr_ok(d["p"], len(lines)) and _arr_ok(d["q"], len(lines))
-                and ((gs is None and ga is None) or (_nonneg(gs) and _real(ga)))
+                and ((gs is None and ga is None) or (_real(gs) and _real(ga)))
                 and type(fl) is int and 0 <= fl <= FLAG_MASK)
 
     def _validate(self) -> None:
@@ -593,10 +594,10 @@ class PMUFrame(Message):
             if getattr(self, arr).shape[0] != len(self.line_ids):
                 self._fail(arr, f"{getattr(self, arr).shape[0]} values for {len(self.line_ids)} line_ids",
                            code="shape")
-        n("gen_speed", C.opt_real, 0.0)
-        n("gen_angle", C.opt_real)
-        if (self.gen_speed is None) != (self.gen_angle is None):
-            self._fail("gen_speed", "gen_speed and gen_angle must both be set or both be None")
+        n("gen_p", C.opt_real)
+        n("gen_q", C.opt_real)
+        if (self.gen_p is None) != (self.gen_q is None):
+            self._fail("gen_p", "gen_p and gen_q must both be set or both be None")
         n("flags", C.integer, 0)
         if self.flags & ~FLAG_MASK:
             self._fail("flags", f"undefined flag bits in {self.flags:#x} (known mask {FLAG_MASK:#x})",
@@ -641,7 +642,7 @@ class PMUBatch(Message):
     """
 
     TYPE: ClassVar[str] = "pmub"
-    SCHEMA: ClassVar[int] = 2
+    SCHEMA: ClassVar[int] = 3        # 3: frame columns gp, gq (the unit output) instead of ws, wa
 
     area: str = _w("ar")                               #: area id
     frames: tuple[PMUFrame, ...] = _w("fr", "frames")  #: the frames, at most one per PMU
@@ -678,7 +679,7 @@ class MeasurementSet(Message):
     """
 
     TYPE: ClassVar[str] = "mset"
-    SCHEMA: ClassVar[int] = 2
+    SCHEMA: ClassVar[int] = 3        # 3: frame columns gp, gq (the unit output) instead of ws, wa
 
     area: str = _w("ar")                              #: area id
     complete: bool = _w("ok")                         #: all expected PMUs are present

@@ -43,7 +43,7 @@ class AreaProcess:
             raise SettingsError(f"no controller named {name!r} in scheme {ctx.cfg.run.scheme} "
                                 f"(controllers: {', '.join(b.name for b in ctx.bundles) or 'none'})")
         self.bundle = match[0]
-        self.rt = ControllerRuntime(self.bundle)
+        self.rt = ControllerRuntime(self.bundle, tau=1.0 / self.cfg.wams.pmu_rate)
         spec = [s for s in ctx.specs if s.name == name][0]
         self.layout = layout_hash(spec.state_names)
         self.state = None            # (AreaState, arrival)
@@ -102,7 +102,7 @@ class AreaProcess:
         if new is not None:
             self.bundle = new[0]
             self._realtime_deadline(self.bundle)
-            self.rt = ControllerRuntime(self.bundle)
+            self.rt = ControllerRuntime(self.bundle, tau=1.0 / self.cfg.wams.pmu_rate)
         self.status(bus, "running" if self.mode == "mpc" else "degraded", note=f"t={t:.2f}: {note}")
 
     def is_instant(self, t: float) -> bool:

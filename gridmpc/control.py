@@ -30,7 +30,8 @@ from plant.system import PowerSystem
 from area_controller.estimators import BoundaryEstimator
 from area_controller.schemes import StepInfo
 
-PMU_INTERVAL = 0.02   # s: reporting interval the boundary estimator differentiates over
+PMU_RATE = 60.0       # frames/s per PMU by default (IEEE C37.118.1 on a 60 Hz system: 10 to 60)
+PMU_INTERVAL = 1.0 / PMU_RATE   # s: reporting interval the boundary estimator differentiates over
 MAX_PREDICT = 5       # control periods a controller may bridge with its own model's prediction
 VM_MAX = 2.0          # pu: a voltage magnitude above this is bad data
 S_MAX = 50.0          # pu (5 GW): a line flow above this is bad data

@@ -5,9 +5,10 @@ arrivals, and produces the per-area state snapshots.
 Both ways of running call exactly this code in the same order, so the lockstep distributed run with
 zero latency reproduces ``gridmpc run`` to rounding.
 
-PMU placement of an area: one generator PMU ``G<i>`` at each of its generators' terminal buses
-(speed and rotor angle), and one bus PMU ``B<b>`` at each of its buses carrying a tie line (voltage,
-and P/Q into each tie measured there).
+PMU placement of an area: its configuration's (``area_controller.areas.pmu_placement``): a generator
+PMU ``G<i>`` at each unit's terminal bus (voltage phasor and the unit's current phasor, reported as
+its output P, Q), a bus PMU ``B<b>`` at each bus carrying a tie line or a TCSC branch (voltage, and
+P/Q into each of those lines measured there; a TCSC branch's flow includes the TCSC's own current).
 """
 from __future__ import annotations
 
@@ -38,15 +39,7 @@ class AreaSpec:
 
     @classmethod
     def from_bundle(cls, ps: PowerSystem, b, u_max: float) -> "AreaSpec":
-        pmus = []
-        for g in b.area.generators:
-            bus = int(ps.case.bus_numbers[ps.mac.bus[ps.gen_idx[g]]])
-            pmus.append(PMUConfig(pmu_id=f"G{g}", area=b.name, bus=bus, gen=g))
-        by_bus: dict[int, list] = {}
-        for t in b.area.ties:
-            by_bus.setdefault(t.bus, []).append((t.bus, t.far))
-        for bus, lines in sorted(by_bus.items()):
-            pmus.append(PMUConfig(pmu_id=f"B{bus}", area=b.name, bus=bus, lines=tuple(lines)))
+        pmus = list(b.area.pmus)
         cols = np.asarray(b.estimator.cols, int)
         return cls(name=b.name, input_index=b.u_index.copy(), input_names=list(b.model.input_names),
                    state_cols=cols, state_names=[ps.state_names[i] for i in cols], gen_index=b.gen_index.copy(),
@@ -65,7 +58,7 @@ class PlantDriver:
     """Simulator + PMUs + input schedule."""
 
     def __init__(self, ps: PowerSystem, scenario, specs: list[AreaSpec], step: float = 0.005,
-                 pmu_rate: float = 50.0, seed: int = 1, pmu_noise: float = 0.0):
+                 pmu_rate: float = 60.0, seed: int = 1, pmu_noise: float = 0.0):
         """``pmu_noise``: RMS total vector error of every PMU's phasor and flows (seeded; 0.01 = 1 %)."""
         if not (np.isfinite(pmu_noise) and 0.0 <= pmu_noise <= 0.5):
             raise SettingsError(f"pmu_noise must be in [0, 0.5] (RMS TVE), got {pmu_noise!r}")
@@ -94,6 +87,26 @@ class PlantDriver:
         self._flow_rows = np.concatenate(all_rows) if all_rows else np.zeros(0, int)
         self._flow_from = (np.concatenate([f for _, f, _, _ in self._pmu_rows]) if all_rows
                            else np.zeros(0, bool))
+        # flows on a TCSC branch include the TCSC's current jB (V_m - V_o): its row and measuring end
+        tc = ps.case.tables["tcsc"]
+        tkey = {(int(r[1]), int(r[2])): k for k, r in enumerate(tc)}
+        tkey.update({(int(r[2]), int(r[1])): k for k, r in enumerate(tc)})
+        tcsc_of, tcsc_m, tcsc_o = [], [], []
+        for _s, p in self.pmus:
+            for a, b in p.config.lines:
+                if (a, b) in tkey:
+                    k = tkey[(a, b)]
+                    tcsc_of.append(k)
+                    tcsc_m.append(ps.bus_idx[a])
+                    tcsc_o.append(ps.bus_idx[b])
+                else:
+                    tcsc_of.append(-1)
+                    tcsc_m.append(0)
+                    tcsc_o.append(0)
+        self._tcsc_pos = np.flatnonzero(np.array(tcsc_of, int) >= 0)
+        self._tcsc_k = np.array(tcsc_of, int)[self._tcsc_pos]
+        self._tcsc_m = np.array(tcsc_m, int)[self._tcsc_pos]
+        self._tcsc_o = np.array(tcsc_o, int)[self._tcsc_pos]
         ends = np.cumsum([r.size for r in all_rows]).tolist()
         self._flow_slices = [slice(e - r.size, e) for e, r in zip(ends, all_rows)]
         self._flow_plans: dict[int, tuple] = {}
@@ -160,17 +173,20 @@ class PlantDriver:
         x = self.sim.x
         ps = self.ps
         t = self.sim.t
-        omega = ps.view(x, "mac")[1]
-        delta = ps.view(x, "mac")[0]
         net = self.sim.net
         entry = self._flow_plans.get(id(net))
         if entry is None or entry[0] is not net:       # one plan per network (reduced networks are cached)
             entry = self._flow_plans[id(net)] = (net, ps.network.flow_plan(net, self._flow_rows, self._flow_from))
         S_all = ps.network.flows_by_plan(entry[1], V)
+        if self._tcsc_pos.size:
+            tcsc = ps.tcsc
+            B = np.minimum(np.maximum(ps.view(x, "tcsc")[0], tcsc.Bmin), tcsc.Bmax)[self._tcsc_k]
+            Vm = V[self._tcsc_m]
+            S_all[self._tcsc_pos] += Vm * np.conj(1j * B * (Vm - V[self._tcsc_o]))
+        S_gen = V[ps.mac.bus] * np.conj(net.gen_currents(psi, Vn))
         out = {}
         for (spec, pmu), (rows, at_from, bi, gi), sl in zip(self.pmus, self._pmu_rows, self._flow_slices):
-            r = pmu.measure(t, V[bi], S_all[sl], None if gi is None else float(omega[gi]),
-                            None if gi is None else float(delta[gi]))
+            r = pmu.measure(t, V[bi], S_all[sl], None if gi is None else S_gen[gi])
             if r is not None:
                 out[pmu.config.pmu_id] = r
         key = round(t, 9)

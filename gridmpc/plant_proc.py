@@ -56,7 +56,7 @@ TOL = 1e-9
 def frame_of(r, sender: str, seq: int, t_send: float) -> PMUFrame:
     return PMUFrame(sender=sender, seq=seq, t_meas=r.t, t_send=t_send, pmu_id=r.pmu_id, area=r.area, bus=r.bus,
                     vm=r.vm, va=r.va, freq=r.freq, rocof=r.rocof, line_ids=tuple(r.line_ids), p=r.p, q=r.q,
-                    gen_speed=r.gen_speed, gen_angle=r.gen_angle, flags=r.flags)
+                    gen_p=r.gen_p, gen_q=r.gen_q, flags=r.flags)
 
 
 def publish_frames(bus: Bus, readings, t_send: float) -> None:

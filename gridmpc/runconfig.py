@@ -74,7 +74,7 @@ class WamsSection:
     cmd_jitter_ms: float | None = None
     cmd_loss: float | None = None
     reorder: bool = False
-    pmu_rate: float = 50.0         # frames per second per PMU
+    pmu_rate: float = 60.0         # frames per second per PMU (C37.118.1, 60 Hz system: 10..60)
     pdc_wait_ms: float | None = None  # PDC wait window (default: 3 jitter + 20 ms)
     # IEEE C37.118.2 streams (gridmpc.c37118_io): the WAMS's measurement source, and a PMU server
     source: str = "bus"            # "bus": the plant's frames; "c37118": the streams of c37118_source
@@ -212,6 +212,7 @@ class RunConfig:
                 raise SettingsError(f"wams {name} must be true or false, got {getattr(w, name)!r}")
         # a frame at least every control period, and at most one per plant step
         check_number("wams pmu_rate", w.pmu_rate, 1 / r.control_period, 1 / r.step, unit=" frames/s")
+        check_pmu_rate(w.pmu_rate, r.control_period)
         self._validate_c37118()
         if self.bus.mode not in ("peer", "client"):
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
@@ -322,6 +323,17 @@ class RunConfig:
         tmp = path.with_suffix(".tmp")
         tmp.write_text(self.to_toml())
         os.replace(tmp, path)
+
+
+def check_pmu_rate(rate, control_period: float) -> None:
+    """A PMU reporting rate [frames/s] must be one IEEE C37.118.1 allows on a 60 Hz system (10 to 60)
+    and put a reporting instant on every control instant."""
+    if isinstance(rate, bool) or not (isinstance(rate, (int, float)) and math.isfinite(rate) and 10 <= rate <= 60):
+        raise SettingsError(f"pmu_rate must be 10 to 60 frames/s (IEEE C37.118.1 on a 60 Hz system), got {rate!r}")
+    n = control_period * rate
+    if abs(n - round(n)) > 1e-9:
+        raise SettingsError(f"pmu_rate {rate:g} frames/s puts no reporting instant on every control instant "
+                            f"(control period {control_period:g} s): use a multiple of {1 / control_period:g}")
 
 
 def _toml_value(v) -> str:

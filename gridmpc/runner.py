@@ -22,11 +22,12 @@ from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
 
-from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
+from .control import PMU_RATE, ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
 from .driver import AreaSpec, PlantDriver
 
 from .measured_modes import measured_modes
 from .metrics import j_omega, j_osc, j_tie, tie_column
+from .runconfig import check_pmu_rate
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +50,7 @@ def specs_for(ps: PowerSystem, bundles: list[ControllerBundle], settings: MPCSet
 def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: float | None = None,
                     areas="paper70-2areas", settings: MPCSettings | None = None, step: float = 0.005,
                     equivalent: str = "aggregate", estimator: str = "boundary",
-                    bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = 50.0,
+                    bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = PMU_RATE,
                     seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0,
                     update_models: bool = True, after_gen_trip: str = "stop") -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
@@ -62,6 +63,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     initial grid (the paper's setting). ``after_gen_trip``: "stop" (the controllers stop once a
     generator trips, the PSSs go on alone) or "keep" (see :func:`gridmpc.control.gen_trip_note`)."""
     settings = (settings or MPCSettings()).validate()
+    check_pmu_rate(pmu_rate, settings.dt)
     T = scenario.duration if duration is None else check_duration(duration)
     if bundles is None:
         bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator)
@@ -70,7 +72,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed,
                          pmu_noise=pmu_noise)
     _inject_grid_faults(driver.sim, scenario)
-    runtimes = [ControllerRuntime(b) for b in bundles]
+    tau = 1.0 / pmu_rate
+    runtimes = [ControllerRuntime(b, tau=tau) for b in bundles]
     sim = driver.sim
     n = int(round(T / settings.dt))
     model_lines = driver.model_lines_out()     # the lines out of service the models are built for
@@ -93,7 +96,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
             model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
             if new is not None:
                 bundles = new
-                runtimes = [ControllerRuntime(b) for b in bundles]
+                runtimes = [ControllerRuntime(b, tau=tau) for b in bundles]
         for rt in runtimes:
             x, y = driver.area_state(rt.name)
             now = driver.readings_at(t) if rt.needs_frames else None

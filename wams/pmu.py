@@ -12,10 +12,15 @@ mid-points (``dt`` for uniform reporting). The first reading reports ``f0`` and 
 second the first real estimate and ``rocof = 0``. A time stamp not after the previous one repeats the
 previous estimates. Frequency is computed from the *noisy* phasor, so phasor noise propagates.
 
-Noise (seeded, ``numpy.random.default_rng(seed)``; every call draws ``2 + 2 * n_lines`` normals, so
-the sequence does not depend on fault windows): the phasor gets a complex Gaussian relative error
-of RMS ``noise_tve`` (RMS total vector error), each line flow ``S = P + jQ`` a relative complex
-error of the same RMS. A "noise" fault adds an independent error of RMS ``value``.
+A generator PMU (``PMUConfig.gen`` set) also measures the unit's current phasor, reported as the
+unit's output ``gen_p + j gen_q = V conj(I)`` [pu, system base] at its terminal (what a PMU computes
+from its voltage and current phasors; no PMU measures rotor speed or angle).
+
+Noise (seeded, ``numpy.random.default_rng(seed)``; every call draws ``2 + 2 * n_lines`` normals, two
+more on a generator PMU, so the sequence does not depend on fault windows): the phasor gets a complex
+Gaussian relative error of RMS ``noise_tve`` (RMS total vector error), each line flow and the unit's
+output ``S = P + jQ`` a relative complex error of the same RMS. A "noise" fault adds an independent
+error of RMS ``value``.
 
 Faults (``set_fault(kind, until, value)``, active for true time ``start <= t < until``, then
 forgotten; a new fault of a kind replaces the old one):
@@ -25,7 +30,7 @@ dropout     ``measure`` returns None (internal estimation carries on)
 freeze      returns the last good reading again (same values) with the new time stamp and
             ``FLAG_STALE``; None if there was no good reading yet
 noise       extra noise of RMS ``value`` on the phasor and the flows
-bias        ``value`` [pu] added to ``vm`` and to every ``p``
+bias        ``value`` [pu] added to ``vm``, to every ``p`` and to ``gen_p``
 nan         ``vm`` is NaN (``FLAG_INVALID``)
 timestamp   the time stamp is ``t + value`` [s] (``FLAG_TIME_UNLOCKED``); estimation uses true t
 =========== ===========================================================================
@@ -110,7 +115,8 @@ class PMUConfig:
 @dataclass(frozen=True)
 class PMUReading:
     """One PMU frame. ``p``, ``q`` [pu] are read-only arrays in the order of ``line_ids``;
-    ``gen_speed`` [pu] and ``gen_angle`` [rad] are passed through from the plant (None if absent)."""
+    ``gen_p``, ``gen_q`` [pu, system base]: the unit's output at its terminal (generator PMUs only,
+    else None)."""
 
     pmu_id: str
     area: str
@@ -123,8 +129,8 @@ class PMUReading:
     line_ids: tuple[str, ...]
     p: np.ndarray
     q: np.ndarray
-    gen_speed: float | None = None
-    gen_angle: float | None = None
+    gen_p: float | None = None
+    gen_q: float | None = None
     flags: int = 0
 
     @property
@@ -165,6 +171,7 @@ class PMU:
         self.noise_tve = noise_tve
         self._rng = np.random.default_rng(seed)
         self._n = len(config.lines)
+        self._gen = config.gen is not None
         self._line_ids = config.line_ids
         self._faults: dict[str, tuple[float, float, float | None]] = {}  # kind -> (start, until, value)
         self._last_good: PMUReading | None = None
@@ -231,10 +238,10 @@ class PMU:
         self._freq, self._rocof = f, rocof
         return f, rocof
 
-    def measure(self, t: float, V: complex, S_lines: Any = (), gen_speed: float | None = None,
-                gen_angle: float | None = None) -> PMUReading | None:
-        """Frame at true time ``t`` [s] from the bus voltage phasor ``V`` [pu] and the complex flows
-        ``S_lines`` [pu] of the configured lines (in config order); None during a dropout."""
+    def measure(self, t: float, V: complex, S_lines: Any = (), S_gen: complex | None = None) -> PMUReading | None:
+        """Frame at true time ``t`` [s] from the bus voltage phasor ``V`` [pu], the complex flows
+        ``S_lines`` [pu] of the configured lines (in config order) and, on a generator PMU, the unit's
+        output ``S_gen`` [pu] (required there); None during a dropout."""
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
@@ -246,16 +253,22 @@ class PMU:
             S, size = None, len(S_lines)
         if size != n:
             raise ValueError(f"PMU {self.config.pmu_id!r}: expected {n} line flows, got {size}")
+        if self._gen:
+            if S_gen is None:
+                raise ValueError(f"PMU {self.config.pmu_id!r}: a generator PMU needs the unit's output S_gen")
+            Sg = complex(S_gen)
         faults = self.active_faults(t) if self._faults else _NO_FAULTS
 
-        z = self._rng.standard_normal(2 + 2 * n)  # always drawn: stream independent of faults
+        z = self._rng.standard_normal(2 + 2 * n + 2 * self._gen)  # always drawn: stream independent of faults
         sigma = math.hypot(self.noise_tve, faults.get("noise") or 0.0) if faults else self.noise_tve
         V = complex(V)
         if sigma > 0:
             s = sigma * _SQRT_HALF
             V *= complex(1.0 + s * z[0], s * z[1])
             if n:
-                S = S * (1.0 + s * (z[2::2] + 1j * z[3::2]))
+                S = S * (1.0 + s * (z[2:2 + 2 * n:2] + 1j * z[3:3 + 2 * n:2]))
+            if self._gen:
+                Sg *= complex(1.0 + s * z[-2], s * z[-1])
         vm, va = abs(V), math.atan2(V.imag, V.real)
         if math.isfinite(V.real) and math.isfinite(V.imag):
             freq, rocof = self._estimate(t, va)
@@ -265,6 +278,7 @@ class PMU:
             p, q = S.real.copy(), S.imag.copy()
         else:
             p = q = _EMPTY
+        gp, gq = (Sg.real, Sg.imag) if self._gen else (None, None)
 
         flags = 0
         t_out = t
@@ -274,6 +288,8 @@ class PMU:
                 vm += bias
                 if n:
                     p += bias
+                if self._gen:
+                    gp += bias
             if "nan" in faults:
                 vm = math.nan
             shift = faults.get("timestamp")
@@ -291,6 +307,8 @@ class PMU:
         finite = math.isfinite(vm) and math.isfinite(freq) and math.isfinite(rocof)
         if finite and n and not math.isfinite(float(np.add.reduce(p)) + float(np.add.reduce(q))):
             finite = bool(np.isfinite(p).all() and np.isfinite(q).all())   # an overflowing sum is no proof
+        if finite and self._gen and not (math.isfinite(gp) and math.isfinite(gq)):
+            finite = False
         if not finite:
             flags |= FLAG_INVALID
         if n:
@@ -300,9 +318,8 @@ class PMU:
         # the frozen dataclass filled directly (its __init__ only assigns: 3x faster on this hot path)
         reading = object.__new__(PMUReading)
         reading.__dict__.update(pmu_id=cfg.pmu_id, area=cfg.area, bus=cfg.bus, t=t_out, vm=vm, va=va, freq=freq,
-                                rocof=rocof, line_ids=self._line_ids, p=p, q=q,
-                                gen_speed=None if gen_speed is None else float(gen_speed),
-                                gen_angle=None if gen_angle is None else float(gen_angle), flags=flags)
+                                rocof=rocof, line_ids=self._line_ids, p=p, q=q, gen_p=gp, gen_q=gq,
+                                flags=flags)
         if not flags & FLAG_INVALID:
             self._last_good = reading
         return reading

@@ -12,10 +12,11 @@ non-finite measurement travels as placeholders with the invalid flag):
 ============= ==================================================================================
 dropout       not forwarded
 freeze        the last good frame of that PMU again, stamped now, flagged stale (none yet: dropped)
-noise         complex relative error of RMS ``value`` on the voltage phasor and on every line flow
-bias          ``value`` [pu] added to ``vm`` (not below 0) and to every ``p``
-value         ``vm`` = |value| and every ``p`` = value (bad data)
-nan           placeholders (vm = va = p = q = 0), flagged invalid
+noise         complex relative error of RMS ``value`` on the voltage phasor, every line flow and the
+              unit output
+bias          ``value`` [pu] added to ``vm`` (not below 0), to every ``p`` and to ``gen_p``
+value         ``vm`` = |value|, every ``p`` and ``gen_p`` = value (bad data)
+nan           placeholders (vm = va = p = q = gen_p = gen_q = 0), flagged invalid
 timestamp     ``t_meas`` shifted by ``value`` [s] (not below 0), flagged clock-unlocked
 ============= ==================================================================================
 
@@ -96,31 +97,42 @@ class MeasurementFaults:
             return replace(last, sender=f.sender, seq=f.seq, t_meas=f.t_meas, t_send=f.t_send,
                            flags=last.flags | FLAG_STALE)
         vm, va, p, q, flags, t = f.vm, f.va, np.array(f.p, float), np.array(f.q, float), f.flags, f.t_meas
+        gp, gq = f.gen_p, f.gen_q
+        gen = gp is not None
         s = act.get("noise")
         if s:
-            z = self._rng.standard_normal(2 + 2 * p.size) * (s * math.sqrt(0.5))
+            z = self._rng.standard_normal(2 + 2 * p.size + 2 * gen) * (s * math.sqrt(0.5))
             V = vm * complex(math.cos(va), math.sin(va)) * complex(1.0 + z[0], z[1])
             vm, va = abs(V), math.atan2(V.imag, V.real)
-            S = (p + 1j * q) * (1.0 + z[2::2] + 1j * z[3::2])
+            S = (p + 1j * q) * (1.0 + z[2:2 + 2 * p.size:2] + 1j * z[3:3 + 2 * p.size:2])
             p, q = S.real, S.imag
+            if gen:
+                Sg = complex(gp, gq) * complex(1.0 + z[-2], z[-1])
+                gp, gq = Sg.real, Sg.imag
         b = act.get("bias")
         if b is not None:
             vm = max(0.0, vm + b)
             p = p + b
+            if gen:
+                gp = gp + b
         v = act.get("value")
         if v is not None:
             vm = abs(v)
             p = np.full_like(p, v)
+            if gen:
+                gp = float(v)
         if "nan" in act:
             vm = va = 0.0
             p = np.zeros_like(p)
             q = np.zeros_like(q)
+            if gen:
+                gp = gq = 0.0
             flags |= FLAG_INVALID
         sh = act.get("timestamp")
         if sh is not None:
             t = max(0.0, t + sh)
             flags |= FLAG_TIME_UNLOCKED
-        return replace(f, vm=vm, va=va, p=p, q=q, flags=flags, t_meas=t)
+        return replace(f, vm=vm, va=va, p=p, q=q, gen_p=gp, gen_q=gq, flags=flags, t_meas=t)
 
     # ------------------------------------------------------------------ state snapshots
     def state(self, s):

@@ -19,7 +19,7 @@ def pmu_frame(**kw) -> PMUFrame:
 
 def gen_frame(**kw) -> PMUFrame:
     base = dict(pmu_id="G3", bus=55, line_ids=("55-54",), p=np.array([6.5]), q=np.array([1.5]),
-                gen_speed=1.0003, gen_angle=0.8123, flags=2)
+                gen_p=6.5003, gen_q=0.8123, flags=2)
     base.update(kw)
     return pmu_frame(**base)
 

@@ -74,7 +74,7 @@ MALFORMED = [
     ("unknown tag", mut("pmu", T="pmu2"), "unknown message type tag 'pmu2'", "tag"),
     ("list tag", mut("pmu", T=["pmu"]), "unknown message type tag", "tag"),
     ("bytes tag", mut("pmu", T=b"pmu"), "unknown message type tag", "tag"),
-    ("version 2", mut("pmu", V=2), "schema version 2 is not supported", "version"),
+    ("version 1", mut("pmu", V=1), "schema version 1 is not supported", "version"),
     ("version 0", mut("cmd", V=0), "schema version 0 is not supported", "version"),
     ("version bool", mut("pmu", V=True), "schema version True", "version"),
     ("version str", mut("pmu", V="1"), "schema version 1 is not supported", "version"),
@@ -161,7 +161,7 @@ MALFORMED = [
     ("params key", mut("fault", par={"a b": 1}), "params key: bad id", "name"),
     # consistency between fields
     ("line at other bus", mut("pmu", li=["2-1", "1-30", "1-61"]), "not measured at bus 1", "consistency"),
-    ("half gen data", mut("pmu", ws=1.0), "both be set", "consistency"),
+    ("half gen data", mut("pmu", gp=1.0), "both be set", "consistency"),
     ("complete but missing", mut("mset", ok=True), "contradicts missing", "consistency"),
     ("incomplete none missing", mut("mset", miss=[]), "complete=False contradicts", "consistency"),
     ("missing and present", mut("mset", miss=["B1"]), r"\['B1'\] are both missing and present", "consistency"),
@@ -178,7 +178,7 @@ MALFORMED = [
     ("frame lines count", mset_with(nl=[2]), r"frames.li: 3 values for 2 lines", "shape"),
     ("frame line count type", mset_with(nl=[3.0]), r"frames.nl: expected an int, got float", "type"),
     ("frame gen flag type", mset_with(gen=[0]), r"frames.gen: expected a bool, got int", "type"),
-    ("frame gen count", mset_with(gen=[True]), r"frames.ws: 0 values for 1 generator frames", "shape"),
+    ("frame gen count", mset_with(gen=[True]), r"frames.gp: 0 values for 1 generator frames", "shape"),
     ("frame NaN", mset_with(va=arr([NAN])), "PMUFrame.va: NaN", "nan"),
     ("frame inf", mset_with(p=arr([1.0, INF, 2.0])), "PMUFrame.p", "nonfinite"),
     ("frame bool bus", mset_with(bus=[True]), "PMUFrame.bus: expected an int, got bool", "type"),
@@ -189,7 +189,7 @@ MALFORMED = [
     ("frame bad area", mut("mset", ar="A 1"), "MeasurementSet.area", "name"),
     # batches of frames (plant -> WAMS)
     ("batch empty", batch_with(**{k: [] for k in ("snd", "seq", "id", "bus", "nl", "li", "gen", "fl")},
-                               **{k: arr([]) for k in ("tm", "ts", "vm", "va", "f", "rf", "p", "q", "ws", "wa")}),
+                               **{k: arr([]) for k in ("tm", "ts", "vm", "va", "f", "rf", "p", "q", "gp", "gq")}),
      "at least one frame", "shape"),
     ("batch not columns", mut("pmub", fr=[{"x": 1}]), "expected a map of frame columns", "type"),
     ("batch frame time", batch_with((pmu_frame(t_meas=1.0),)), "does not match the batch", "consistency"),
@@ -217,7 +217,7 @@ def test_mutation_helper_is_sound():
     for name in S:
         assert decode(mut(name)) == S[name]
     assert decode(mset_with()).complete
-    assert decode(mset_with((pmu_frame(), gen_frame(t_meas=1.25, flags=0)))).frames[1].gen_speed is not None
+    assert decode(mset_with((pmu_frame(), gen_frame(t_meas=1.25, flags=0)))).frames[1].gen_p is not None
     assert decode(batch_with()) == S["pmub"]
 
 
@@ -244,7 +244,7 @@ def test_int_accepted_where_float_expected():
 def test_none_gen_fields_and_optional_t_apply_decode():
     assert decode(mut("fault", ta=None)).t_apply is None
     g = decode(S["pmu_gen"].pack())
-    assert g.gen_speed == 1.0003 and g.gen_angle == 0.8123
+    assert g.gen_p == 6.5003 and g.gen_q == 0.8123
 
 
 # --------------------------------------------------------------- size limits
@@ -381,8 +381,8 @@ def test_registry_rejects_bare_string():
 def test_wire_format_is_pinned():
     d = msgpack.unpackb(S["pmu"].pack(), raw=False)
     assert list(d) == ["T", "V", "snd", "seq", "tm", "ts", "id", "ar", "bus", "vm", "va", "f", "rf", "li",
-                       "p", "q", "ws", "wa", "fl"]
-    assert d["T"] == "pmu" and d["V"] == 1 and d["li"] == ["1-2", "1-30", "1-61"]
+                       "p", "q", "gp", "gq", "fl"]
+    assert d["T"] == "pmu" and d["V"] == 2 and d["li"] == ["1-2", "1-30", "1-61"]
     assert d["p"] == {"dt": "<f8", "sh": [3], "b": np.array([2.5, -1.25, 0.75], "<f8").tobytes()}
     assert isinstance(d["p"]["b"], bytes)
     keys = {name: list(msgpack.unpackb(m.pack(), raw=False))[6:] for name, m in S.items()}

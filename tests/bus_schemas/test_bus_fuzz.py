@@ -151,8 +151,8 @@ def test_fuzz_random_valid_frames_round_trip():
         gen = bool(rng.integers(0, 2))
         f = pmu_frame(seq=i, bus=bus, line_ids=tuple(f"{bus}-{k}" for k in far), p=rng.normal(size=n),
                       q=rng.normal(size=n) * 1e3, vm=float(rng.uniform(0, 1.2)), va=float(rng.normal()),
-                      gen_speed=float(rng.uniform(0.9, 1.1)) if gen else None,
-                      gen_angle=float(rng.normal()) if gen else None, flags=int(rng.integers(0, 8)))
+                      gen_p=float(rng.uniform(-2, 9)) if gen else None,
+                      gen_q=float(rng.normal()) if gen else None, flags=int(rng.integers(0, 8)))
         assert decode(f.pack()) == f
         M.FAST_PATH = False
         try:
@@ -174,8 +174,8 @@ def test_fuzz_random_valid_sets_round_trip():
             gen = bool(rng.integers(0, 2))
             frames.append(pmu_frame(seq=j, pmu_id=f"P{j}", bus=bus, line_ids=tuple(f"{bus}-{k}" for k in far),
                                     p=rng.normal(size=n), q=rng.normal(size=n), vm=float(rng.uniform(0, 1.2)),
-                                    gen_speed=float(rng.uniform(0.9, 1.1)) if gen else None,
-                                    gen_angle=float(rng.normal()) if gen else None, flags=int(rng.integers(0, 2))))
+                                    gen_p=float(rng.uniform(-2, 9)) if gen else None,
+                                    gen_q=float(rng.normal()) if gen else None, flags=int(rng.integers(0, 2))))
         ms = M.MeasurementSet(sender="wams", seq=i, t_meas=1.25, t_send=1.3, area="A1", complete=True,
                               missing=(), frames=tuple(frames))
         raw = ms.pack()

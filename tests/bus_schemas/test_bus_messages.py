@@ -1,5 +1,6 @@
 """Message classes: round trip of every type, construction-time validation, equality, layout hash."""
 import dataclasses
+import math
 
 import msgpack
 import numpy as np
@@ -36,8 +37,10 @@ def test_every_type_is_sampled_and_tagged():
     assert {type(m) for m in SAMPLES.values()} == set(MESSAGE_TYPES.values())
     assert len(MESSAGE_TYPES) == 11
     for tag, cls in MESSAGE_TYPES.items():
-        # version 2: the frames of sets and batches travel as columns; the state carries lines_out
-        assert cls.TYPE == tag and cls.SCHEMA == (2 if tag in ("mset", "pmub", "state") else 1)
+        # version 2: the frames of sets and batches travel as columns; the state carries lines_out;
+        # the frame carries the unit output (gen_p, gen_q) instead of rotor speed and angle (3 for sets)
+        version = {"mset": 3, "pmub": 3, "state": 2, "pmu": 2}.get(tag, 1)
+        assert cls.TYPE == tag and cls.SCHEMA == version
 
 
 
@@ -45,7 +48,7 @@ def test_nested_frames_round_trip_with_arrays():
     ms = decode(SAMPLES["mset"].pack())
     assert isinstance(ms.frames, tuple) and all(isinstance(f, PMUFrame) for f in ms.frames)
     np.testing.assert_array_equal(ms.frames[0].p, [2.5, -1.25, 0.75])
-    assert ms.frames[1].gen_speed == 1.0003 and ms.missing == ("B9",)
+    assert ms.frames[1].gen_p == 6.5003 and ms.missing == ("B9",)
 
 
 def test_equality_detects_any_change():
@@ -118,9 +121,9 @@ CTOR_CASES = [
     (lambda: pmu_frame(line_ids=("1-1", "1-30", "1-61")), "to itself", "consistency"),
     (lambda: pmu_frame(line_ids=("1-2", "1-2", "1-61")), "duplicate", "consistency"),
     (lambda: pmu_frame(line_ids="1-2"), "expected a list of str", "type"),
-    (lambda: pmu_frame(gen_speed=1.0), "both be set", "consistency"),
+    (lambda: pmu_frame(gen_p=1.0), "both be set", "consistency"),
     (lambda: pmu_frame(flags=8), "undefined flag bits", "range"),
-    (lambda: gen_frame(gen_speed=-0.1), "gen_speed", "range"),
+    (lambda: gen_frame(gen_q=math.inf), "gen_q", "nonfinite"),
     (lambda: ControlCommand(sender="A1", seq=0, t_meas=1.0, t_send=1.0, area="A1", u=np.zeros(1),
                             input_names=("exc_G1",), mode="zero", answers=1.1), "later than t_meas",
      "consistency"),

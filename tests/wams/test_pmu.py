@@ -18,14 +18,14 @@ def run(pmu, angles, vm=1.02, S=S0, t0=0.0):
 
 
 def test_reading_fields():
-    r = PMU(CFG).measure(0.0, cmath.rect(1.03, 0.2), S0, gen_speed=1.001, gen_angle=0.5)
+    r = PMU(CFG).measure(0.0, cmath.rect(1.03, 0.2), S0)
     assert isinstance(r, PMUReading)
     assert (r.pmu_id, r.area, r.bus, r.t) == ("B1", "A2", 1, 0.0)
     assert r.vm == pytest.approx(1.03) and r.va == pytest.approx(0.2)
     assert r.line_ids == ("1-2", "1-27")
     np.testing.assert_allclose(r.p, S0.real)
     np.testing.assert_allclose(r.q, S0.imag)
-    assert (r.gen_speed, r.gen_angle, r.flags) == (1.001, 0.5, 0)
+    assert (r.gen_p, r.gen_q, r.flags) == (None, None, 0)
     assert r.freq == 60.0 and r.rocof == 0.0  # first reading
     assert r.phasor == pytest.approx(cmath.rect(1.03, 0.2))
     with pytest.raises(ValueError):
@@ -95,7 +95,7 @@ def test_noise_reproducible_and_statistics():
 
 
 def _steady(pmu, t):
-    return pmu.measure(t, cmath.rect(1.0, 0.1), S0, gen_speed=1.0)
+    return pmu.measure(t, cmath.rect(1.0, 0.1), S0)
 
 
 def test_fault_dropout_expires():
@@ -108,11 +108,11 @@ def test_fault_dropout_expires():
 
 def test_fault_freeze_repeats_last_good():
     pmu = PMU(CFG)
-    good = pmu.measure(0.0, cmath.rect(1.0, 0.1), S0, gen_speed=1.0)
+    good = pmu.measure(0.0, cmath.rect(1.0, 0.1), S0)
     pmu.set_fault("freeze", until=0.1)
-    fr = pmu.measure(0.02, cmath.rect(0.9, 0.3), 2 * S0, gen_speed=1.01)
+    fr = pmu.measure(0.02, cmath.rect(0.9, 0.3), 2 * S0)
     assert fr.t == 0.02 and fr.flags == FLAG_STALE and fr.stale
-    assert (fr.vm, fr.va, fr.freq, fr.gen_speed) == (good.vm, good.va, good.freq, good.gen_speed)
+    assert (fr.vm, fr.va, fr.freq) == (good.vm, good.va, good.freq)
     np.testing.assert_array_equal(fr.p, good.p)
     after = pmu.measure(0.1, cmath.rect(0.9, 0.3), 2 * S0)
     assert after.flags == 0 and after.vm == pytest.approx(0.9)
@@ -229,3 +229,27 @@ def test_placement_duplicates_and_unknown_refs():
         placement_from_dict("B1")
     with pytest.raises(ValueError):
         placement_from_dict({"pmus": []})
+
+
+GEN = PMUConfig("G3", "A2", 55, gen=3)
+
+
+def test_generator_pmu_unit_output():
+    """A generator PMU reports the unit's output S = V conj(I) it is given (no rotor quantities),
+    with the same relative noise as a line flow, the bias fault on gen_p, and needs S_gen."""
+    Sg = 6.5 + 1.5j
+    r = PMU(GEN).measure(0.0, cmath.rect(1.03, 0.2), S_gen=Sg)
+    assert (r.gen_p, r.gen_q) == (6.5, 1.5) and r.line_ids == () and r.flags == 0
+    with pytest.raises(ValueError, match="S_gen"):
+        PMU(GEN).measure(0.0, 1.0)
+    sig = 0.01
+    pmu = PMU(GEN, noise_tve=sig, seed=3)
+    rs = [pmu.measure(k * DT, 1.0, S_gen=Sg) for k in range(4000)]
+    e = np.array([complex(r.gen_p, r.gen_q) for r in rs]) / Sg - 1
+    assert math.sqrt(np.mean(np.abs(e) ** 2)) == pytest.approx(sig, rel=0.05)
+    b = PMU(GEN)
+    b.set_fault("bias", until=1.0, value=0.05)
+    rb = b.measure(0.0, 1.0, S_gen=Sg)
+    assert rb.gen_p == pytest.approx(6.55) and rb.gen_q == 1.5 and rb.vm == pytest.approx(1.05)
+    n = PMU(GEN)
+    assert n.measure(0.0, 1.0, S_gen=complex(np.nan, 0)).flags & FLAG_INVALID
