@@ -50,6 +50,14 @@ class ControllerRuntime:
     def __init__(self, bundle: ControllerBundle, tau: float = PMU_INTERVAL):
         self.b = bundle
         self.tau = tau
+        self.dse = bundle.dse
+        if self.dse is not None:
+            needed = bundle.estimator.needed
+            self._own_names = [needed[i] for i in bundle.own_pos]
+            a = bundle.area
+            self._gen_ids = [f"G{g}" for g in a.generators]
+            self._tcsc_ids = [(f"B{f}", f"{f}-{t}", f"B{t}") for _i, f, t in self.dse.tcsc]
+            self._speed_names = [f"G{g}.omega" for g in a.generators]
         self.ties = [(f"B{t.bus}", f"{t.bus}-{t.far}") for t in bundle.area.ties]
         self.boundary = isinstance(bundle.estimator, BoundaryEstimator)
         self.needs_frames = self.boundary or bundle.mpc.use_ties
@@ -102,8 +110,10 @@ class ControllerRuntime:
     def state_problem(self, x: np.ndarray, y: np.ndarray | None) -> str | None:
         """Why a state snapshot cannot be used (None if it can)."""
         x = np.asarray(x, float)
-        if x.shape != (len(self.b.estimator.cols),):
+        if x.shape != (len(self.b.ext_pos),):
             return "layout"
+        if not x.size:
+            return None
         if not np.isfinite(x).all() or (y is not None and not np.isfinite(y).all()):
             return "nonfinite"
         if y is not None and np.any(np.abs(y) > Y_MAX):
@@ -112,17 +122,86 @@ class ControllerRuntime:
             return "frozen"
         return None
 
+    # ------------------------------------------------------------------ PMU state estimation
+    def feed(self, series) -> None:
+        """Pass the frames of every reporting instant not yet seen (``series``: (stamp, {pmu id:
+        frame}) in time order) to the area's state estimator; a frame the degradation rules reject
+        is a missing one for it."""
+        dse = self.dse
+        if dse is None or not series:
+            return
+        ng = len(self._gen_ids)
+        nt = len(self._tcsc_ids)
+        for ts, frames in series:
+            if dse.t is not None and ts <= dse.t + 1e-9:
+                continue
+            V = np.zeros(ng, complex)
+            S = np.zeros(ng, complex)
+            ok = np.zeros(ng, bool)
+            fq = np.full(ng, np.nan)
+            for i, pid in enumerate(self._gen_ids):
+                f = frames.get(pid)
+                if f is None:
+                    continue
+                why = self.reading_problem(f, ts)
+                if why is None and (f.gen_p is None or not (abs(f.gen_p) <= S_MAX and abs(f.gen_q) <= S_MAX)):
+                    why = "range"
+                if why is not None:
+                    self.rejected[f"unit_reading_{why}"] += 1
+                    continue
+                V[i] = f.vm * np.exp(1j * f.va)
+                S[i] = complex(f.gen_p, f.gen_q)
+                ok[i] = True
+                fq[i] = f.freq
+            tm = None
+            if nt:
+                Vf, Vt, Sf, tok = (np.zeros(nt, complex), np.zeros(nt, complex), np.zeros(nt, complex),
+                                   np.zeros(nt, bool))
+                for k, (pf, lid, pt) in enumerate(self._tcsc_ids):
+                    ff, ft = frames.get(pf), frames.get(pt)
+                    if ff is None or ft is None or self.reading_problem(ff, ts) or self.reading_problem(ft, ts):
+                        continue
+                    try:
+                        j = list(ff.line_ids).index(lid)
+                    except ValueError:
+                        continue
+                    Vf[k], Vt[k] = ff.vm * np.exp(1j * ff.va), ft.vm * np.exp(1j * ft.va)
+                    Sf[k] = ff.p[j] + 1j * ff.q[j]
+                    tok[k] = True
+                tm = (Vf, Vt, Sf, tok)
+            u = dse.u_at(dse.t) if dse.t is not None else np.zeros(len(dse.inputs))
+            dse.step(ts, V, S, ok, fq, u, tm)
+
+    def own_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(own states in the estimator's ``needed`` order at the own positions, own speed
+        deviations) from the state estimator; MissingMeasurement if a unit is unobservable."""
+        dse = self.dse
+        lost = dse.unobservable()
+        if lost:
+            self.rejected["unit_unobservable"] += 1
+            raise MissingMeasurement(f"units {', '.join(lost)} unobservable (no usable PMU frame for "
+                                     f"{dse.s.unobservable_after:g} s)")
+        return dse.values(self._own_names), dse.values(self._speed_names) - 1.0
+
     def estimate(self, t, x_data, frames_now, frames_prev):
         """(x_hat, p): model state and tie-power deviations from the data; MissingMeasurement if
         something needed is not there."""
         b = self.b
-        if x_data is None:
+        if x_data is None and (self.dse is None or b.ext_pos.size):
             raise MissingMeasurement("no state snapshot")
+        if x_data is None:
+            x_data = np.zeros(0)
         why = self.state_problem(x_data, None)
         if why is not None:
             self.rejected[f"state_{why}"] += 1
             raise MissingMeasurement(f"state snapshot unusable ({why})")
         self._last_x = np.array(x_data, float)
+        if self.dse is not None:
+            own, self._y_est = self.own_estimate()
+            full = np.empty(len(b.estimator.needed))
+            full[b.own_pos] = own
+            full[b.ext_pos] = x_data
+            x_data = full
         p = None
         Va = Sa = None
         if self.needs_frames:
@@ -140,11 +219,26 @@ class ControllerRuntime:
         return xhat, p
 
     def step(self, t: float, x_data: np.ndarray | None, y: np.ndarray | None, frames_now: dict | None,
-             frames_prev: dict | None) -> StepInfo:
+             frames_prev: dict | None, series=None) -> StepInfo:
         """The move at t. Missing data are bridged with the model's own prediction for up to
         MAX_PREDICT steps (mode "predicting"); after that MissingMeasurement propagates (the caller
-        sends zero)."""
+        sends zero). ``series``: the frames of the reporting instants up to t (see :meth:`feed`),
+        for a controller that estimates its own state from PMUs (then ``y`` is not used)."""
+        self.feed(series)
+        try:
+            info = self._step(t, x_data, y, frames_now, frames_prev)
+        except MissingMeasurement:
+            if self.dse is not None:
+                self.dse.command(t + self.b.mpc.settings.delay, np.zeros(len(self.b.u_index)))
+            raise
+        if self.dse is not None:
+            self.dse.command(t + self.b.mpc.settings.delay, info.u)
+        return info
+
+    def _step(self, t, x_data, y, frames_now, frames_prev) -> StepInfo:
         b = self.b
+        if self.dse is not None:
+            y = None
         if x_data is not None and y is not None:
             why = self.state_problem(x_data, y)
             if why in ("nonfinite", "range"):
@@ -162,13 +256,15 @@ class ControllerRuntime:
             if info.mode == "mpc":
                 info.mode = "predicting"
             return info
+        if self.dse is not None:
+            y = self._y_est
         return b.mpc.step(xhat, y, p, t)
 
 
 # ---------------------------------------------------------------------------------- topology
 def rebuild_for_lines(ps: PowerSystem, lines: frozenset, bundles: list[ControllerBundle], scheme: str, areas,
                       settings: MPCSettings, equivalent: str = "aggregate", estimator: str = "boundary",
-                      only: str | None = None):
+                      only: str | None = None, state: str = "ideal", pmu_noise: float = 0.0):
     """Controllers of ``scheme`` rebuilt for the grid with the line rows ``lines`` out of service
     (linearized at that topology's power flow: :meth:`PowerSystem.after`). Returns (bundles, note);
     bundles is None, with the reason in the note, when the new grid has no power flow (an island),
@@ -177,12 +273,12 @@ def rebuild_for_lines(ps: PowerSystem, lines: frozenset, bundles: list[Controlle
     (``bundles`` then holds just the running one). Used alike by the in-process runner and the
     area-controller process, each when the lines out of service of its state snapshot change."""
     return rebuild_for_topology(ps, Topology(lines_out=frozenset(lines)), bundles, scheme, areas, settings,
-                                equivalent, estimator, only)
+                                equivalent, estimator, only, state, pmu_noise)
 
 
 def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[ControllerBundle], scheme: str, areas,
                          settings: MPCSettings, equivalent: str = "aggregate", estimator: str = "boundary",
-                         only: str | None = None):
+                         only: str | None = None, state: str = "ideal", pmu_noise: float = 0.0):
     """:func:`rebuild_for_lines` for a whole topology: None with a note for one that still holds a
     fault, tripped machines or load steps (no steady state of this kind)."""
     if topo.faults or topo.stub_faults:
@@ -194,7 +290,7 @@ def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[Controll
     try:
         new = build_controllers(ps_new, scheme, areas if isinstance(areas, str) or areas is None else areas.name,
                                 settings, equivalent=equivalent, estimator=estimator,
-                                only=only if scheme != "central" else None)
+                                only=only if scheme != "central" else None, state=state, pmu_noise=pmu_noise)
     except Exception as exc:  # noqa: BLE001 - any failure keeps the running controllers
         return None, f"rebuild for lines out {lines} failed ({exc}): models kept"
     if len(new) != len(bundles):
@@ -203,6 +299,9 @@ def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[Controll
         if (old.name != b.name or list(old.model.input_names) != list(b.model.input_names)
                 or not np.array_equal(np.asarray(old.estimator.cols), np.asarray(b.estimator.cols))):
             return None, f"rebuilt {b.name} does not match the running one: models kept"
+    for old, b in zip(bundles, new):
+        if old.dse is not None and b.dse is not None:
+            b.dse = old.dse       # the units' estimators do not depend on the network: they go on
     _log.info("controllers rebuilt for the grid with lines out: %s", lines)
     return new, f"models rebuilt for lines out: {lines}"
 

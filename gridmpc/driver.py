@@ -40,7 +40,7 @@ class AreaSpec:
     @classmethod
     def from_bundle(cls, ps: PowerSystem, b, u_max: float) -> "AreaSpec":
         pmus = list(b.area.pmus)
-        cols = np.asarray(b.estimator.cols, int)
+        cols = b.snapshot_cols
         return cls(name=b.name, input_index=b.u_index.copy(), input_names=list(b.model.input_names),
                    state_cols=cols, state_names=[ps.state_names[i] for i in cols], gen_index=b.gen_index.copy(),
                    pmus=pmus, u_max=u_max)
@@ -114,6 +114,7 @@ class PlantDriver:
         self._order = 0
         self.u = ps.u0.copy()
         self.readings: dict[float, dict[str, PMUReading]] = {}   # t -> pmu id -> reading (last second)
+        self.truth: list[tuple[float, np.ndarray, np.ndarray]] = []   # (t, angles, speeds) at every reading
         self.applied = 0
         self.clipped = 0
         self._next_pmu = 0
@@ -191,12 +192,19 @@ class PlantDriver:
                 out[pmu.config.pmu_id] = r
         key = round(t, 9)
         self.readings[key] = out
+        xm = ps.view(x, "mac")
+        self.truth.append((t, xm[0].copy(), xm[1].copy()))
         for old in [k for k in self.readings if k < t - 1.0]:
             del self.readings[old]
         return list(out.values())
 
     def readings_at(self, t: float) -> dict[str, PMUReading]:
         return self.readings.get(round(t, 9), {})
+
+    def readings_since(self, t0: float | None, t1: float) -> list[tuple[float, dict[str, PMUReading]]]:
+        """(stamp, readings) of the reporting instants in (t0, t1] (all kept ones for t0 None), in order."""
+        lo = -math.inf if t0 is None else round(t0, 9) + 1e-12
+        return [(k, self.readings[k]) for k in sorted(self.readings) if lo < k <= round(t1, 9) + 1e-12]
 
     # ------------------------------------------------------------------ topology
     def model_lines_out(self) -> frozenset:

@@ -48,3 +48,27 @@ def tie_column(cols) -> str:
         if c.startswith("P_") and f"Q_{c[2:]}" in cols:
             return c
     raise KeyError("no monitored line in the time series: J_tie needs one")
+
+
+def estimation_errors(t_est, delta_est, omega_est, t_true, delta_true, omega_true, weights, t0: float) -> dict:
+    """RMS errors of estimated rotor angles and speeds (arrays (times, units)) against the true ones,
+    over the estimate's instants t >= t0 that the truth also has (within 1e-6 s). Angles relative to
+    the units' own centre of inertia (``weights``: H S of each unit), so that a common angle offset is
+    not an error. Returns angle_rmse_deg, speed_rmse_pu, angle_max_deg, speed_max_pu, samples."""
+    t_est, t_true = np.asarray(t_est, float), np.asarray(t_true, float)
+    k = np.searchsorted(t_true, t_est - 1e-6)
+    k = np.clip(k, 0, max(len(t_true) - 1, 0))
+    ok = (t_est >= t0 - 1e-9) & (np.abs(t_true[k] - t_est) < 1e-6) if len(t_true) else np.zeros(len(t_est), bool)
+    if not ok.any():
+        return {"angle_rmse_deg": None, "speed_rmse_pu": None, "angle_max_deg": None, "speed_max_pu": None,
+                "samples": 0}
+    w = np.asarray(weights, float) / np.sum(weights)
+
+    def rel(d):
+        return d - (d @ w)[:, None]
+    ea = rel(np.asarray(delta_est)[ok]) - rel(np.asarray(delta_true)[k[ok]])
+    ew = np.asarray(omega_est)[ok] - np.asarray(omega_true)[k[ok]]
+    return {"angle_rmse_deg": float(np.degrees(np.sqrt(np.mean(ea ** 2)))),
+            "speed_rmse_pu": float(np.sqrt(np.mean(ew ** 2))),
+            "angle_max_deg": float(np.degrees(np.max(np.abs(ea)))), "speed_max_pu": float(np.max(np.abs(ew))),
+            "samples": int(ok.sum())}

@@ -28,6 +28,7 @@ from .driver import AreaSpec, PlantDriver
 from .measured_modes import measured_modes
 from .metrics import j_omega, j_osc, j_tie, tie_column
 from .runconfig import check_pmu_rate
+from .metrics import estimation_errors
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ class RunResult:
     bundles: list[ControllerBundle]
     wall_s: float
     summary: dict = field(default_factory=dict)
+    truth: list = field(default_factory=list)     # (t, angles, speeds) of every machine at each PMU reading
 
 
 def specs_for(ps: PowerSystem, bundles: list[ControllerBundle], settings: MPCSettings) -> list[AreaSpec]:
@@ -52,7 +54,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                     equivalent: str = "aggregate", estimator: str = "boundary",
                     bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = PMU_RATE,
                     seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0,
-                    update_models: bool = True, after_gen_trip: str = "stop") -> RunResult:
+                    update_models: bool = True, after_gen_trip: str = "stop", state: str = "ideal") -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
 
     ``delay``: a fixed dead time [s] between a measurement and the application of the command
@@ -61,12 +63,16 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     trip (or reclosure) has changed the grid, the controllers are rebuilt at the next control
     instant for the new topology (:func:`gridmpc.control.rebuild_for_lines`); False keeps the models of the
     initial grid (the paper's setting). ``after_gen_trip``: "stop" (the controllers stop once a
-    generator trips, the PSSs go on alone) or "keep" (see :func:`gridmpc.control.gen_trip_note`)."""
+    generator trips, the PSSs go on alone) or "keep" (see :func:`gridmpc.control.gen_trip_note`).
+    ``state``: "pmu" (each controller estimates its own area's state from its PMUs, assuming their
+    noise is ``pmu_noise``: ``area_controller.dse``) or "ideal" (the plant's exact states: a
+    benchmark, not deployable)."""
     settings = (settings or MPCSettings()).validate()
     check_pmu_rate(pmu_rate, settings.dt)
     T = scenario.duration if duration is None else check_duration(duration)
     if bundles is None:
-        bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator)
+        bundles = build_controllers(ps, scheme, areas, settings, equivalent=equivalent, estimator=estimator,
+                                    state=state, pmu_noise=pmu_noise)
     for b in bundles:
         b.mpc.reset()
     driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed,
@@ -92,7 +98,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
         lines = driver.model_lines_out()
         if update_models and bundles and lines != model_lines:
             model_lines = lines
-            new, note = rebuild_for_lines(ps, lines, bundles, scheme, areas, settings, equivalent, estimator)
+            new, note = rebuild_for_lines(ps, lines, bundles, scheme, areas, settings, equivalent, estimator,
+                                          state=state, pmu_noise=pmu_noise)
             model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
             if new is not None:
                 bundles = new
@@ -101,11 +108,12 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
             x, y = driver.area_state(rt.name)
             now = driver.readings_at(t) if rt.needs_frames else None
             prev = driver.readings_at(max(t - rt.tau, 0.0)) if rt.needs_frames else None
+            series = driver.readings_since(rt.dse.t, t) if rt.dse is not None else None
             try:
                 if stopped:
                     u = np.zeros(len(rt.b.u_index))
                 else:
-                    u = rt.step(t, x, y, now, prev).u
+                    u = rt.step(t, x, y, now, prev, series).u
             except MissingMeasurement as exc:
                 log.warning("%s: %s; zero input", rt.name, exc)
                 u = np.zeros(len(rt.b.u_index))
@@ -115,8 +123,13 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     driver.advance(T)
     sim.finish()
     wall = time.perf_counter() - w0
-    res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall)
+    res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall, truth=driver.truth)
     res.summary = summarize(res, scenario, settings, areas)
+    res.summary["state"] = state
+    res.summary["pmu_noise"] = pmu_noise
+    res.summary["pmu_rate"] = pmu_rate
+    if state == "pmu" and bundles:
+        res.summary["estimation"] = estimation_summary(res, clearing_time(scenario) + 0.2)
     res.summary["model_updates"] = model_updates
     return res
 
@@ -138,6 +151,27 @@ def _inject_grid_faults(sim: Simulator, scenario: Scenario) -> None:
     if skipped:
         log.warning("in-process run: %d injected faults (%s) need gridmpc launch and are skipped",
                     len(skipped), ", ".join(sorted(set(skipped))))
+
+
+def estimation_summary(res: RunResult, t0: float) -> dict:
+    """Per controller: RMS errors of its state estimator against the plant's states from t0 on
+    (``gridmpc.metrics.estimation_errors``) and its counters."""
+    from area_controller.areas import inertia
+
+    M = inertia(res.ps)
+    tt = np.array([r[0] for r in res.truth])
+    out = {}
+    for b in res.bundles:
+        d = b.dse
+        if d is None or not d.history:
+            continue
+        gi = d.gidx
+        th = np.array([h[0] for h in d.history])
+        e = estimation_errors(th, np.array([h[1] for h in d.history]), np.array([h[2] for h in d.history]),
+                              tt, np.array([r[1][gi] for r in res.truth]), np.array([r[2][gi] for r in res.truth]),
+                              M[gi], t0)
+        out[b.name] = {**e, **{k: int(v) for k, v in d.stats.items()}}
+    return out
 
 
 def clearing_time(scenario: Scenario) -> float:
