@@ -70,6 +70,7 @@ class DSESettings:
     nis_reject: float = 30.0        # normalised innovation squared (2 dof) above which a frame is rejected
     reinit_after: int = 6           # consecutive rejected frames before a re-initialisation
     jump_grace: int = 6             # frames after a voltage jump without the innovation gate
+    settle_frames: int = 12         # frames after a re-initialisation before the unit counts as observable
     unobservable_after: float = 0.25  # s without a usable frame before a unit is unobservable
     jump_dv: float = 0.005          # pu: a terminal voltage off the straight line through the two previous
                                     # frames by more than this (or 6 noise_tve) has jumped (a switching)
@@ -319,6 +320,7 @@ class AreaDSE:
         self.silent = np.zeros(nu)            # s since the last usable frame
         self.rejects = np.zeros(nu, int)      # consecutive innovation rejections
         self.grace = np.zeros(nu, int)        # frames left without the innovation gate (after a jump)
+        self.settle = np.zeros(nu, int)       # frames left before a re-initialised unit counts as observable
         self.stats = {"frames": 0, "updates": 0, "skipped": 0, "rejected": 0, "reinit": 0, "repairs": 0}
         self.history: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.commands: list[tuple[float, np.ndarray]] = []   # (application time, u) of the controller's commands
@@ -331,7 +333,9 @@ class AreaDSE:
     # ------------------------------------------------------------------ results
     @property
     def observable(self) -> np.ndarray:
-        return self.ready & (self.silent < self.s.unobservable_after)
+        """Units with an estimate to use: initialised, a usable frame within ``unobservable_after``,
+        and not within ``settle_frames`` of a re-initialisation."""
+        return self.ready & (self.silent < self.s.unobservable_after) & (self.settle == 0)
 
     def unobservable(self) -> list[str]:
         return [f"G{g}" for g, ok in zip(self.gens, self.observable) if not ok]
@@ -475,11 +479,18 @@ class AreaDSE:
              + np.where(jump[:, None], np.asarray(self.s.q_jump, float)[None, :] ** 2, 0.0))
         Sq = np.zeros((self.nu, 6, 6))
         Sq[:, range(6), range(6)] = np.sqrt(q)
+        lost = self.ready & (self.silent >= self.s.unobservable_after)   # before this frame
+        x_keep, S_keep = self.ukf.x[lost].copy(), self.ukf.S[lost].copy()
         self.ukf.predict(lambda X: model.propagate(X, Ws, va, vb, pa, pb, h), Sq)
+        if lost.any():
+            # an unobservable unit is not predicted on with a stale input: its estimate waits, frozen,
+            # for the frame that re-initialises it
+            self.ukf.set(x_keep, S_keep, np.flatnonzero(lost))
         self.Vm1, self.V, self.W = Vt0, Vt1, W1
         # measurement update
-        use = ok & self.ready
+        use = ok & self.ready & ~lost
         self.silent = np.where(ok, 0.0, self.silent + dt)
+        self.settle = np.maximum(self.settle - 1, 0)
         if use.any():
             Z = I if self.s.input == "voltage" else V
             Sr = self._noise(Vt1, I)
@@ -498,11 +509,13 @@ class AreaDSE:
             if again.any():
                 self.stats["reinit"] += int(again.sum())
                 self._init_units(again, V, Sg, freq)
+                self.settle[again] = self.s.settle_frames
         self.stats["skipped"] += int((~ok).sum())
         # units that were never initialised, or came back after being unobservable
         back = ok & ~use
         if back.any():
             self._init_units(back, V, Sg, freq)
+            self.settle[back & lost] = self.s.settle_frames
         self.stats["repairs"] = self.ukf.repairs
         self._tcsc_step(dt, u, tcsc_meas)
         self._record(t)

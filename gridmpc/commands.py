@@ -74,7 +74,8 @@ def cmd_run(args) -> int:
     ps, sc = _setup(args)
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
                           step=args.step, estimator=_estimator(args), progress=_bar(f"{args.scheme}", enabled=not args.quiet),
-                          update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip)
+                          update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip,
+                          state=args.state, pmu_noise=args.pmu_noise, pmu_rate=args.pmu_rate)
     for u in res.summary.get("model_updates", []):
         print(f"t = {u['t']:.2f} s: {u['note']}")
     s = write_run(Path(args.out), res, areas=_areas(args, ps))
@@ -84,6 +85,9 @@ def cmd_run(args) -> int:
     print(f"{args.scheme}: J_omega = {s['J_omega']:.4e} pu^2 s, J_tie = {s['J_tie']:.4f} pu^2 s, "
           f"inter-area mode on {sig}: {f:.3f} Hz, damping {100 * zeta:.1f} %, wall {res.wall_s:.2f} s; "
           f"results in {args.out}")
+    for area, e in (s.get("estimation") or {}).items():
+        if e.get("angle_rmse_deg") is not None:
+            print(f"  {area}: state estimation RMS error {e['angle_rmse_deg']:.3f} deg, {e['speed_rmse_pu']:.2e} pu")
     return 0
 
 
@@ -122,13 +126,51 @@ def cmd_compare(args) -> int:
             bar.set_postfix_str(scheme)
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
                                   estimator=_estimator(args), update_models=not args.no_model_update,
-                                  after_gen_trip=args.after_gen_trip)
+                                  after_gen_trip=args.after_gen_trip, state=args.state,
+                                  pmu_noise=args.pmu_noise, pmu_rate=args.pmu_rate)
             write_run(out / scheme, res, areas=_areas(args, ps))
             results[scheme] = res
             bar.update(1)
     table = write_comparison(out, results, areas=_areas(args, ps))
     print(table)
     return 0
+
+
+def _tve(v: str) -> float:
+    import argparse
+    import math
+
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {v!r}") from None
+    if not (math.isfinite(x) and 0.0 <= x <= 0.5):
+        raise argparse.ArgumentTypeError(f"must be an RMS TVE fraction in [0, 0.5] (0.002 = 0.2 %), got {v}")
+    return x
+
+
+def _rate(v: str) -> float:
+    import argparse
+
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {v!r}") from None
+    if not 10.0 <= x <= 60.0:
+        raise argparse.ArgumentTypeError(f"must be 10 to 60 frames/s (IEEE C37.118.1, 60 Hz system), got {v}")
+    return x
+
+
+def state_options(sp) -> None:
+    """--state, --pmu-noise, --pmu-rate (run, compare, launch)."""
+    sp.add_argument("--state", choices=("pmu", "ideal"), default="pmu",
+                    help="where each controller's own-area state comes from: 'pmu' (default: a dynamic state "
+                         "estimator on its own PMUs) or 'ideal' (the plant's exact states: a benchmark, not "
+                         "deployable)")
+    sp.add_argument("--pmu-noise", dest="pmu_noise", type=_tve, default=0.0, metavar="TVE",
+                    help="RMS total vector error of every PMU as a fraction (0.002 = 0.2 %%; default 0)")
+    sp.add_argument("--pmu-rate", dest="pmu_rate", type=_rate, default=60.0,
+                    help="PMU reporting rate [frames/s] (10 to 60; default 60)")
 
 
 def closed_loop_options(sp) -> None:
@@ -157,6 +199,7 @@ def closed_loop_options(sp) -> None:
     sp.add_argument("--estimator", choices=("boundary", "coi"), default=None,
                     help="equivalents' states from the area's boundary PMUs, or the neighbours' true centre of inertia "
                          "(default: the area configuration's estimator key, else boundary)")
+    state_options(sp)
     sp.add_argument("--no-model-update", dest="no_model_update", action="store_true",
                     help="keep the controllers' models of the initial grid after a line trip (the paper's "
                          "setting; by default they are rebuilt for the new topology)")

@@ -46,6 +46,15 @@ class AreaSpec:
                    pmus=pmus, u_max=u_max)
 
 
+def frame_of(r: PMUReading, sender: str, seq: int, t_send: float):
+    """The bus message (``bus_schemas.PMUFrame``) of a reading."""
+    from bus_schemas import PMUFrame
+
+    return PMUFrame(sender=sender, seq=seq, t_meas=r.t, t_send=t_send, pmu_id=r.pmu_id, area=r.area, bus=r.bus,
+                    vm=r.vm, va=r.va, freq=r.freq, rocof=r.rocof, line_ids=tuple(r.line_ids), p=r.p, q=r.q,
+                    gen_p=r.gen_p, gen_q=r.gen_q, flags=r.flags)
+
+
 @dataclass(order=True)
 class Pending:
     t_apply: float

@@ -41,22 +41,16 @@ from collections import Counter
 
 import numpy as np
 
-from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, PMUFrame, Status, Trace, layout_hash
+from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, Status, Trace, layout_hash
 
 from .bus import Bus
 from .context import RunContext
-from .driver import PlantDriver
+from .driver import PlantDriver, frame_of
 from .guard import ActuatorGuard
 from .faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
 from .results import timeseries_table
 
 TOL = 1e-9
-
-
-def frame_of(r, sender: str, seq: int, t_send: float) -> PMUFrame:
-    return PMUFrame(sender=sender, seq=seq, t_meas=r.t, t_send=t_send, pmu_id=r.pmu_id, area=r.area, bus=r.bus,
-                    vm=r.vm, va=r.va, freq=r.freq, rocof=r.rocof, line_ids=tuple(r.line_ids), p=r.p, q=r.q,
-                    gen_p=r.gen_p, gen_q=r.gen_q, flags=r.flags)
 
 
 def publish_frames(bus: Bus, readings, t_send: float) -> None:

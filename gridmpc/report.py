@@ -24,6 +24,21 @@ def improvement(J: float, J_none: float, J_central: float) -> float:
     return float(100.0 * (J_none - J) / den) if abs(den) > 0 else float("nan")
 
 
+def state_label(summary: dict) -> str:
+    """Where the controllers' own states came from, and the worst area's estimation errors:
+    "pmu 0.2 % TVE: 0.12 deg, 3.1e-05 pu", "ideal (benchmark)", or "-" without controllers."""
+    if not summary.get("controllers"):
+        return "-"
+    st = summary.get("state", "ideal")
+    if st != "pmu":
+        return "ideal (benchmark)"
+    est = summary.get("estimation") or {}
+    a = [e["angle_rmse_deg"] for e in est.values() if e.get("angle_rmse_deg") is not None]
+    w = [e["speed_rmse_pu"] for e in est.values() if e.get("speed_rmse_pu") is not None]
+    lab = f"pmu {100 * summary.get('pmu_noise', 0.0):g} % TVE"
+    return lab + (f": {max(a):.2f} deg, {max(w):.1e} pu" if a else "")
+
+
 def write_comparison(out: Path, results: dict, areas=None) -> str:
     """comparison.csv, comparison.md and the figures; returns the markdown table."""
     out = Path(out)
@@ -35,18 +50,19 @@ def write_comparison(out: Path, results: dict, areas=None) -> str:
         e = s[k]
         z, f, _ = first_damping(e.get("modes_measured", []), sig)
         rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc), z, f,
-                     e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan"), e.get("J_osc", float("nan"))))
+                     e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan"), e.get("J_osc", float("nan")),
+                     state_label(e)))
     with open(out / "comparison.csv", "w") as fh:
-        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},freq_Hz_{sig},qp_ms_p99,J_osc\n")
+        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},freq_Hz_{sig},qp_ms_p99,J_osc,state\n")
         for r in rows:
-            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.4f},{r[7]:.6e}\n")
+            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.4f},{r[7]:.6e},\"{r[8]}\"\n")
     lines = [f"| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | inter-area mode on {sig} | QP p99 [ms] "
-             "| J_osc [pu²s] |",
-             "|---|---|---|---|---|---|---|"]
+             "| J_osc [pu²s] | own state (worst area's RMS angle, speed error) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mode = "no valid mode" if np.isnan(r[4]) else f"{r[5]:.2f} Hz, {100 * r[4]:.1f} %"
         lines.append(f"| {r[0]} | {r[1]:.4e} | {r[2]:.4f} | {r[3]:.1f} | {mode} | "
-                     f"{'' if np.isnan(r[6]) else f'{r[6]:.3f}'} | {r[7]:.4e} |")
+                     f"{'' if np.isnan(r[6]) else f'{r[6]:.3f}'} | {r[7]:.4e} | {r[8]} |")
     sc = next(iter(results.values()))
     head = (f"Case {sc.ps.case.name}, scenario {s['none']['scenario']}, {s['none']['duration_s']:.0f} s. "
             f"J from the fault clearing ({s['none']['clearing_time_s']:g} s) to the end; improvement = "

@@ -77,7 +77,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
         b.mpc.reset()
     driver = PlantDriver(ps, scenario, specs_for(ps, bundles, settings), step=step, pmu_rate=pmu_rate, seed=seed,
                          pmu_noise=pmu_noise)
-    _inject_grid_faults(driver.sim, scenario)
+    tamper = _inject_grid_faults(driver.sim, scenario)
+    tampering = _Tampering(tamper) if tamper is not None else None
     tau = 1.0 / pmu_rate
     runtimes = [ControllerRuntime(b, tau=tau) for b in bundles]
     sim = driver.sim
@@ -90,6 +91,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     for k in range(n):
         t = k * settings.dt
         driver.advance(t)
+        if tampering is not None:
+            tampering(driver)
         if bundles and not stopped:
             stopped = gen_trip_note(driver.gens_out(), after_gen_trip)
             if stopped:
@@ -131,26 +134,65 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     if state == "pmu" and bundles:
         res.summary["estimation"] = estimation_summary(res, clearing_time(scenario) + 0.2)
     res.summary["model_updates"] = model_updates
+    if tamper is not None:
+        res.summary["measurement_faults"] = dict(tamper.applied)
     return res
 
 
-def _inject_grid_faults(sim: Simulator, scenario: Scenario) -> None:
-    """Grid faults of the scenario's ``[[inject]]`` schedule become plant events; the other kinds
-    need the distributed runtime (``gridmpc launch``) and are skipped with a warning."""
+def _inject_grid_faults(sim: Simulator, scenario: Scenario):
+    """Faults of the scenario's ``[[inject]]`` schedule: grid faults become plant events, PMU faults
+    (``pmu_*`` on PMUs) go into the returned ``wams.tamper.MeasurementFaults``, the same library the
+    WAMS process applies them with (None if there are none); the other kinds need the distributed
+    runtime (``gridmpc launch``) and are skipped with a warning."""
     if not scenario.inject:
-        return
+        return None
+    from wams.tamper import STATE, MeasurementFaults
+
     from .faults import grid_events, schedule_from
 
     skipped = []
+    tamper = None
     for spec in schedule_from(scenario.inject, f"{scenario.name} inject"):
         if spec.owner == "plant":
             for ev in grid_events(spec, spec.t or 0.0):
                 sim.add_event(ev)
+        elif spec.kind.startswith("pmu_") and spec.params.get("pmu") != STATE:
+            tamper = tamper or MeasurementFaults(seed=7)
+            t0 = spec.t or 0.0
+            p = spec.params
+            tamper.set_window(p["area"], p["pmu"], spec.kind[4:], t0, t0 + spec.duration, p.get("value"))
         else:
             skipped.append(spec.kind)
     if skipped:
         log.warning("in-process run: %d injected faults (%s) need gridmpc launch and are skipped",
                     len(skipped), ", ".join(sorted(set(skipped))))
+    return tamper
+
+
+class _Tampering:
+    """Applies measurement faults to the driver's readings, every reporting instant once, in order
+    (as the WAMS does to the frames in transit): the readings become the bus frames the WAMS
+    would forward (``bus_schemas.PMUFrame``), the dropped ones disappear."""
+
+    def __init__(self, tamper):
+        self.tamper = tamper
+        self.done = -1.0
+        self.seq = 0
+
+    def __call__(self, driver) -> None:
+        from .driver import frame_of
+
+        for k in sorted(driver.readings):
+            if k <= self.done:
+                continue
+            out = {}
+            for pid, r in driver.readings[k].items():
+                self.seq += 1
+                f = self.tamper.frame(frame_of(r, "plant", self.seq, r.t))
+                if f is not None:
+                    out[pid] = f
+            driver.readings[k] = out
+            self.done = k
 
 
 def estimation_summary(res: RunResult, t0: float) -> dict:

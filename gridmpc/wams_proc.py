@@ -114,7 +114,7 @@ class WamsProcess:
             w0, w1 = t0 - EPS, t1 - EPS
             p = spec.params
             if spec.kind.startswith("pmu_"):
-                self.tamper.set(p["area"], p["pmu"], spec.kind[4:], w0, w1, p.get("value"))
+                self.tamper.set_window(p["area"], p["pmu"], spec.kind[4:], t0, t1, p.get("value"))
             else:
                 for link in self._area_links(p["area"], p.get("path", "all")):
                     a, b = self._link_time(w0), self._link_time(w1)

@@ -38,6 +38,7 @@ KINDS = ("dropout", "freeze", "noise", "bias", "value", "nan", "timestamp")
 STATE_KINDS = ("dropout", "freeze", "noise", "nan")
 ALL = "*"
 STATE = "STATE"
+WINDOW_EPS = 1e-7   # s: fault windows start and end this much early
 
 
 class MeasurementFaults:
@@ -58,6 +59,12 @@ class MeasurementFaults:
         if not (math.isfinite(start) and math.isfinite(until) and until > start):
             raise ValueError(f"fault window [{start}, {until}) is empty or not finite")
         self._win.setdefault((area, target), {})[kind] = (float(start), float(until), value)
+
+    def set_window(self, area: str, target: str, kind: str, t0: float, t1: float, value: float | None = None) -> None:
+        """:meth:`set` for the fault of a command active from t0 to t1 [s]: the window is moved back by
+        ``WINDOW_EPS`` so that it covers the PMU and control instants in [t0, t1) despite rounding of
+        k * period."""
+        self.set(area, target, kind, t0 - WINDOW_EPS, t1 - WINDOW_EPS, value)
 
     def has_windows(self, area: str) -> bool:
         """True if a fault window (active, future or not yet found expired) is set on the area."""
