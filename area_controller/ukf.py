@@ -14,8 +14,10 @@ stays symmetric positive semidefinite by construction; a downdate that loses def
 P - U U^T with a small diagonal floor, and is counted in ``SRUKF.repairs``.
 
 Additive process noise Q and measurement noise R (given as lower Cholesky factors, per filter).
-The measurement update reuses the propagated sigma points (as filterpy's ``UnscentedKalmanFilter``
-does), so that, with the same parameters, both filters compute the same estimates.
+The measurement update draws its sigma points from the predicted mean and factor (Q included), so
+that on a linear model the filter is exactly the Kalman filter; filterpy's
+``UnscentedKalmanFilter`` reuses the propagated points instead (its update then misses Q in the
+cross-covariance), which the cross-check test aligns by redrawing them.
 """
 from __future__ import annotations
 
@@ -113,13 +115,10 @@ class SRUKF:
         self.S = np.tile(np.eye(n), (B, 1, 1))
         self.floor = floor
         self.repairs = 0
-        self._Y = None          # propagated sigma points of the last predict
-        self._D = None
 
     def set(self, x: np.ndarray, S: np.ndarray, idx=slice(None)) -> None:
         self.x[idx] = x
         self.S[idx] = S
-        self._Y = None
 
     @property
     def P(self) -> np.ndarray:
@@ -155,22 +154,15 @@ class SRUKF:
         process model over the step), then add the process noise of lower factor Sq (b, n, n)."""
         X = sigma_points(self.w, self.x[idx], self.S[idx])
         Y = fx(X)
-        x, D, S = self._mean_factor(Y, Sq)
+        x, _D, S = self._mean_factor(Y, Sq)
         self.x[idx], self.S[idx] = x, S
-        if isinstance(idx, slice) and idx == slice(None):
-            self._Y, self._D = Y, D
-        else:
-            self._Y = None
 
     def innovation(self, hx, Sr: np.ndarray, z: np.ndarray, idx=slice(None)):
-        """Innovation of measurements z (b, m) of filters ``idx`` (from the last predict's sigma
-        points; redrawn from x, S if there were none): returns a tuple for :meth:`correct` whose
-        last element is the normalised innovation squared nis (b,) = nu^T Pzz^-1 nu."""
-        if self._Y is not None:
-            Y, D = self._Y[idx], self._D[idx]
-        else:
-            Y = sigma_points(self.w, self.x[idx], self.S[idx])
-            D = Y - np.einsum("i,bid->bd", self.w.wm, Y)[:, None, :]
+        """Innovation of measurements z (b, m) of filters ``idx`` (sigma points drawn from x, S):
+        returns a tuple for :meth:`correct` whose last element is the normalised innovation squared
+        nis (b,) = nu^T Pzz^-1 nu."""
+        Y = sigma_points(self.w, self.x[idx], self.S[idx])
+        D = Y - self.x[idx][:, None, :]
         Z = hx(Y)
         zp, Dz, Sz = self._mean_factor(Z, Sr)
         Pxz = np.einsum("i,bin,bim->bnm", self.w.wc, D, Dz)
@@ -194,7 +186,6 @@ class SRUKF:
         self.x[idx] = self.x[idx] + np.einsum("bnm,bm->bn", K, nu[rows])
         E = D[rows] - np.einsum("bnm,bim->bin", K, Dz[rows])
         self.S[idx] = self._factor(E, K @ Sr[rows])
-        self._Y = None        # the stored points belong to the prior
 
 
 def _inv_lower_gram(L: np.ndarray) -> np.ndarray:

@@ -726,10 +726,13 @@ class MeasurementSet(Message):
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class AreaState(Message):
-    """State snapshot of one area (ideal estimator, published by the plant).
+    """State snapshot of one area (published by the plant): its topology, and the plant states its
+    controller does not estimate itself.
 
     ``x`` is ordered as the state names hashed into ``layout`` (see :func:`layout_hash`); units are
-    those of the plant's states (pu, rad). ``y`` holds measured outputs, possibly empty.
+    those of the plant's states (pu, rad). With the ideal state it holds every state the controller
+    reads; with the own state estimated from PMUs only what no own PMU sees (nothing with the
+    boundary estimator: ``x`` empty). ``y`` holds measured outputs, possibly empty.
     ``lines_out``: the lines out of service in the grid the snapshot's state belongs to, as the
     topology processor of an EMS reports them ("L<k>": row k, 1-based, of the run's case line table;
     held at the pre-fault set while a fault is on); the controllers rebuild their models when it
@@ -741,7 +744,7 @@ class AreaState(Message):
     SCHEMA: ClassVar[int] = 2        # 2: lines_out, gens_out
 
     area: str = _w("ar")                                       #: area id
-    x: np.ndarray = _w("x", "array")                           #: area states, >= 1 element
+    x: np.ndarray = _w("x", "array")                           #: area states (may be empty)
     layout: str = _w("lay")                                    #: layout_hash(state names)
     y: np.ndarray = _w("y", "array", default_factory=_empty)   #: measured outputs (may be empty)
     lines_out: tuple[str, ...] = _w("lo", "names", default=())  #: lines out of service, "L<row>"
@@ -750,14 +753,14 @@ class AreaState(Message):
     def _fast_ok(self) -> bool:
         d = self.__dict__
         lay, lo, go = d["layout"], d["lines_out"], d["gens_out"]
-        return (_header_ok(self) and _is_id(d["area"]) and _arr_ok(d["x"], min_len=1) and _arr_ok(d["y"])
+        return (_header_ok(self) and _is_id(d["area"]) and _arr_ok(d["x"]) and _arr_ok(d["y"])
                 and type(lay) is str and LAYOUT_RE.fullmatch(lay) is not None
                 and type(lo) is tuple and (not lo or _pattern_ids_ok(lo, LINE_ROW_RE))
                 and type(go) is tuple and (not go or _pattern_ids_ok(go, GEN_ID_RE)))
 
     def _validate(self) -> None:
         self._norm("area", C.name)
-        self._norm("x", C.array, min_len=1)
+        self._norm("x", C.array)
         if not isinstance(self.layout, str):
             raise SchemaError(f"{self._where('layout')}: expected a str, got {type(self.layout).__name__}",
                               code="type", field=self._where("layout"))

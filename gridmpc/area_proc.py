@@ -97,7 +97,7 @@ class AreaProcess:
         self.model_lines = rows
         r = self.cfg.run
         new, note = rebuild_for_lines(self.ctx.ps, rows, [self.bundle], r.scheme, r.areas, self.ctx.settings,
-                                      estimator=r.estimator, only=self.name)
+                                      estimator=r.estimator, only=self.name, state=r.state, pmu_noise=r.pmu_noise)
         self.counters["model_rebuilds" if new is not None else "model_rebuilds_refused"] += 1
         if new is not None:
             self.bundle = new[0]
@@ -125,7 +125,7 @@ class AreaProcess:
             if signed.lines_out != s.lines_out or signed.gens_out != s.gens_out:
                 self.counters["state_topology_replaced"] += 1
                 s = replace(s, lines_out=signed.lines_out, gens_out=signed.gens_out)
-        if s.layout != self.layout or s.x.shape[0] != len(self.bundle.estimator.cols):
+        if s.layout != self.layout or s.x.shape[0] != len(self.bundle.ext_pos):
             self.counters["bad_state_layout"] += 1
             return
         self.state = (s, s.t_send)
@@ -162,6 +162,16 @@ class AreaProcess:
                 self.on_state(msg, getattr(got, "inner", None))
             else:
                 self.deferred.append(got)     # handled by the main loop afterwards
+
+    def series(self, t: float):
+        """The stored sets of the reporting instants the state estimator has not seen, up to t, as
+        (stamp, {pmu id: frame}) in time order (None without a state estimator)."""
+        dse = self.rt.dse
+        if dse is None:
+            return None
+        lo = -1.0 if dse.t is None else round(dse.t, 9)
+        return [(k, {f.pmu_id: f for f in self.sets[k][0].frames}) for k in sorted(self.sets)
+                if lo < k <= round(t, 9) + 1e-12]
 
     def age(self, m, t_calc: float) -> float:
         """Age of a set's data when the move is computed [s]: release minus measurement time in
@@ -202,7 +212,7 @@ class AreaProcess:
             why = self.stopped               # u stays zero, mode "fallback"
         else:
             try:
-                info = self.rt.step(t, x, y, now, prev)
+                info = self.rt.step(t, x, y, now, prev, self.series(t))
                 u, mode = info.u, info.mode
             except MissingMeasurement as exc:
                 self.counters["missing_measurement"] += 1

@@ -296,6 +296,7 @@ def cmd_launch(args) -> int:
     r.duration, r.step, r.clock, r.speed, r.seed = args.duration, args.step, args.clock, args.speed, args.seed
     r.out = args.out
     r.estimator = _estimator(args)
+    r.state, r.pmu_noise, w.pmu_rate = args.state, args.pmu_noise, args.pmu_rate
     w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
     for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed", "max_speed"):
         if getattr(args, name) is not None:

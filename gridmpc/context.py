@@ -44,7 +44,8 @@ def build_context(cfg: RunConfig, only: str | None = None) -> RunContext:
     sc = load_scenario(cfg.run.scenario)
     settings = cfg.mpc_settings()
     bundles = build_controllers(ps, cfg.run.scheme, cfg.run.areas, settings, estimator=cfg.run.estimator,
-                                only=only if only not in (None, "central") else None)
+                                only=only if only not in (None, "central") else None, state=cfg.run.state,
+                                pmu_noise=cfg.run.pmu_noise)
     specs = [AreaSpec.from_bundle(ps, b, settings.u_max) for b in bundles]
     return RunContext(cfg=cfg, ps=ps, scenario=sc, settings=settings, bundles=bundles, specs=specs)
 

@@ -36,6 +36,7 @@ class AreaSpec:
     gen_index: np.ndarray          # plant machine indices of its units (AreaState.y = speeds - 1)
     pmus: list[PMUConfig]
     u_max: float
+    speeds: bool = True            # AreaState.y carries its units' exact speeds (the ideal state only)
 
     @classmethod
     def from_bundle(cls, ps: PowerSystem, b, u_max: float) -> "AreaSpec":
@@ -43,7 +44,7 @@ class AreaSpec:
         cols = b.snapshot_cols
         return cls(name=b.name, input_index=b.u_index.copy(), input_names=list(b.model.input_names),
                    state_cols=cols, state_names=[ps.state_names[i] for i in cols], gen_index=b.gen_index.copy(),
-                   pmus=pmus, u_max=u_max)
+                   pmus=pmus, u_max=u_max, speeds=b.dse is None)
 
 
 def frame_of(r: PMUReading, sender: str, seq: int, t_send: float):
@@ -254,8 +255,11 @@ class PlantDriver:
 
     # ------------------------------------------------------------------ snapshots
     def area_state(self, area: str) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) of an area's AreaState: the plant states its estimator reads, and its units' speed
-        deviations [pu]."""
+        """(x, y) of an area's AreaState: the plant states its controller may not estimate itself (all
+        its estimator reads with the ideal state; with the own state estimated from PMUs only what no
+        own PMU sees, usually nothing), and with the ideal state its units' speed deviations [pu]
+        (else empty)."""
         spec = self.specs[area]
         x = self.sim.x
-        return x[spec.state_cols].copy(), self.ps.view(x, "mac")[1, spec.gen_index] - 1.0
+        y = self.ps.view(x, "mac")[1, spec.gen_index] - 1.0 if spec.speeds else np.zeros(0)
+        return x[spec.state_cols].copy(), y

@@ -73,7 +73,8 @@ class PlantProcess:
         self.cfg = ctx.cfg
         self.log = log
         self.driver = PlantDriver(ctx.ps, ctx.scenario, ctx.specs, step=self.cfg.run.step,
-                                  pmu_rate=self.cfg.wams.pmu_rate, seed=self.cfg.run.seed)
+                                  pmu_rate=self.cfg.wams.pmu_rate, seed=self.cfg.run.seed,
+                                  pmu_noise=self.cfg.run.pmu_noise)
         self.layouts = {s.name: layout_hash(s.state_names) for s in ctx.specs}
         self.counters = Counter()
         self.answered = {s.name: -1.0 for s in ctx.specs}

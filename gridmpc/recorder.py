@@ -260,7 +260,8 @@ class RecorderProcess:
 
     def summary(self, final: bool) -> dict:
         s = {"case": self.ctx.cfg.run.case, "scenario": self.ctx.scenario.name, "scheme": self.ctx.cfg.run.scheme,
-             "clock": self.ctx.cfg.run.clock, "complete": final,
+             "clock": self.ctx.cfg.run.clock, "complete": final, "state": self.ctx.cfg.run.state,
+             "pmu_noise": self.ctx.cfg.run.pmu_noise, "pmu_rate": self.ctx.cfg.wams.pmu_rate,
              "wams": {"latency_ms": self.ctx.cfg.wams.latency_ms, "jitter_ms": self.ctx.cfg.wams.jitter_ms,
                       "loss": self.ctx.cfg.wams.loss}}
         from .c37118_io import summary_of

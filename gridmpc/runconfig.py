@@ -7,7 +7,7 @@ passes them; the launcher uses the file.
     [run]    id, case, scenario, scheme, areas, estimator, duration, step, control_period, clock,
              speed, seed, out, timeout_s, startup_s, hold_s, ramp_s, silent_speed, supervised,
              stale_margin_s, update_models, after_gen_trip, max_speed, guard, guard_rate_limit,
-             guard_growth, guard_quiet_s
+             guard_growth, guard_quiet_s, state, pmu_noise
     [wams]   latency_ms, jitter_ms, loss, cmd_latency_ms, cmd_jitter_ms, cmd_loss, reorder,
              pmu_rate, pdc_wait_ms, source, c37118_source, c37118_serve, c37118_udp, c37118_idcode,
              c37118_idcodes (a table), c37118_epoch, c37118_format, c37118_base_kv
@@ -63,6 +63,8 @@ class RunSection:
     guard_rate_limit: float = 1.5  # pu/s: faster input changes are violations (3 in 3 s trip the unit)
     guard_growth: float = 2.0      # oscillation-energy growth over 2 s that trips a unit driven by its input
     guard_quiet_s: float = 10.0    # s of simulated time without a violation before a tripped unit re-arms
+    state: str = "pmu"             # the controllers' own-area state: "pmu" (estimated) or "ideal" (benchmark)
+    pmu_noise: float = 0.0         # RMS TVE of every PMU (fraction)
 
 
 @dataclass
@@ -194,6 +196,11 @@ class RunConfig:
         for name in ("supervised", "update_models", "guard"):
             if not isinstance(getattr(r, name), bool):
                 raise SettingsError(f"{name} must be true or false, got {getattr(r, name)!r}")
+        if r.state not in ("pmu", "ideal"):
+            raise SettingsError(f"state must be 'pmu' or 'ideal', got {r.state!r}")
+        if isinstance(r.pmu_noise, bool) or not (isinstance(r.pmu_noise, (int, float)) and math.isfinite(r.pmu_noise)
+                                                 and 0.0 <= r.pmu_noise <= 0.5):
+            raise SettingsError(f"pmu_noise must be an RMS TVE fraction in [0, 0.5], got {r.pmu_noise!r}")
         n = r.control_period / r.step
         if abs(n - round(n)) > 1e-9:   # a whole number of plant steps per control period
             raise SettingsError("control_period must be a multiple of the plant step")

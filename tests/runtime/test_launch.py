@@ -34,7 +34,7 @@ def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
     cfg = config(tmp_path, "l0", duration=5.0)
     assert launch(cfg, progress=False) == 0
     dist = read_csv(tmp_path / "l0" / "timeseries.csv")
-    res = run_closed_loop(ps70, load_scenario("fault-bus1"), "coord2", 5.0)
+    res = run_closed_loop(ps70, load_scenario("fault-bus1"), "coord2", 5.0, state="pmu")   # launch's default
     cols, data = timeseries_table(ps70, res.rec, with_inputs=True)
     assert list(dist) == cols
     for i, c in enumerate(cols):
@@ -81,7 +81,7 @@ def test_controllers_rebuild_after_a_tie_trip_as_in_process(tmp_path, ps70):
     cfg = config(tmp_path, "trip", duration=4.0, scenario="trip-tie-8-9")
     assert launch(cfg, progress=False) == 0
     dist = read_csv(tmp_path / "trip" / "timeseries.csv")
-    res = run_closed_loop(ps70, load_scenario("trip-tie-8-9"), "coord2", 4.0)
+    res = run_closed_loop(ps70, load_scenario("trip-tie-8-9"), "coord2", 4.0, state="pmu")
     assert [u["note"] for u in res.summary["model_updates"]] == ["models rebuilt for lines out: 8-9"]
     cols, data = timeseries_table(ps70, res.rec, with_inputs=True)
     for i, c in enumerate(cols):
