@@ -119,7 +119,6 @@ MALFORMED = [
     ("p vs line_ids", mut("pmu", p=arr([1, 2])), "PMUFrame.p: 2 values for 3 line_ids", "shape"),
     ("q vs line_ids", mut("pmu", li=["1-2"], p=arr([1])), "PMUFrame.q: 3 values for 1 line_ids", "shape"),
     ("u vs input_names", mut("cmd", u=arr([0.0, 0.0])), "ControlCommand.u: 2 values for 3 input_names", "shape"),
-    ("empty x", mut("state", x=arr([])), "AreaState.x: needs at least 1", "shape"),
     # NaN and inf
     ("NaN scalar", mut("pmu", vm=NAN), "PMUFrame.vm: NaN is not allowed", "nan"),
     ("NaN time", mut("pmu", tm=NAN), "PMUFrame.t_meas: NaN is not allowed", "nan"),

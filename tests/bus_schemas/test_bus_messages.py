@@ -44,6 +44,17 @@ def test_every_type_is_sampled_and_tagged():
 
 
 
+def test_state_snapshot_may_be_empty():
+    """With the own state estimated from PMUs and the boundary estimator a snapshot carries only the
+    topology: an empty x (and y) round-trips."""
+    from bus_schemas import decode, layout_hash
+
+    s = AreaState(sender="plant", seq=0, t_meas=0.5, t_send=0.5, area="A1", x=np.zeros(0), layout=layout_hash([]),
+                  lines_out=("L3",))
+    back = decode(s.pack())
+    assert back == s and back.x.size == 0 and back.y.size == 0
+
+
 def test_nested_frames_round_trip_with_arrays():
     ms = decode(SAMPLES["mset"].pack())
     assert isinstance(ms.frames, tuple) and all(isinstance(f, PMUFrame) for f in ms.frames)
@@ -150,8 +161,8 @@ CTOR_CASES = [
                       frames=(pmu_frame(), pmu_frame(seq=8))), "duplicate PMU ids", "consistency"),
     (lambda: PMUBatch(sender="plant", seq=0, t_meas=1.25, t_send=1.25, area="A1", frames=(S_CMD,)),
      "expected a PMUFrame", "type"),
-    (lambda: AreaState(sender="plant", seq=0, t_meas=0.0, t_send=0.0, area="A1", x=np.zeros(0),
-                       layout="0123456789abcdef"), "at least 1", "shape"),
+    (lambda: AreaState(sender="plant", seq=0, t_meas=0.0, t_send=0.0, area="A1", x=np.zeros((2, 2)),
+                       layout="0123456789abcdef"), "AreaState.x", "array"),
     (lambda: Status(sender="A1", seq=0, t_meas=0.0, t_send=0.0, process="A1", state="running",
                     counters={"drops": np.int64(-3)}), r"counters\['drops'\]: -3 out of range", "range"),
     (lambda: FaultCommand(sender="injector", seq=0, t_meas=0.0, t_send=0.0, fault_id="f", kind="fault",
