@@ -535,7 +535,7 @@ def register_processes(sub) -> None:
     a.add_argument("--area", required=True, help="the area's name in the area configuration, or central")
     a.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
     a.set_defaults(func=cmd_process)
-    from .runconfig import RunSection, WamsSection
+    from .runconfig import RunSection
 
     d = RunSection()
     la = sub.add_parser("launch", help="run the distributed system: plant, WAMS, controllers, recorder")
@@ -573,8 +573,6 @@ def register_processes(sub) -> None:
     la.add_argument("--c37118-idcodes", dest="c37118_idcodes", metavar="PMU=IDCODE[,...]", default=None,
                     help="IDCODEs of the PMU blocks (served stream, or an external stream's stations); the others "
                          "get 1001, 1002, ... in placement order")
-    la.add_argument("--pmu-rate", dest="pmu_rate", type=float, default=None,
-                    help=f"PMU frames per second (default {WamsSection().pmu_rate:g})")
     la.add_argument("--dashboard", type=int, default=None, metavar="PORT",
                     help="also serve the live operator view (gridmpc dashboard) on http://127.0.0.1:PORT/ "
                          "(default: none)")
