@@ -3,27 +3,35 @@
 Decentralised per unit, vectorised across units (no Python loop over units):
 
 * **Machine** (angle, speed, E'q, psi_kd, E'd, psi_kq; PST's subtransient model, ``plant.models.machine``):
-  a square-root UKF per unit (``area_controller.ukf``) whose input is the unit's measured terminal
-  voltage phasor V (linearly interpolated between reporting instants) and whose output is its measured
-  current phasor I = conj((P + jQ) / V). Between frames the model is integrated with Heun's method in
-  sub-steps of at most ``substep``. The model needs only the unit's own data and V: it holds during a
-  network fault too, since the network is not in it.
+  a square-root UKF per unit (``area_controller.ukf``) driven by one of the two phasors its PMU
+  measures at the terminal and corrected by the other (``DSESettings.input``): by default the
+  measured current I = conj((P + jQ) / V) as the input and the terminal voltage V as the output;
+  the issue's form, V as the input and I as the output, is the option "voltage" (with noisy PMUs
+  its input error reaches the machine current multiplied by the Norton admittance y_g, 25-430 pu
+  here: twice the speed error at 1 % TVE, ``benchmarks/state_estimation.py``). The input is
+  interpolated linearly between reporting instants and the model integrated with Heun's method in
+  sub-steps of at most ``substep``. The model needs only the unit's own data and its terminal
+  phasors: it holds during a network fault too, since the network is not in it.
 * **Exciter, PSS, governor** (``plant.models``): their own equations, driven by the measured terminal
-  voltage magnitude, the estimated speed (held over a reporting interval) and the controller's own
-  commands; they give the machine filter its field voltage and mechanical power. Their states are
-  these model trajectories (no PMU sees them; their errors decay with their own time constants).
+  voltage magnitude, the controller's own commands and the machine's speed, integrated jointly with
+  the machine filter's mean over each interval; they give the machine filter its field voltage and
+  mechanical power. Their states are these model trajectories (no PMU sees them; their errors decay
+  with their own time constants).
 * **TCSC**: a scalar Kalman filter per TCSC: its first-order model driven by the controller's own
   command (known), corrected by the susceptance measured from the TCSC-branch current and the two
   end voltages (PMUs at its two buses); with noisy PMUs the model carries most of the weight.
 
 Robustness: a unit's frame that is missing or unusable (the caller decides: flagged, stale,
-non-finite, out of range) is skipped: the filter predicts with the last good voltage held, its
-covariance growing by Q. A frame whose normalised innovation squared exceeds ``nis_reject`` is
-rejected (prediction only); after ``reinit_after`` consecutive rejections (a fault-on mismatch, a
-bias) the unit is re-initialised from the current frame (steady-state formulas of
-``machine_init``, the speed from the PMU's bus frequency, covariance back to P0). A unit without a
-usable frame for ``unobservable_after`` seconds is *unobservable* until its next usable frame
-re-initialises it (the caller then applies its degradation rules).
+non-finite, out of range) is skipped: the filter predicts with the last good input held, its
+covariance growing by Q. A step of the terminal voltage off the line through the two previous
+frames (a switching) holds the old input to the end of the interval, adds ``q_jump`` and suspends
+the innovation gate for ``jump_grace`` frames. Otherwise a frame whose normalised innovation squared
+exceeds ``nis_reject`` is rejected (prediction only); after ``reinit_after`` consecutive rejections
+(a model mismatch, a bias) the unit is re-initialised from the current frame (steady-state formulas
+of ``machine_init``, the speed from the PMU's bus frequency, covariance back to P0). A unit without
+a usable frame for ``unobservable_after`` seconds is *unobservable*: its estimate is frozen until its
+next usable frame re-initialises it, and it counts as observable again ``settle_frames`` later (the
+caller applies its degradation rules meanwhile).
 
 Assumed known: every unit's model and parameters, the exciter/governor set points, the TCSC data
 (the controller's own models), the PMU accuracy (``noise_tve``). Units: pu on the machine base for

@@ -179,14 +179,19 @@ def test_tshark_reads_a_capture_of_the_server(tmp_path, fmt):
             V = r.phasor
             want.append(V * st.v_base)
             want += [(S / V).conjugate() * st.i_base for S in (r.p + 1j * r.q)]
-    assert len(got) == len(want) == 6 * len(flags)          # 3 voltages + 3 line currents per frame
+            if getattr(r, "gen_p", None) is not None:         # a generator PMU's unit current "IG"
+                want.append((complex(r.gen_p, r.gen_q) / V).conjugate() * st.i_base)
+    n_gen = sum(getattr(r, "gen_p", None) is not None for rs in sent for r in rs)
+    assert len(got) == len(want) == 6 * len(flags) + n_gen  # 3 voltages + 3 line currents (+ IG) per frame
     for (mag, deg), w in zip(got, want):
         # printed to 1e-3; integer words: half a bit on each part (9.1 V, 0.15 A per bit)
         tol = 2e-3 + (0.02 * abs(w) * 1e-6 if floats else (6.5 if abs(w) > 1e4 else 0.11))
         if not floats and polar:       # polar words: half a bit of magnitude, 0.5e-4 rad of angle
             tol = 2e-3 + (4.6 if abs(w) > 1e4 else 0.08)
         assert mag == pytest.approx(abs(w), abs=tol)
-        assert math.remainder(deg - math.degrees(math.atan2(w.imag, w.real)), 360) == pytest.approx(0, abs=0.01)
+        # angle: 0.01 deg, and with integer rectangular words the half bit on each part seen at |w|
+        tol_deg = 0.01 + (0.0 if floats or polar else math.degrees(0.08 / abs(w)))
+        assert math.remainder(deg - math.degrees(math.atan2(w.imag, w.real)), 360) == pytest.approx(0, abs=tol_deg)
 
 
 def _live_capture(path, port):
