@@ -131,7 +131,10 @@ def _bundle(ps, area, model, settings, feedback, use_ties, est=None, dse: DSESet
     n = len(est.needed)
     f = None
     if dse is not None:
-        f = AreaDSE(ps, area.generators, model.input_names, area_tcscs(ps, area), dse)
+        try:
+            f = AreaDSE(ps, area.generators, model.input_names, area_tcscs(ps, area), dse)
+        except ValueError as exc:
+            raise SettingsError(f"area {area.name}: {exc}") from None
         own = np.array([i for i, nm in enumerate(est.needed) if f.has(nm)], int)
     else:
         own = np.zeros(0, int)

@@ -189,6 +189,12 @@ class UnitControls:
         self.pref = ps.pref[self.rg]
         self.vex_const = ps.vex0[gidx].copy()
         self.pm_const = ps.pm0[gidx].copy()
+        modelled = {int(g) for g in ps.sexc.gen} | {int(g) for g in ps.dexc.gen}
+        other = [int(ps.mac.mac[g]) for g in gidx if f"exc_G{int(ps.mac.mac[g])}" in ps.input_index
+                 and int(g) not in modelled]
+        if other:
+            raise ValueError(f"the state estimator models static and DC exciters only; G{other[0]}'s is "
+                             f"another kind (use the ideal state)")
         if np.any(self.pss.power_input):
             raise ValueError("the state estimator supports speed-input PSSs only")
         self.pss_of = np.full(nu, -1)

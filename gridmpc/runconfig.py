@@ -219,8 +219,8 @@ class RunConfig:
                 raise SettingsError(f"wams {name} must be true or false, got {getattr(w, name)!r}")
         # a frame at least every control period, and at most one per plant step
         check_number("wams pmu_rate", w.pmu_rate, 1 / r.control_period, 1 / r.step, unit=" frames/s")
-        check_pmu_rate(w.pmu_rate, r.control_period)
         self._validate_c37118()
+        check_pmu_rate(w.pmu_rate, r.control_period)
         if self.bus.mode not in ("peer", "client"):
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
         self._validate_login()

@@ -21,7 +21,7 @@ RUN = {
     "estimator": (["boundary", "coi"], ["kalman"]),
     "duration": ([0.01, 20, 999_999.0], [0, -5, NAN, INF, 1e6, True, "20"]),
     "step": ([1e-5, 0.005, 0.05], [0, 1e-6, 0.051, -0.005, NAN, "0.005"]),
-    "control_period": ([0.1, 0.005, 10.0], [0, -0.1, 10.005, NAN, 0.0123]),
+    "control_period": ([0.1, 0.05, 10.0], [0, -0.1, 10.005, NAN, 0.0123]),
     "clock": (["lockstep", "realtime"], ["fast"]),
     "speed": ([0.001, 1, 1e6], [0, -1, NAN, INF, True]),
     "seed": ([0, 1, 2**32 - 1], [-1, 2**32, 1.5, True, "1"]),
@@ -40,6 +40,8 @@ RUN = {
     "guard_rate_limit": ([0.01, 1.5, 1e6], [0, -1, NAN, True]),
     "guard_growth": ([1.01, 2.0], [1.0, 0.5, INF]),
     "guard_quiet_s": ([0, 10, 3600], [-1, 3601, NAN]),
+    "state": (["pmu", "ideal"], ["exact", 1]),
+    "pmu_noise": ([0, 0.002, 0.5], [-0.01, 0.51, NAN, True]),
 }
 WAMS = {
     "latency_ms": ([0, 50, 60_000], [-1, 60_001, NAN, "5"]),
@@ -49,7 +51,8 @@ WAMS = {
     "cmd_jitter_ms": ([None, 0, 5], [-5, "x"]),
     "cmd_loss": ([None, 0, 0.9], [1.0, -0.5]),
     "reorder": ([True, False], [1, "no"]),
-    "pmu_rate": ([10, 50, 200], [0, 5, 201, NAN]),      # at least one frame per control period, at most one per step
+    # IEEE C37.118.1 on a 60 Hz system (10 to 60), a reporting instant on every control instant
+    "pmu_rate": ([10, 50, 60], [0, 5, 25, 61, 200, NAN]),
     "pdc_wait_ms": ([None, 0, 100], [-1, NAN]),
     "source": (["bus", "c37118"], ["zmq", 1]),
     "c37118_source": ([[], ["127.0.0.1:4712", "udp:127.0.0.1:4713/7"]], [["nohost"], ["127.0.0.1:4712/0"]]),
@@ -88,7 +91,7 @@ def test_every_field_has_a_range():
 # values that are only in range together with another field: (section, field, value) -> other fields
 WITH = {
     ("run", "step", 0.05): {"run.control_period": 0.1, "wams.pmu_rate": 20.0},
-    ("run", "control_period", 0.005): {"wams.pmu_rate": 200.0},
+    ("run", "control_period", 0.05): {"wams.pmu_rate": 60.0},
     ("run", "control_period", 10.0): {"wams.pmu_rate": 10.0},
     ("wams", "pmu_rate", 10): {"run.control_period": 0.1},
     ("mpc", "dt", 0.001): {"mpc.euler_delta": 0.001},
