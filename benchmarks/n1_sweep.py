@@ -9,11 +9,15 @@ step schedule, 10 s, PSSs only), each run classified by how it ends:
     other: ...                       anything else (the message)
 
 with the wall time of each run. ``--closed-loop SCHEME`` repeats the sweep with that MPC scheme in
-the loop (uniform 5 ms steps, the runner's defaults) on the cases that support it (paper70), and
-lists where it turns a loss into a survival and where it does harm.
+the loop and with no MPC (the runner, uniform 5 ms steps, its defaults) on paper70, and lists where
+the MPC turns a loss into a survival and where it does harm. A closed-loop run takes 5-20 times an
+open-loop one (the controllers, their estimators and the PMUs; islands put the plant on its numpy
+path), so by default it covers every corridor the open loop does not survive and every
+``--closed-loop-stride``-th (5) of the others; ``--closed-loop-stride 1`` runs them all.
 
     .venv/bin/python benchmarks/n1_sweep.py [--case data16m --case paper70] [--lv-load pst --lv-load continuous]
-        [--duration 10] [--closed-loop coord2] [--only 28-29 ...] [--jobs 1] [--md out.md]
+        [--duration 10] [--closed-loop coord2 [--closed-loop-stride 5]] [--only 28-29 ...] [--jobs 1]
+        [--md out.md]
 """
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from plant.case import load_case  # noqa: E402
 from plant.errors import RunStopped, SimulationError  # noqa: E402
 from plant.scenario import corridors, line_fault_scenario  # noqa: E402
-from plant.simulator import Simulator  # noqa: E402
+from plant.simulator import Simulator, unit_list  # noqa: E402
 from plant.system import PowerSystem  # noqa: E402
 
 _PS: dict = {}
@@ -47,10 +51,10 @@ def classify(stop: RunStopped | None, reports: list[dict]) -> tuple[str, str]:
         isl = [r for r in reports if r["kind"] == "island"]
         if isl:
             small = [r for r in isl if len(r["machines"]) < 8]
-            return "island", "; ".join(" ".join(r["machines"]) for r in small) or "split"
+            return "island", "; ".join(unit_list(r["machines"]) for r in small) or "split"
         return "survives", ""
     if stop.kind == "loss_of_synchronism":
-        return "loss of synchronism", " ".join(stop.info.get("machines", []))
+        return "loss of synchronism", unit_list(stop.info.get("machines", []))
     if stop.kind == "pst_load_switch":
         return "PST load-switch stop", f"bus {stop.info.get('bus')}"
     return "other", str(stop)
@@ -114,36 +118,53 @@ def main() -> int:
     ap.add_argument("--only", action="append", help="corridor a-b (repeatable; default every corridor)")
     ap.add_argument("--closed-loop", metavar="SCHEME", help="also sweep with this MPC scheme in the loop")
     ap.add_argument("--closed-loop-case", default="paper70", help="case of the closed-loop sweep (default paper70)")
+    ap.add_argument("--closed-loop-stride", type=int, default=5,
+                    help="closed loop on the open loop's non-survivals and every N-th other corridor (1: all)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (the machine is shared: keep it small)")
     ap.add_argument("--md", help="write the tables as markdown to this file")
     args = ap.parse_args()
     cases = args.case or ["data16m", "paper70"]
     lvs = args.lv_load or ["pst", "continuous"]
-    jobs = []
+    if args.closed_loop_stride < 1:
+        ap.error("--closed-loop-stride must be >= 1")
+    jobs, cors_of = [], {}
     for case in cases:
         cors = corridors(load_case(case))
         if args.only:
             want = {tuple(int(v) for v in s.split("-")) for s in args.only}
             cors = [c for c in cors if c in want or c[::-1] in want]
+        cors_of[case] = cors
         for lv in lvs:
             jobs += [("open", case, lv, a, b, args.duration) for a, b in cors]
-        if args.closed_loop and case == args.closed_loop_case:
-            lv_cl = PowerSystem(load_case(case)).lv_load
-            jobs += [("closed", case, lv_cl, a, b, args.duration, "none") for a, b in cors]
-            jobs += [("closed", case, lv_cl, a, b, args.duration, args.closed_loop) for a, b in cors]
     w0 = time.perf_counter()
-    if args.jobs > 1:
-        with mp.get_context("fork").Pool(args.jobs) as pool:
-            rows = pool.map(_job, jobs, chunksize=4)
-    else:
-        rows = [_job(j) for j in jobs]
+
+    def run(jobs):
+        if args.jobs > 1:
+            with mp.get_context("fork").Pool(args.jobs) as pool:
+                return pool.map(_job, jobs, chunksize=4)
+        return [_job(j) for j in jobs]
+
+    rows = run(jobs)
+    wall_open = time.perf_counter() - w0
+    case_cl = args.closed_loop_case
+    if args.closed_loop and case_cl in cors_of:
+        lv_cl = PowerSystem(load_case(case_cl)).lv_load
+        lost = {r["corridor"] for r in rows if r["case"] == case_cl and r["lv_load"] == lv_cl
+                and r["class"] not in ("survives", "island")}
+        if not any(r["case"] == case_cl and r["lv_load"] == lv_cl for r in rows):
+            lost = set()
+        cl = [(a, b) for i, (a, b) in enumerate(cors_of[case_cl])
+              if f"{a}-{b}" in lost or i % args.closed_loop_stride == 0]
+        jobs = [("closed", case_cl, lv_cl, a, b, args.duration, sch) for sch in ("none", args.closed_loop)
+                for a, b in cl]
+        rows += run(jobs)
     wall = time.perf_counter() - w0
     out = []
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["case"], r["lv_load"], r.get("scheme", "open loop")), []).append(r)
     out.append(f"N-1 sweep, PST's standard disturbance, {args.duration:g} s; {len(rows)} runs in {wall:.1f} s wall "
-               f"({args.jobs} process{'es' if args.jobs > 1 else ''})\n")
+               f"(open loop {wall_open:.1f} s; {args.jobs} process{'es' if args.jobs > 1 else ''})\n")
     out.append("| case | load model | loop | result | wall per run [s] (median / max) |")
     out.append("|---|---|---|---|---|")
     for (case, lv, loop), rs in groups.items():
@@ -158,14 +179,14 @@ def main() -> int:
                 det = r["detail"].replace("|", "/")
                 out.append(f"| {case} | {lv} | {loop} | {r['corridor']} | {r['class']} | {det} | "
                            f"{r['t_end']:.2f} | {r['wall_s']:.2f} |")
-    if args.closed_loop:
+    if args.closed_loop and case_cl in cors_of:
         none = {r["corridor"]: r for r in groups.get((args.closed_loop_case, lv_cl, "none"), [])}
         mpc = {r["corridor"]: r for r in groups.get((args.closed_loop_case, lv_cl, args.closed_loop), [])}
         ok = ("survives", "island")
         better = [c for c in mpc if none[c]["class"] not in ok and mpc[c]["class"] in ok]
         worse = [c for c in mpc if none[c]["class"] in ok and mpc[c]["class"] not in ok]
         out.append("")
-        out.append(f"closed loop ({args.closed_loop} against none, {args.closed_loop_case}, uniform 5 ms): "
+        out.append(f"closed loop ({args.closed_loop} against none, {case_cl}, uniform 5 ms, {len(mpc)} corridors): "
                    f"turns a loss into a survival on {', '.join(better) or 'none'}; does harm on "
                    f"{', '.join(worse) or 'none'}")
     text = "\n".join(out)

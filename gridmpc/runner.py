@@ -136,6 +136,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     res.summary["model_updates"] = model_updates
     if tamper is not None:
         res.summary["measurement_faults"] = dict(tamper.applied)
+    res.summary["reports"] = sim.reports          # islands, units without load, protection trips
+    res.summary["islands"] = sim.islands()
     return res
 
 

@@ -44,6 +44,31 @@ def _bus_list(buses: list[int], every: list[int]) -> str:
     return ("buses " if len(buses) > 1 else "bus ") + ", ".join(map(str, buses))
 
 
+def unit_list(names: list[str]) -> str:
+    """'G9', 'G14, G16' or 'G1-G13' (runs of consecutive unit numbers as ranges)."""
+    nums = sorted(int(n[1:]) for n in names)
+    out, i = [], 0
+    while i < len(nums):
+        j = i
+        while j + 1 < len(nums) and nums[j + 1] == nums[j] + 1:
+            j += 1
+        out.append(f"G{nums[i]}" if j - i < 2 else f"G{nums[i]}-G{nums[j]}")
+        if 0 < j - i < 2:
+            out[-1:] = [f"G{v}" for v in nums[i:j + 1]]
+        i = j + 1
+    return ", ".join(out)
+
+
+def _losing_group(dev: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Indices of the units that lose synchronism: the machines split at the widest gap between
+    their sorted angles (deviations from the centre of inertia, rad), and the side with the smaller
+    inertia is the group that slips against the rest."""
+    order = np.argsort(dev)
+    k = int(np.argmax(np.diff(dev[order]))) + 1
+    low, high = order[:k], order[k:]
+    return np.sort(low if H[low].sum() < H[high].sum() else high)
+
+
 class Recorder:
     """Samples of a run; grows by doubling. ``arrays()`` returns trimmed arrays.
 
@@ -430,13 +455,13 @@ class Simulator:
             dev = dg - float(H @ dg) / float(H.sum())
             k = np.flatnonzero(np.abs(dev) > self.sync_limit)
             if k.size:
-                lost.extend(gens[k].tolist())
+                lost.extend(gens[_losing_group(dev, H)].tolist())
                 detail.extend(f"{n} {math.degrees(v):+.0f} deg" for n, v in zip(self._names(gens[k]), dev[k]))
         if not lost:
             return
-        units = ", ".join(self._names(lost))
-        crit = (f"rotor angle more than {math.degrees(self.sync_limit):.0f} degrees from its island's centre "
-                f"of inertia ({'; '.join(detail)})")
+        units = unit_list(self._names(lost))
+        crit = (f"rotor angle more than {math.degrees(self.sync_limit):.0f} degrees from the island's centre "
+                f"of inertia: {'; '.join(detail)}")
         if self.out_of_step == "trip":
             self._trip(np.array(lost), "out_of_step_trip", crit, los=True)
             return

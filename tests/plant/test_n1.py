@@ -177,7 +177,7 @@ def test_loss_of_synchronism_is_an_event(ps70):
     e = ei.value
     assert e.kind == "loss_of_synchronism" and e.info["machines"] == ["G9"] and 0.4 < e.t < 1.0
     assert str(e).startswith(f"loss of synchronism at t = {e.t:.3f} s: G9 (rotor angle more than 180 degrees "
-                             "from its island's centre of inertia")
+                             "from the island's centre of inertia: G9 +")
     assert sim.reports[-1]["kind"] == "loss_of_synchronism"
     short = [{"t": 0.1, "kind": "fault", "bus": 29}, {"t": 0.15, "kind": "clear_fault", "bus": 29}]
     sim = Simulator(ps70, _scenario(short, 2.0), step=0.01)
@@ -187,3 +187,35 @@ def test_loss_of_synchronism_is_an_event(ps70):
     sim.run()
     assert [r["kind"] for r in sim.reports] == ["loss_of_synchronism", "out_of_step_trip"]
     assert sim.topo.gens_out == frozenset({ps70.gen_idx[9]}) and sim.t == pytest.approx(2.0)
+
+
+def test_simulate_command_writes_the_run_up_to_its_stop(tmp_path, capsys):
+    """gridmpc simulate: a PST load-switch stop writes the results up to the stop, says why in the
+    summary and on stderr, and exits 1; a loss of synchronism is a physical end (exit 0); the islands
+    are listed."""
+    import json
+
+    from gridmpc.cli import main
+
+    sc = tmp_path / "n1.toml"
+    sc.write_text('name = "n1-2-53"\nduration = 1.0\n'
+                  'pst_steps = [[0.0, 0.01], [0.10, 0.005], [0.15, 0.005], [0.20, 0.005], [0.50, 0.01]]\n'
+                  '[[events]]\nt = 0.10\nkind = "fault"\nbus = 2\n'
+                  '[[events]]\nt = 0.15\nkind = "open_line_end"\nline = [2, 53]\nbus = 2\n'
+                  '[[events]]\nt = 0.20\nkind = "trip_line"\nline = [2, 53]\n')
+    rc = main(["simulate", "--case", "data16m", "--scenario", str(sc), "--pst-steps", "--out", str(tmp_path / "a"),
+               "--no-plot"])
+    err = capsys.readouterr().err
+    s = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert rc == 1 and "stopped: bus 26: non-conforming load switches model at 0.5 pu" in err
+    assert s["stopped"]["kind"] == "pst_load_switch" and s["stopped"]["bus"] == 26 and s["settings"]["lv_load"] == "pst"
+    rc = main(["simulate", "--case", "data16m", "--scenario", str(sc), "--pst-steps", "--lv-load", "continuous",
+               "--overspeed-trip", "1.01", "--out", str(tmp_path / "b"), "--no-plot"])
+    out = capsys.readouterr().out
+    s = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert rc == 0 and s["stopped"] is None and "G1 left without load (island of bus 53)" in out
+    assert [i["machines"] for i in s["islands"]][1:] == [[f"G{g}" for g in range(2, 17)], ["G1"]]
+    assert s["islands"][2]["to_t"] == pytest.approx(s["reports"][-2]["t"])     # ended by the trip
+    assert [r["kind"] for r in s["reports"]][-2:] == ["overspeed_trip", "de-energised"]
+    assert main(["simulate", "--case", "data16m", "--scenario", str(sc), "--overspeed-trip", "0.9",
+                 "--out", str(tmp_path / "c")]) == 2
