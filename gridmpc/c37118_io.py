@@ -17,7 +17,8 @@ fast enough loses frames (``slow_drops``, output held to ``max_outbuf`` bytes), 
 Ingest (``C37Source``, one per ``HOST:PORT`` of ``c37118_source``; ``udp:HOST:PORT`` for UDP): a
 thread that connects, asks for CFG-2, turns data on and decodes every data frame into the run's
 PMU readings (``StreamDecoder``), queued for the WAMS with their wall arrival time. It never
-assumes one frame per recv (``FrameSplitter``); a silent peer (nothing for ``silent_s``) or a
+assumes one frame per recv (``FrameSplitter``); a silent peer (nothing for ``silent_s`` once data
+flowed, for ``start_s`` before the first data frame: the run may not have started yet) or a
 closed connection is reconnected with back-off; a new CFG-2, or a block flagged "configuration
 change", makes it ask for the configuration again. Frames of another IDCODE, with a bad CRC,
 truncated, oversize, out of order or that do not match the configuration are dropped and counted.
@@ -410,13 +411,14 @@ class C37Source:
 
     def __init__(self, endpoint: str, pmus, idcodes, settings: StreamSettings, out: queue.SimpleQueue, *,
                  silent_s: float = 2.0, cfg_timeout_s: float = 2.0, max_queue: int = 10000,
-                 wait_epoch: bool = False):
+                 wait_epoch: bool = False, start_s: float = 60.0):
         self.proto, self.host, self.port, idc = parse_endpoint(endpoint)
         self.endpoint = endpoint
         self.idcode = idc or settings.idcode
         self.pmus, self.idcodes, self.st = list(pmus), dict(idcodes), settings
         self.out = out
         self.silent_s, self.cfg_timeout_s, self.max_queue = silent_s, cfg_timeout_s, max_queue
+        self.start_s = start_s          # silence allowed before the first data frame (the run's start-up)
         self.counters = Counter()
         self.decoder: StreamDecoder | None = None
         self._stop = threading.Event()
@@ -495,6 +497,7 @@ class C37Source:
         self.decoder = None
         self._send(c.CMD_SEND_CFG2)
         t_asked = t_heard = time.monotonic()
+        n_data0 = self.counters["data_frames"]   # the silence limit is silent_s once data flows
         t_change = -math.inf                     # last CFG-2 request for a STAT configuration change
         data_on = False
         while not self._stop.is_set():
@@ -509,7 +512,7 @@ class C37Source:
                 self.counters["disconnects"] += 1
                 return
             if data is None:
-                if now - t_heard > self.silent_s:
+                if now - t_heard > (self.silent_s if self.counters["data_frames"] > n_data0 else self.start_s):
                     self.counters["silent"] += 1        # a silent peer: reconnect
                     return
                 if self.decoder is None and now - t_asked > self.cfg_timeout_s:

@@ -346,3 +346,22 @@ def test_launch_idcodes_option_and_its_errors(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and why in err[0], err
         assert not out.exists()                       # refused before anything is written
+
+
+def test_ingest_waits_for_the_first_data_frame_without_reconnecting():
+    """Between the configuration and the first data frame (a run still starting) silence is no
+    reason to reconnect; once data flowed, it is."""
+    def script(fake, s):
+        time.sleep(1.5)                                   # > silent_s, < start_s
+        s.sendall(fake.enc.data_frame(0.02, readings(1)))
+        time.sleep(3)
+
+    fake = FakePMU(script)
+    src, q = _ingest(f"127.0.0.1:{fake.port}", silent_s=0.5, start_s=30)
+    try:
+        _w, rs = q.get(timeout=20)
+        assert rs[0].t == pytest.approx(0.02) and src.stats()["connections"] == 1
+        assert wait_for(lambda: src.stats().get("silent", 0) >= 1)      # then silence after data: reconnect
+    finally:
+        src.stop()
+        fake.close()
