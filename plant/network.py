@@ -252,6 +252,10 @@ class ReducedNetwork:
                 self._Jinv = None  # slow: rebuild the Jacobian at the current iterate
             err = new_err
             if it >= max_iter:
+                # a tolerance below the round-off of this network's currents (linearization's 1e-13
+                # on a large or heavily loaded case) is met as far as it can be: accept the floor
+                if err <= 1e-14 * max(1.0, float(_max(np.abs(c_psi)))) * math.sqrt(n):
+                    break
                 raise self._failure(f"did not converge in {max_iter} iterations (max current mismatch "
                                     f"{err:.3e} pu)", F, flipped)
         self.stats["iterations"] += it
