@@ -260,11 +260,11 @@ def _move_taps(line, to_idx, Vm, vmin, vmax) -> bool:
 
 
 def _dS_dV(Y: np.ndarray, V: np.ndarray):
-    """Partial derivatives of the complex bus injections S = V conj(Y V) w.r.t. angle and magnitude."""
+    """Partial derivatives of the complex bus injections S = V conj(Y V) w.r.t. angle and magnitude
+    (the diagonal products written as broadcasts)."""
     I = Y @ V
-    dV = np.diag(V)
-    dI = np.diag(I)
-    dVn = np.diag(V / np.abs(V))
-    dS_dVa = 1j * dV @ np.conj(dI - Y @ dV)
-    dS_dVm = dV @ np.conj(Y @ dVn) + np.conj(dI) @ dVn
+    Vn = V / np.abs(V)
+    dS_dVa = 1j * V[:, None] * np.conj(np.diag(I) - Y * V[None, :])
+    dS_dVm = V[:, None] * np.conj(Y * Vn[None, :])
+    dS_dVm[np.diag_indices_from(dS_dVm)] += np.conj(I) * Vn
     return dS_dVa, dS_dVm

@@ -1083,7 +1083,8 @@ def _sw_events(f: _PstFile, sw: np.ndarray) -> tuple[list[Event], str]:
         ln = _get(f, "line", 5)
         n_circ = 0 if ln is None else sum({int(a), int(b)} == {near, far} for a, b in ln[:, :2])
         if n_circ == 0:
-            raise CaseError(f"{f.where('sw_con', 2, 3)}: no line {near}-{far} in table 'line'")
+            raise CaseError(f"{f.where('sw_con', 2, 3)}: no line {near}-{far} in table 'line' (PST's y_switch "
+                            f"stops too: 'faulted line not specified correctly')")
         line = {"line": [near, far], **({"circuit": 1} if n_circ > 1 else {})}
     name = FAULT_TYPES[kind] + (f" (x_f = {fault['x']:.6g} pu)" if fault else "")
     if kind in (0, 1, 2, 3):

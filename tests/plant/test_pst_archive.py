@@ -56,3 +56,40 @@ def test_archive_runs_at_rest_or_is_refused_clearly():
             assert re.search(REFUSED[name], why), f"{name}: {why!r} does not match {REFUSED[name]!r}"
     assert len(FILES) == 46
     assert len(at_rest) >= AT_REST_MIN, (len(at_rest), sorted(refused))
+
+
+# files whose sw_con PST itself cannot run (its y_switch stops: the faulted line is not in the file)
+SW_CON_REFUSED = {"data16mt1d.m": "no line 1-2 in table 'line'", "data16mt1me.m": "no line 1-2 in table 'line'"}
+
+
+@pytest.mark.slow
+def test_archive_own_disturbances_run():
+    """Every file that runs at rest also runs its own sw_con disturbance (PST's step schedule) through
+    its last switching, or is refused as PST's y_switch refuses it."""
+    if not FILES:
+        pytest.skip(f"{ARCHIVE} not available (the PST 3.0 archive of the shared folder)")
+    from plant.errors import CaseError, RunStopped
+    from plant.pst_reader import read_pst_scenario
+
+    ran, lost = 0, []
+    for name in FILES:
+        if name in REFUSED:
+            continue
+        try:
+            sc = read_pst_scenario(ARCHIVE / name)
+        except CaseError as exc:
+            assert name in SW_CON_REFUSED and SW_CON_REFUSED[name] in str(exc), (name, str(exc))
+            continue
+        if sc is None or not sc.events:
+            continue
+        ps = PowerSystem(load_case(ARCHIVE / name))
+        sim = Simulator(ps, sc, pst_steps=True, monitor=[])
+        last = max(e.t for e in sc.events)   # run to the first schedule row after it (a grid point)
+        try:
+            rec = sim.run(min([t for t, _h in sc.pst_steps if t > last + 1e-9] + [sc.duration]))
+            assert np.all(np.isfinite(rec.x)), name
+        except RunStopped as exc:   # a result, not a failure: the disturbance loses synchronism
+            assert exc.t > min(e.t for e in sc.events), (name, str(exc))
+            lost.append(name)
+        ran += 1
+    assert ran >= 28 and len(lost) <= 3, (ran, lost)   # d19jlm loses synchronism under its fault
