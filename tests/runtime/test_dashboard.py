@@ -263,3 +263,23 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     assert modes[("A1", round(t_cmd, 6))] == mode_text
     assert state in ("ok", "predicting", "fallback", "silent", "stopped")
     assert not math.isnan(value)
+
+
+def test_dashboard_input_errors_are_one_line(tmp_path, capsys):
+    from gridmpc.cli import main
+
+    def err(argv):
+        assert main(argv) == 2
+        e = capsys.readouterr().err
+        assert e.startswith("error: ") and e.count("\n") == 1, e
+        return e
+    assert "--rate" in err(["dashboard", "--config", str(tmp_path / "run.toml"), "--rate", "50"])
+    assert "--threshold" in err(["dashboard", "--config", str(tmp_path / "run.toml"), "--threshold", "5"])
+    assert "--port" in err(["dashboard", "--config", str(tmp_path / "run.toml"), "--port", "70000"])
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        assert "not free" in err(["dashboard", "--config", str(tmp_path / "run.toml"), "--port", str(busy)])
+        assert "not free" in err(["launch", "-q", "--duration", "1", "--dashboard", str(busy), "--out", str(tmp_path / "o")])
+    err(["dashboard", "--config", str(tmp_path / "missing.toml"), "--port", str(free_port())])
