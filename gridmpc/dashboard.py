@@ -68,7 +68,8 @@ class LiveView:
         self.mode_history: deque = deque(maxlen=600)   # (t, freq, damping) of the least damped valid mode
         self.mode_note = "waiting for data"
         self.stopped = False
-        self.alive: set[str] = set()
+        self.alive: set[str] = set()          # processes with a liveliness token (Feeder)
+        self.alive_known = False              # False until the Feeder has looked
         self.counts = {"trace": 0, "rows": 0, "ctrl": 0, "status": 0, "fault": 0}
         self._plan = None
 
@@ -227,8 +228,6 @@ class LiveView:
                         "qp_ms_p99": st.get("qp_us_p99", None) and st["qp_us_p99"] / 1e3,
                         "process_state": st.get("state"), "estimator": est or None})
         return out
-
-    alive_known = False
 
     def timeline(self) -> list[dict]:
         ev = []

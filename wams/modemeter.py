@@ -234,7 +234,7 @@ def _modes(lam: np.ndarray, R: np.ndarray, lam2: np.ndarray, scale: np.ndarray, 
     return out, fit
 
 
-def _prepare(t, Y, fs, t_start, t_end, channels):
+def _prepare(t, Y, channels):
     t = np.asarray(t, float)
     Y = np.asarray(Y, float)
     if Y.ndim == 1:
@@ -258,7 +258,7 @@ def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | N
     ``detrend``: "mean" (remove each channel's mean; the slow recovery is fitted by real poles) or
     "last" (remove the final value). Channels that do not move (RMS below 1e-9 of their level or
     1e-12) are left out of the fit and get amplitude 0."""
-    t, Y, channels = _prepare(t, Y, fs, t_start, t_end, channels)
+    t, Y, channels = _prepare(t, Y, channels)
     est = ModeEstimate(t_start=float(t_start if t_start is not None else (t[0] if t.size else 0.0)),
                        t_end=float(t_end if t_end is not None else (t[-1] if t.size else 0.0)),
                        channels=channels, method="ringdown")
@@ -322,7 +322,7 @@ def ambient(t, Y, channels=None, t_start: float | None = None, t_end: float | No
     The window must span ``AMBIENT_SPAN`` x lags_s (200 s by default). Amplitudes are those of the correlation functions' modes
     (channel units x reference RMS); the shapes are the modes' shapes. Needs a window of many
     periods of the slowest mode (minutes in practice)."""
-    t, Y, channels = _prepare(t, Y, fs, t_start, t_end, channels)
+    t, Y, channels = _prepare(t, Y, channels)
     est = ModeEstimate(t_start=float(t_start if t_start is not None else (t[0] if t.size else 0.0)),
                        t_end=float(t_end if t_end is not None else (t[-1] if t.size else 0.0)),
                        channels=channels, method="ambient")
