@@ -31,7 +31,7 @@ import numpy as np
 
 from wams.modemeter import VALID, ringdown
 
-from .measured_modes import BAND, TIES
+from .measured_modes import BAND, flow_columns
 
 STRIP_S = 30.0        # s of sim time kept in the strip charts
 STRIP_DT = 0.1        # s between strip-chart points
@@ -41,6 +41,7 @@ MODE_EVERY = 1.0      # wall s between two mode-meter runs
 SILENT_S = 0.5        # sim s without a command: the controller is silent
 MAX_NOTES = 200
 THRESHOLD = 0.05
+MAX_FLOWS = 8         # line flows shown (the ties first, then the case's other monitored lines)
 
 
 class LiveView:
@@ -77,7 +78,7 @@ class LiveView:
     def _make_plan(self, cols: list[str]) -> None:
         """Column indices of the shown signals: ties, COI angle differences, COI speeds."""
         idx = {c: i for i, c in enumerate(cols)}
-        ties = [c for c in TIES if c in idx]
+        ties = flow_columns(idx)[:MAX_FLOWS]
         gens = [int(c[7:]) for c in cols if c.startswith("omega_G")]
         M = (self.ps.mac.H / self.ps.mac.s) if self.ps is not None else np.ones(len(gens))
         num = [int(g) for g in self.ps.gen_numbers] if self.ps is not None else gens

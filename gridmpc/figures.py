@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .measured_modes import BAND, TIES, first_damping
+from .measured_modes import BAND, first_damping, flow_columns
 
 BAND_LO, BAND_HI = BAND
 
@@ -35,8 +35,7 @@ def monitored_line(cols: dict) -> str | None:
     """The first tie flow column that carries power at the end of the run: P_1_2, P_9_8, P_1_27,
     then any other monitored line's (the case's own, PST's lmon_con); the first present if none
     does; None without a monitored line."""
-    flows = [c for c in TIES if c in cols] + [c for c in cols if c.startswith("P_") and c not in TIES
-                                               and f"Q_{c[2:]}" in cols]
+    flows = flow_columns(cols)
     for c in flows:
         tail = cols[c][-max(1, len(cols[c]) // 10):]
         if np.max(np.abs(tail)) > 1e-4:

@@ -39,13 +39,18 @@ def disturbances(times) -> list[tuple[float, float]]:
     return [(a, b) for a, b in out]
 
 
+def flow_columns(cols) -> list[str]:
+    """The line-flow columns of a time series: P_1_2, P_9_8, P_1_27 first, then the case's other
+    monitored lines (a P_ column with its Q_)."""
+    return [c for c in TIES if c in cols] + [c for c in cols if c.startswith("P_") and c not in TIES
+                                            and f"Q_{c[2:]}" in cols]
+
+
 def signals(cols: dict, ps=None, areas=None) -> tuple[list[str], np.ndarray]:
     """The mode meter's channels from timeseries columns: tie flows that carry power, and the
     areas' centre-of-inertia angle differences (``areas``: an AreaSet, with ``ps`` for inertias)."""
     names, data = [], []
-    flows = [c for c in TIES if c in cols] + [c for c in cols if c.startswith("P_") and c not in TIES
-                                               and f"Q_{c[2:]}" in cols]     # the case's own monitored lines
-    for c in flows:
+    for c in flow_columns(cols):
         if c in cols and np.max(np.abs(cols[c][-max(1, len(cols[c]) // 10):])) > 1e-4:
             names.append(c)
             data.append(cols[c])
