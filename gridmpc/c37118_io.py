@@ -20,7 +20,9 @@ PMU readings (``StreamDecoder``), queued for the WAMS with their wall arrival ti
 assumes one frame per recv (``FrameSplitter``); a silent peer (nothing for ``silent_s`` once data
 flowed, for ``start_s`` before the first data frame: the run may not have started yet) or a
 closed connection is reconnected with back-off; a new CFG-2, or a block flagged "configuration
-change", makes it ask for the configuration again. Frames of another IDCODE, with a bad CRC,
+change", makes it ask for the configuration again. In real time the streams' epoch is the plant's
+clock start (``set_epoch``, from its first ClockTick): data frames that arrive before it is known
+are held and decoded once it is. Frames of another IDCODE, with a bad CRC,
 truncated, oversize, out of order or that do not match the configuration are dropped and counted.
 """
 from __future__ import annotations
@@ -32,7 +34,7 @@ import selectors
 import socket
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 
 from wams import c37118 as c
 from wams.c37118_map import StreamDecoder, StreamEncoder, StreamSettings, default_idcodes
@@ -426,8 +428,11 @@ class C37Source:
         self.sock = None
         self.connected = threading.Event()    # set while data flows (a decoder is in place)
         # wait_epoch: the run's clock (simulation time 0 as a UNIX second) is not known yet; data
-        # frames are dropped (``before_epoch``) until ``set_epoch``
+        # data frames are held (``held_before_epoch``, at most ``max_held``; older ones dropped,
+        # ``before_epoch``) until ``set_epoch``, then decoded in order
         self.epoch: int | None = None if wait_epoch else settings.epoch
+        self._held: deque = deque()
+        self.max_held = 256
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -558,20 +563,16 @@ class C37Source:
                 self.counters["data_before_cfg"] += 1
                 return None
             if self.epoch is None:
-                self.counters["before_epoch"] += 1
-                return None
-            try:
-                _t, readings = self.decoder.decode(f, head)
-            except c.C37Error as exc:
-                self.counters[f"bad_{exc.code}"] += 1
-                return None
-            self.counters["data_frames"] += 1
-            if readings:
-                if self.out.qsize() >= self.max_queue:
-                    self.counters["queue_full"] += 1
-                else:
-                    self.out.put((wall, readings))
-            return "data"
+                self.counters["held_before_epoch"] += 1
+                if len(self._held) >= self.max_held:
+                    self._held.popleft()
+                    self.counters["before_epoch"] += 1
+                self._held.append((f, head, wall))
+                return "data"
+            while self._held:                        # the run's clock is known now: the held ones first
+                hf, hh, hw = self._held.popleft()
+                self._data(hf, hh, hw)
+            return self._data(f, head, wall)
         if head.kind == c.CFG2:
             try:
                 cfg = c.unpack_config(f, head)
@@ -593,6 +594,20 @@ class C37Source:
             return "cfg"
         self.counters[f"ignored_{c.FRAME_NAMES[head.kind]}"] += 1
         return None
+
+    def _data(self, f: bytes, head, wall: float) -> str | None:
+        try:
+            _t, readings = self.decoder.decode(f, head)
+        except c.C37Error as exc:
+            self.counters[f"bad_{exc.code}"] += 1
+            return None
+        self.counters["data_frames"] += 1
+        if readings:
+            if self.out.qsize() >= self.max_queue:
+                self.counters["queue_full"] += 1
+            else:
+                self.out.put((wall, readings))
+        return "data"
 
     def stats(self) -> dict[str, int]:
         out = dict(self.counters)

@@ -317,18 +317,18 @@ def test_ingest_follows_a_configuration_change():
 
 def test_ingest_waits_for_the_run_clock(server):
     """In real time the epoch is the plant's clock start (a whole UTC second, from its first tick):
-    until it is known, data frames are dropped and counted; then stamps are read against it."""
+    until it is known, data frames are held; then they and the next ones are read against it."""
     q = queue.SimpleQueue()
     src = C37Source(f"127.0.0.1:{server.port}", PMUS, IDS, ST, q, wait_epoch=True).start()
     try:
         assert src.connected.wait(20)
         assert wait_for(lambda: any(cl.data_on for cl in server.clients.values()))
         server.publish_readings(readings(1))
-        assert wait_for(lambda: src.counters["before_epoch"] == 1)
+        assert wait_for(lambda: src.counters["held_before_epoch"] == 1) and q.empty()
         src.set_epoch(ST.epoch - 10)                     # the run's clock started 10 s before the stream's epoch
         server.publish_readings(readings(2))
-        _wall, rs = q.get(timeout=20)
-        assert rs[0].t == pytest.approx(10.04)
+        ts = [q.get(timeout=20)[1][0].t, q.get(timeout=20)[1][0].t]
+        assert ts == pytest.approx([10.02, 10.04]) and src.counters["before_epoch"] == 0
     finally:
         src.stop()
 

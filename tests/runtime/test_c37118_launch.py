@@ -33,7 +33,8 @@ def test_realtime_closed_loop_fed_by_a_c37118_stream(tmp_path):
     assert s["c37118"]["epoch"] == s["processes"]["plant"]["c37118_epoch"] >= back.wams.c37118_epoch
     w = s["processes"]["wams"]
     n = int(round(3.0 * cfg.wams.pmu_rate)) + 1
-    assert w["c37_0_data_frames"] == w["c37_0_decode_frames"] >= n - 2      # the stream carried every instant
+    assert w["c37_0_data_frames"] == w["c37_0_decode_frames"] >= n - 1      # the stream carried every instant
+    assert w.get("c37_0_before_epoch", 0) == 0                            # held until the run's clock was known
     assert not any(k.startswith("c37_0_bad") or k.endswith(("_crc", "oversize", "truncated")) for k in w)
     assert "rx_pmub" not in w                                             # nothing from the bus
     assert w.get("sets_complete", 0) + w.get("sets_partial", 0) >= 2 * (n - 2)
