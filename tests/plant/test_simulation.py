@@ -173,10 +173,16 @@ def test_a_scenario_extends_another(tmp_path):
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIOS_DIR.glob("*.toml")))
-def test_every_shipped_scenario_runs_on_paper70(ps70, name):
-    """Every scenario in scenarios/ loads, names only what paper70 has, and runs its first 0.3 s."""
+def test_every_shipped_scenario_runs_on_its_case(ps70, name):
+    """Every scenario in scenarios/ loads, names only what its case has (npcc48 for the
+    ``npcc48-*`` scenarios, paper70 for the others), and runs its first 0.3 s."""
     sc = load_scenario(name)
     assert sc.name == name and sc.duration > 0
-    sim = Simulator(ps70, sc)
+    if name.startswith("npcc48"):
+        from plant.case import load_case
+        from plant.system import PowerSystem
+        sim = Simulator(PowerSystem(load_case("npcc48")), sc)
+    else:
+        sim = Simulator(ps70, sc)
     sim.advance(0.3)
     assert np.all(np.isfinite(sim.x))
