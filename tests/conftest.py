@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 DATA = Path(__file__).parent / "data"
-# the shared folder (../shared beside the repository; GRIDMPC_SHARED names another, e.g. from a worktree)
+# the project's shared folder (read-only reference material, not shipped: ../shared beside the
+# repository, or GRIDMPC_SHARED, e.g. from a worktree); tests that read it skip without it, saying
+# where the file comes from
 SHARED = Path(os.environ.get("GRIDMPC_SHARED") or Path(__file__).resolve().parents[2] / "shared")
 
 
@@ -69,3 +71,70 @@ def observer_config(run_cfg):
     return zenoh.Config.from_json5(json.dumps({
         "mode": "peer", "listen": {"endpoints": []}, "connect": {"endpoints": list(run_cfg.bus.endpoints.values())},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))
+
+
+class BackgroundLaunch:
+    """A ``gridmpc launch`` in a process of its own that goes on (lockstep, held to ``max_speed``)
+    until the test has seen what it waits for in the recorder's summary.json (rewritten every 3 s
+    while the run goes on), then is stopped with SIGINT, as a user's Ctrl-C. What the test checks
+    then depends on events it waited for, not on how fast a loaded machine runs the plant."""
+
+    def __init__(self, out, *args, duration: float = 3600.0, max_speed: float = 4.0):
+        import subprocess
+        import sys
+
+        self.out = Path(out)
+        self.p = subprocess.Popen([sys.executable, "-m", "gridmpc.cli", "launch", "-q", "--duration", str(duration),
+                                   "--max-speed", str(max_speed), *map(str, args), "--out", str(out)],
+                                  cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+
+    def config(self, timeout: float = 300.0):
+        """The run's configuration, once the launcher has written it."""
+        from gridmpc.runconfig import load_run_config
+
+        self._wait(lambda: (self.out / "run.toml").exists(), timeout, "run.toml")
+        return load_run_config(self.out / "run.toml", env={})
+
+    def summary(self) -> dict:
+        import json
+
+        try:
+            return json.loads((self.out / "summary.json").read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def until(self, pred, timeout: float = 300.0, what: str = "the condition") -> dict:
+        """The first summary for which ``pred(summary)`` holds (AssertionError after ``timeout``)."""
+        def ok():
+            try:
+                return bool(pred(self.summary()))
+            except (KeyError, TypeError, IndexError):
+                return False
+        self._wait(ok, timeout, what)
+        return self.summary()
+
+    def _wait(self, ok, timeout: float, what: str) -> None:
+        import time
+
+        end = time.monotonic() + timeout
+        while not ok():
+            if self.p.poll() is not None:
+                raise AssertionError(f"the launch ended (rc {self.p.returncode}) before {what}: {self.p.stderr.read()}")
+            if time.monotonic() > end:
+                raise AssertionError(f"no {what} within {timeout:g} s; last summary: {self.summary()}")
+            time.sleep(0.2)
+
+    def stop(self) -> dict:
+        """Ctrl-C: the launcher stops every process; returns the summary the recorder wrote last."""
+        import signal
+        import subprocess
+
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+        try:
+            self.p.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.communicate()
+        return self.summary()

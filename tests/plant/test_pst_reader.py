@@ -38,7 +38,9 @@ def write(tmp_path: Path, text: str, name: str = "tiny.m") -> Path:
 
 def need_data16m() -> Path:
     if not DATA16M.exists():
-        pytest.skip(f"{DATA16M} not available")
+        pytest.skip(f"{DATA16M} not available: PST 3.0's data16m.m (archive data/archive_data/"
+                    f"archive_PSTv3p0_data/data16m.m of sandialabs/snl-pstess), read from the project's shared "
+                    f"folder ../shared/cases when it is beside the checkout (see README, Run the tests)")
     return DATA16M
 
 

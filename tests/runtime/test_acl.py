@@ -399,7 +399,7 @@ def test_a_compose_run_passes_the_access_control(tmp_path):
             logs.append(open(tmp_path / f"{name}.log", "w"))
             procs[name] = subprocess.Popen([sys.executable, "-m", "gridmpc.cli", *_command(svc)], cwd=ROOT,
                                            env=base | env, stdout=subprocess.DEVNULL, stderr=logs[-1])
-        rcs, end = {}, time.monotonic() + 60
+        rcs, end = {}, time.monotonic() + 300     # a deadline for a hung run, not a speed test
         for name, p in procs.items():
             try:
                 rcs[name] = p.wait(timeout=max(0.1, end - time.monotonic()))

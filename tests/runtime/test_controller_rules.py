@@ -8,19 +8,41 @@ from wams.pmu import FLAG_INVALID, FLAG_STALE, FLAG_TIME_UNLOCKED, PMUReading
 
 
 @pytest.fixture(scope="module")
-def setup(ps70):
+def built(ps70):
+    """The controllers of coord2, built once and only read (reading and snapshot checks): a test that
+    steps a controller gets its own (``fresh``), since a step changes the MPC's and the estimator's state."""
     from area_controller.build import build_controllers
     from area_controller.schemes import MPCSettings
-    from gridmpc.driver import PlantDriver, AreaSpec
-    from plant.scenario import load_scenario
+    from gridmpc.driver import AreaSpec
 
     settings = MPCSettings().validate()
     bundles = build_controllers(ps70, "coord2", "paper70-2areas", settings)
-    b = [x for x in bundles if x.name == "A1"][0]
-    specs = [AreaSpec.from_bundle(ps70, x, settings.u_max) for x in bundles]
+    return settings, bundles, [AreaSpec.from_bundle(ps70, x, settings.u_max) for x in bundles]
+
+
+def _driver(ps70, specs):
+    from gridmpc.driver import PlantDriver
+    from plant.scenario import load_scenario
+
     driver = PlantDriver(ps70, load_scenario("fault-bus1"), specs)
     driver.advance(0.3)                      # in the post-fault swing: the snapshots move
-    return b, driver
+    return driver
+
+
+@pytest.fixture
+def setup(ps70, built):
+    """A1's shared controller (not to be stepped) and a plant of its own at t = 0.3 s."""
+    _, bundles, specs = built
+    return [x for x in bundles if x.name == "A1"][0], _driver(ps70, specs)
+
+
+@pytest.fixture
+def fresh(ps70, built):
+    """A1's controller built for this test alone, and a plant of its own at t = 0.3 s."""
+    from area_controller.build import build_controllers
+
+    settings, _, specs = built
+    return build_controllers(ps70, "coord2", "paper70-2areas", settings, only="A1")[0], _driver(ps70, specs)
 
 
 def reading(t=0.3, **kw):
@@ -54,8 +76,8 @@ def test_unusable_tie_reading_becomes_nan_and_is_counted(setup):
     assert rt.rejected == {"reading_range": 1, "reading_flagged": 1}
 
 
-def test_state_rules(setup):
-    b, driver = setup
+def test_state_rules(fresh):
+    b, driver = fresh
     rt = ControllerRuntime(b)
     x, y = driver.area_state("A1")
     assert rt.state_problem(x, y) is None
@@ -66,9 +88,8 @@ def test_state_rules(setup):
     assert rt.state_problem(x.copy(), y) == "frozen"          # the same snapshot again
 
 
-def test_prediction_is_bounded_then_missing_then_recovers(setup):
-    b, driver = setup
-    b.mpc.reset()
+def test_prediction_is_bounded_then_missing_then_recovers(fresh):
+    b, driver = fresh
     rt = ControllerRuntime(b)
     d = driver
     frames = d.readings_at(0.3)
@@ -87,9 +108,8 @@ def test_prediction_is_bounded_then_missing_then_recovers(setup):
     assert rt.step(1.0, x2, y2, f2, d.readings_at(0.98)).mode == "mpc" and rt.n_pred == 0
 
 
-def test_out_of_range_speed_is_treated_as_missing(setup):
-    b, driver = setup
-    b.mpc.reset()
+def test_out_of_range_speed_is_treated_as_missing(fresh):
+    b, driver = fresh
     rt = ControllerRuntime(b)
     x, y = driver.area_state("A1")
     frames = driver.readings_at(driver.sim.t)

@@ -89,14 +89,25 @@ def test_grid_events_of_each_kind():
 
 
 def test_grid_events_are_accepted_by_the_simulator(ps70):
+    """Every grid fault's events are scheduled and applied at their times; one naming a bus the case
+    does not have is refused when scheduled."""
+    from plant.errors import ScenarioError
     from plant.scenario import Scenario
     from plant.simulator import Simulator
 
     sim = Simulator(ps70, Scenario(name="x"), step=0.005)
+    want = []
     for spec in (parse("bus_fault", {"bus": 1, "duration": 0.05, "trip_line": "1-27"}),
                  parse("gen_trip", {"gen": 1}), parse("load_step", {"bus": 20, "dP": 1.0})):
         for e in grid_events(spec, 0.5):
             sim.add_event(e)
+            want.append((e.t, e.describe()))
+    with pytest.raises(ScenarioError, match="unknown bus 999"):
+        sim.add_event(grid_events(parse("bus_fault", {"bus": 999, "duration": 0.05}), 0.5)[0])
+    sim.run(0.6)
+    got, want = sorted(sim.applied), sorted(want)
+    assert [d for _, d in got] == [d for _, d in want] and len(want) == 5
+    assert [t for t, _ in got] == pytest.approx([t for t, _ in want], abs=1e-9)
 
 
 def test_schedule_from_scenario_rows_and_errors():

@@ -1,7 +1,6 @@
 """The distributed runtime over real Zenoh on loopback: separate OS processes for the plant, the
 WAMS, each controller and the recorder (gridmpc launch)."""
 import json
-import threading
 import time
 
 import msgpack
@@ -11,7 +10,7 @@ import pytest
 from gridmpc.launcher import launch
 from gridmpc.results import read_csv
 from gridmpc.runconfig import RunConfig, load_run_config
-from tests.conftest import observer_config
+from tests.conftest import BackgroundLaunch, observer_config
 
 pytestmark = pytest.mark.bus
 
@@ -130,59 +129,51 @@ def test_latency_keeps_loop_stable_and_costs_damping(tmp_path):
 
 
 def test_hostile_messages_are_dropped_and_counted(tmp_path):
-    """Garbage, wrong versions, wrong shapes, NaN, unknown areas on every key while a run goes on."""
+    """Garbage, wrong versions, wrong shapes, NaN, unknown areas on every key while a run goes on
+    (until every process has counted what it dropped: not for a fixed time the traffic must fit in)."""
     import zenoh
 
     from bus_schemas import ControlCommand, Keys
 
-    # long enough (in sim time; the lockstep run held to 4x real time) to outlast the observer's
-    # connection to every peer and its 2 s of hostile traffic
-    cfg = config(tmp_path, "hostile", scheme="implicit", duration=30.0, max_speed=4.0)
-    result = {}
-    t = threading.Thread(target=lambda: result.setdefault("rc", launch(cfg, progress=False)))
-    t.start()
-    run_toml = tmp_path / "hostile" / "run.toml"
-    for _ in range(300):
-        if run_toml.exists():
-            break
-        time.sleep(0.05)
-    rc_cfg = load_run_config(run_toml)
-    k = Keys(rc_cfg.run.id)
-    conf = observer_config(rc_cfg)
-    good = ControlCommand(sender="A1", seq=10**9, t_meas=0.0, t_send=0.0, area="A1", u=np.zeros(8),
-                          input_names=tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",), mode="mpc",
-                          answers=0.0).to_wire()
-    bad_version = dict(good, V=99)
-    nan = dict(good, u={"dt": "<f8", "sh": [8], "b": np.full(8, np.nan).tobytes()})
-    shape = dict(good, u={"dt": "<f8", "sh": [3], "b": np.zeros(3).tobytes()})
-    unknown_area = dict(good, ar="A9")
-    payloads = [b"\x00\xffgarbage", msgpack.packb([1, 2, 3]), msgpack.packb(bad_version), msgpack.packb(nan),
-                msgpack.packb(shape), msgpack.packb(unknown_area)]
-    keys = [k.pmu("A1", "G10"), k.state("A1"), k.dstate("A1"), k.pdc("A1"), k.ctrl("A1"), k.act("A1"),
-            k.clock(), k.trace(), k.status("plant"), k.fault(), k.pdc("A9")]
-    with zenoh.open(conf) as s:
-        seen, alive = [], set()
-        sub = s.declare_subscriber(k.status("plant"), lambda smp: seen.append(1))
-        tok = s.liveliness().declare_subscriber(k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))),
-                                               history=True)
-        for _ in range(600):          # wait until the plant is running and every peer is connected to us
-            if seen and {"plant", "wams", "A1", "A2", "recorder"} <= alive:
-                break
-            time.sleep(0.05)
-        sub.undeclare()
-        tok.undeclare()
-        assert seen, "the plant never reported"
-        for _ in range(10):
-            for key in keys:
-                for p in payloads:
-                    s.put(key, p)
-            time.sleep(0.2)
-    t.join(timeout=180)
-    assert result.get("rc") == 0
-    sm = _summary(tmp_path / "hostile")
-    assert sm["complete"] and np.isfinite(sm["J_omega"])
+    bg = BackgroundLaunch(tmp_path / "hostile", "--scheme", "implicit")
+    try:
+        rc_cfg = bg.config()
+        k = Keys(rc_cfg.run.id)
+        conf = observer_config(rc_cfg)
+        good = ControlCommand(sender="A1", seq=10**9, t_meas=0.0, t_send=0.0, area="A1", u=np.zeros(8),
+                              input_names=tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",), mode="mpc",
+                              answers=0.0).to_wire()
+        bad_version = dict(good, V=99)
+        nan = dict(good, u={"dt": "<f8", "sh": [8], "b": np.full(8, np.nan).tobytes()})
+        shape = dict(good, u={"dt": "<f8", "sh": [3], "b": np.zeros(3).tobytes()})
+        unknown_area = dict(good, ar="A9")
+        payloads = [b"\x00\xffgarbage", msgpack.packb([1, 2, 3]), msgpack.packb(bad_version), msgpack.packb(nan),
+                    msgpack.packb(shape), msgpack.packb(unknown_area)]
+        keys = [k.pmu("A1", "G10"), k.state("A1"), k.dstate("A1"), k.pdc("A1"), k.ctrl("A1"), k.act("A1"),
+                k.clock(), k.trace(), k.status("plant"), k.fault(), k.pdc("A9")]
+        with zenoh.open(conf) as s:
+            seen, alive = [], set()
+            sub = s.declare_subscriber(k.status("plant"), lambda smp: seen.append(1))
+            tok = s.liveliness().declare_subscriber(k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))),
+                                                   history=True)
+            for _ in range(600):          # wait until the plant is running and every peer is connected to us
+                if seen and {"plant", "wams", "A1", "A2", "recorder"} <= alive:
+                    break
+                time.sleep(0.05)
+            sub.undeclare()
+            tok.undeclare()
+            assert seen, "the plant never reported"
+            for _ in range(10):
+                for key in keys:
+                    for p in payloads:
+                        s.put(key, p)
+                time.sleep(0.2)
+        sm = bg.until(lambda sm: all(sm["processes"][p]["dropped"] > 0 for p in ("plant", "wams", "A1", "A2")),
+                      what="every process counting dropped messages")
+    finally:
+        bg.stop()
     pr = sm["processes"]
-    for proc in ("plant", "wams", "A1", "A2"):
-        assert pr[proc]["dropped"] > 0, proc
-    # nothing hostile was applied: the plant rejected nothing because nothing invalid got through
-    assert pr["plant"].get("applied", 0) == pr["A1"]["tx_cmd"] + pr["A2"]["tx_cmd"]
+    # nothing hostile was applied: nothing invalid got through to the plant's checks
+    assert not {c: v for c, v in pr["plant"].items() if c.startswith("rejected_") and v}
+    ts = read_csv(tmp_path / "hostile" / "timeseries.csv")
+    assert ts["t"].size > 0 and all(np.isfinite(v).all() for v in ts.values())
