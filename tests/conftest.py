@@ -76,10 +76,11 @@ def observer_config(run_cfg):
 class BackgroundLaunch:
     """A ``gridmpc launch`` in a process of its own that goes on (lockstep, held to ``max_speed``)
     until the test has seen what it waits for in the recorder's summary.json (rewritten every 3 s
-    while the run goes on), then is stopped with SIGINT, as a user's Ctrl-C. What the test checks
+    while the run goes on), then is stopped with SIGINT, as a user's Ctrl-C (if the test itself is
+    killed, the run still ends by itself: 1200 sim s at 4x real time, 5 min). What the test checks
     then depends on events it waited for, not on how fast a loaded machine runs the plant."""
 
-    def __init__(self, out, *args, duration: float = 3600.0, max_speed: float = 4.0):
+    def __init__(self, out, *args, duration: float = 1200.0, max_speed: float = 4.0):
         import subprocess
         import sys
 
@@ -90,10 +91,12 @@ class BackgroundLaunch:
                                   stderr=subprocess.PIPE, text=True)
 
     def config(self, timeout: float = 300.0):
-        """The run's configuration, once the launcher has written it."""
+        """The run's configuration, once the run is going (the recorder has the plant's status)."""
         from gridmpc.runconfig import load_run_config
 
         self._wait(lambda: (self.out / "run.toml").exists(), timeout, "run.toml")
+        self.until(lambda s: s["processes"]["plant"]["state"] in ("running", "degraded"), timeout,
+                   "the plant running")
         return load_run_config(self.out / "run.toml", env={})
 
     def summary(self) -> dict:

@@ -441,7 +441,7 @@ process = "A2"
 
 
 # ---------------------------------------------------------------------------------------- refusals
-def _cli(*args, timeout=60):
+def _cli(*args, timeout=180):
     return subprocess.run([sys.executable, "-m", "gridmpc.cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
@@ -453,20 +453,20 @@ def test_invalid_fault_commands_are_refused_on_the_console_and_on_the_bus(tmp_pa
     try:
         bg.config()
         conf = str(tmp_path / "run" / "run.toml")
-        p = _cli("inject", "--config", conf, "frobnicate")                 # refused locally
+        p = _cli("inject", "--timeout", "60", "--config", conf, "frobnicate")                 # refused locally
         assert p.returncode == 2 and "unknown fault kind 'frobnicate'" in p.stderr
-        p = _cli("inject", "--config", conf, "--no-check", "--id", "bad1", "frobnicate", "x=1")
+        p = _cli("inject", "--timeout", "60", "--config", conf, "--no-check", "--id", "bad1", "frobnicate", "x=1")
         assert p.returncode == 1 and "refused by plant" in p.stderr and "unknown fault kind" in p.stderr
-        p = _cli("inject", "--config", conf, "--id", "bad2", "bus_fault", "bus=999", "duration=0.05")
+        p = _cli("inject", "--timeout", "60", "--config", conf, "--id", "bad2", "bus_fault", "bus=999", "duration=0.05")
         assert p.returncode == 1 and "no bus 999 in the case" in p.stderr
-        p = _cli("inject", "--config", conf, "--no-check", "--id", "bad3", "pmu_dropout", "area=A1", "pmu=B1",
+        p = _cli("inject", "--timeout", "60", "--config", conf, "--no-check", "--id", "bad3", "pmu_dropout", "area=A1", "pmu=B1",
                  "duration=-1")
         assert p.returncode == 1 and "refused by wams" in p.stderr and "duration must be > 0" in p.stderr
-        p = _cli("inject", "--config", conf, "--id", "bad4", "pmu_dropout", "area=A1", "pmu=B2", "duration=1")
+        p = _cli("inject", "--timeout", "60", "--config", conf, "--id", "bad4", "pmu_dropout", "area=A1", "pmu=B2", "duration=1")
         assert p.returncode == 1 and "no PMU 'B2' in area A1" in p.stderr
-        p = _cli("inject", "--config", conf, "--id", "bad5", "proc_kill", "process=plant")
+        p = _cli("inject", "--timeout", "60", "--config", conf, "--id", "bad5", "proc_kill", "process=plant")
         assert p.returncode == 1 and "refused by launcher" in p.stderr
-        p = _cli("inject", "--config", conf, "--id", "ok1", "load_step", "bus=20", "dP=0.5")
+        p = _cli("inject", "--timeout", "60", "--config", conf, "--id", "ok1", "load_step", "bus=20", "dP=0.5")
         assert p.returncode == 0 and "accepted by plant" in p.stdout
         s = bg.until(lambda s: set(ids) <= {f["id"] for f in s["faults"] if f["acks"]}
                      and s["processes"]["plant"]["faults_refused"] == 2 and s["processes"]["wams"]["faults_refused"] == 2,

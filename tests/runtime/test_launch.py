@@ -9,7 +9,7 @@ import pytest
 
 from gridmpc.launcher import launch
 from gridmpc.results import read_csv
-from gridmpc.runconfig import RunConfig, load_run_config
+from gridmpc.runconfig import RunConfig
 from tests.conftest import BackgroundLaunch, observer_config
 
 pytestmark = pytest.mark.bus
