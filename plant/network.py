@@ -1,6 +1,6 @@
 """Algebraic network: admittance matrices, Kron reduction, the non-conforming load solution.
 
-Conventions (PST's, see PST_MODELS.md section 1): a machine is a voltage psi behind its Norton
+Conventions (PST's; plant/README.md, Conventions): a machine is a voltage psi behind its Norton
 admittance y_g = 1/(ra + j x''d) (system base); generator currents I_g flow out of the machine into
 the network; non-conforming load currents I_nc are injections into the network (negative for a
 load). Retained nodes (n) are the buses in the load table plus TCSC buses; every other bus is
@@ -51,6 +51,24 @@ def branch_admittances(line: np.ndarray, idx: dict[int, int]):
     ytf = -y * np.conj(c)
     ytt = y + ych
     return f, t, yff, yft, ytf, ytt
+
+
+def stamp_branches(M: np.ndarray, f, t, yff, yft, ytf, ytt) -> None:
+    """Add two-port branch admittances (as :func:`branch_admittances` gives them) between nodes
+    ``f`` and ``t`` of the nodal matrix ``M``, in place (repeated nodes add up)."""
+    np.add.at(M, (f, f), yff)
+    np.add.at(M, (f, t), yft)
+    np.add.at(M, (t, f), ytf)
+    np.add.at(M, (t, t), ytt)
+
+
+def kron_reduce(M: np.ndarray, keep, elim) -> np.ndarray:
+    """Kron reduction of the nodal matrix ``M`` onto the nodes ``keep``, eliminating ``elim``
+    (nodes without injections): ``M_kk - M_ke M_ee^-1 M_ek``. LinAlgError if ``M_ee`` is singular."""
+    Mkk = M[np.ix_(keep, keep)]
+    if len(elim) == 0:
+        return Mkk
+    return Mkk - M[np.ix_(keep, elim)] @ np.linalg.solve(M[np.ix_(elim, elim)], M[np.ix_(elim, keep)])
 
 
 @dataclass(frozen=True)
@@ -409,22 +427,14 @@ class NetworkModel:
         N = nb + extra
         M = np.zeros((N, N), complex)
         sel = np.flatnonzero(on)
-        np.add.at(M, (f[sel], f[sel]), self.yff[sel])
-        np.add.at(M, (f[sel], t[sel]), self.yft[sel])
-        np.add.at(M, (t[sel], f[sel]), self.ytf[sel])
-        np.add.at(M, (t[sel], t[sel]), self.ytt[sel])
+        stamp_branches(M, f[sel], t[sel], self.yff[sel], self.yft[sel], self.ytf[sel], self.ytt[sel])
         if self.pst_compat:
             # PST opens a line by setting X = 1e7: its charging stays connected at both ends
             gone = sorted(set(np.flatnonzero(~on).tolist()) | set(stub_of))
             if gone:
                 ln = self.line[gone].copy()
                 ln[:, 3] = 1e7
-                _, _, a_ff, a_ft, a_tf, a_tt = branch_admittances(ln, self.idx)
-                gf, gt = self.lf[gone], self.lt[gone]
-                np.add.at(M, (gf, gf), a_ff)
-                np.add.at(M, (gf, gt), a_ft)
-                np.add.at(M, (gt, gf), a_tf)
-                np.add.at(M, (gt, gt), a_tt)
+                stamp_branches(M, self.lf[gone], self.lt[gone], *branch_admittances(ln, self.idx)[2:])
             # a tripped line that had been opened at one end keeps the charging of PST's copy too
             for row, end in sorted(topo.open_ends):
                 if on[row]:

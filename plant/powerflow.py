@@ -29,7 +29,7 @@ import numpy as np
 
 from .case import Case, col_index
 from .errors import ConvergenceError
-from .network import branch_admittances, bus_index_map
+from .network import branch_admittances, bus_index_map, stamp_branches
 
 log = logging.getLogger(__name__)
 PST_TOL = 1e-8          # PST's loadflow tolerance (s_simu)
@@ -64,12 +64,8 @@ def ybus_from_case(case: Case, line: np.ndarray | None = None) -> np.ndarray:
     the case's line table (solved taps)."""
     nb = case.n("bus")
     idx = bus_index_map(case)
-    f, t, yff, yft, ytf, ytt = branch_admittances(case.tables["line"] if line is None else line, idx)
     Y = np.zeros((nb, nb), complex)
-    np.add.at(Y, (f, f), yff)
-    np.add.at(Y, (f, t), yft)
-    np.add.at(Y, (t, f), ytf)
-    np.add.at(Y, (t, t), ytt)
+    stamp_branches(Y, *branch_admittances(case.tables["line"] if line is None else line, idx))
     bus = case.tables["bus"]
     Y[np.arange(nb), np.arange(nb)] += bus[:, col_index("bus", "Gsh")] + 1j * bus[:, col_index("bus", "Bsh")]
     add_eqbranches(Y, case, idx)
@@ -84,10 +80,7 @@ def add_eqbranches(Y: np.ndarray, case: Case, idx: dict[int, int]) -> None:
     f = np.array([idx[int(b)] for b in eq[:, 0]])
     t = np.array([idx[int(b)] for b in eq[:, 1]])
     y = eq[:, 2] + 1j * eq[:, 3]
-    np.add.at(Y, (f, f), y)
-    np.add.at(Y, (t, t), y)
-    np.add.at(Y, (f, t), -y)
-    np.add.at(Y, (t, f), -y)
+    stamp_branches(Y, f, t, y, -y, -y, y)
 
 
 def _col(case: Case, table: str, name: str, default: float) -> np.ndarray:
