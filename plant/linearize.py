@@ -173,34 +173,29 @@ def linearize(ps: PowerSystem, inputs: list[str] | None = None, outputs: list[st
         dx, ev = ps.evaluate(xx, u, net, Vn0, tol=1e-13)
         return dx[idx], omap(xx, ev, net)
 
-    n, m, p = idx.size, len(inputs), len(outputs)
-    A = np.empty((n, n))
-    C = np.empty((p, n))
-    for j, k in enumerate(idx):
-        h = eps * max(1.0, abs(x0[k]))
-        xp = x0.copy()
-        xp[k] += h
-        xm = x0.copy()
-        xm[k] -= h
-        fp, yp = fy(xp, u0)
-        fm, ym = fy(xm, u0)
-        A[:, j] = (fp - fm) / (2 * h)
-        C[:, j] = (yp - ym) / (2 * h)
-    B = np.empty((n, m))
-    D = np.empty((p, m))
-    for j, nm in enumerate(inputs):
-        k = ps.input_index[nm]
-        h = eps * max(1.0, abs(u0[k]))
-        up = u0.copy()
-        up[k] += h
-        um = u0.copy()
-        um[k] -= h
-        fp, yp = fy(x0, up)
-        fm, ym = fy(x0, um)
-        B[:, j] = (fp - fm) / (2 * h)
-        D[:, j] = (yp - ym) / (2 * h)
+    A, C = _central_differences(lambda x: fy(x, u0), x0, idx, eps)
+    B, D = _central_differences(lambda u: fy(x0, u), u0, [ps.input_index[nm] for nm in inputs], eps)
     return LinearModel(A=A, B=B, C=C, D=D, state_names=[ps.state_names[k] for k in idx], input_names=inputs,
                        output_names=outputs, x0=x0, u0=u0, y0=y0, state_index=idx)
+
+
+def _central_differences(f, z0: np.ndarray, cols, eps: float):
+    """Jacobians of both outputs of ``f(z) -> (a, b)`` with respect to ``z[cols]`` at ``z0``, by
+    central differences with step eps * max(1, |z_k|); returns (da/dz, db/dz), a column per entry of cols."""
+    Ja, Jb = [], []
+    for k in cols:
+        h = eps * max(1.0, abs(z0[k]))
+        zp = z0.copy()
+        zp[k] += h
+        zm = z0.copy()
+        zm[k] -= h
+        (ap, bp), (am, bm) = f(zp), f(zm)
+        Ja.append((ap - am) / (2 * h))
+        Jb.append((bp - bm) / (2 * h))
+    if not Ja:
+        a0, b0 = f(z0)
+        return np.empty((len(a0), 0)), np.empty((len(b0), 0))
+    return np.column_stack(Ja), np.column_stack(Jb)
 
 
 # ------------------------------------------------------------------------------------------ modes
