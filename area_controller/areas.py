@@ -25,13 +25,13 @@ measured at the area's end. Any number of areas works.
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from plant.errors import GridMPCError
+from plant.tomlfile import read_toml, resolve_named
 from wams.pmu import PMUConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -103,26 +103,13 @@ class AreaSet:
 
 
 def resolve_config_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" and p.exists():
-        return p
-    cand = CONFIG_DIR / f"{name_or_path}.toml"
-    if cand.exists():
-        return cand
-    known = sorted(q.stem for q in CONFIG_DIR.glob("*.toml"))
-    raise AreaConfigError(f"area configuration '{name_or_path}' not found (known: {', '.join(known)})")
+    return resolve_named(name_or_path, CONFIG_DIR, "area configuration", AreaConfigError)
 
 
 def load_areas(name_or_path: str | Path, ps) -> AreaSet:
     """Load an area configuration and resolve it against the PowerSystem ``ps``."""
     path = resolve_config_path(name_or_path)
-    org = path.name
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise AreaConfigError(f"{org}: not valid TOML: {exc}") from None
-    return areas_from_dict(doc, ps, org)
+    return areas_from_dict(read_toml(path, AreaConfigError), ps, path.name)
 
 
 ESTIMATORS = ("boundary", "coi")
@@ -144,6 +131,8 @@ def config_estimator(name_or_path: str | Path) -> str | None:
 
 
 def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
+    """An area configuration (the TOML document ``doc``) resolved against the PowerSystem ``ps``:
+    every entry checked, the buses of the ``"rest"`` area filled in, the tie lines found."""
     entries = doc.get("area")
     if not isinstance(entries, list) or not entries:
         raise AreaConfigError(f"{org}: needs at least one [[area]]")
@@ -155,56 +144,85 @@ def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
     rest = None
     areas: list[Area] = []
     for k, e in enumerate(entries):
-        where = f"{org}: area {k + 1}"
-        if not isinstance(e, dict):
-            raise AreaConfigError(f"{where}: must be a table")
-        unknown = set(e) - {"name", "generators", "buses", "devices", "description", "external_groups"}
-        if unknown:
-            raise AreaConfigError(f"{where}: unknown keys {', '.join(sorted(unknown))}")
-        name = e.get("name")
-        if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "_-" for ch in name):
-            raise AreaConfigError(f"{where}: name must be a non-empty string of letters, digits, '_' or '-'")
-        if name in [a.name for a in areas]:
-            raise AreaConfigError(f"{where}: duplicate area name {name!r}")
-        gens = e.get("generators")
-        if not isinstance(gens, list) or not gens or not all(isinstance(g, int) for g in gens):
-            raise AreaConfigError(f"{where} ({name}): generators must be a non-empty list of generator numbers")
-        for g in gens:
-            if g not in gen_bus:
-                raise AreaConfigError(f"{where} ({name}): unknown generator {g}")
-            if g in seen_gen:
-                raise AreaConfigError(f"{where} ({name}): generator {g} is also in area {seen_gen[g]}")
-            seen_gen[g] = name
-        buses = e.get("buses", "rest")
-        if buses == "rest":
-            if rest is not None:
-                raise AreaConfigError(f"{where} ({name}): only one area may take the 'rest' of the buses")
-            rest = name
-            blist = []
-        elif isinstance(buses, list) and all(isinstance(b, int) for b in buses):
-            blist = list(buses)
-            for b in blist:
-                if b not in all_buses:
-                    raise AreaConfigError(f"{where} ({name}): unknown bus {b}")
-                if b in seen_bus:
-                    raise AreaConfigError(f"{where} ({name}): bus {b} is also in area {seen_bus[b]}")
-                seen_bus[b] = name
-        else:
-            raise AreaConfigError(f"{where} ({name}): buses must be a list of bus numbers or \"rest\"")
-        devices = e.get("devices", [])
-        if not isinstance(devices, list) or not all(isinstance(d, str) for d in devices):
-            raise AreaConfigError(f"{where} ({name}): devices must be a list of input names")
-        for d in devices:
-            if d not in ps.input_index or d.startswith("exc_"):
-                raise AreaConfigError(f"{where} ({name}): unknown device input {d!r}")
-        inputs = [f"exc_G{g}" for g in sorted(gens) if f"exc_G{g}" in ps.input_index] + list(devices)
-        groups = e.get("external_groups")
-        if groups is not None:
-            if (not isinstance(groups, list) or not groups
-                    or not all(isinstance(gr, list) and gr and all(isinstance(g, int) for g in gr) for gr in groups)):
-                raise AreaConfigError(f"{where} ({name}): external_groups must be a list of lists of generator numbers")
-        areas.append(Area(name=name, generators=sorted(gens), buses=blist, inputs=inputs,
-                          description=str(e.get("description", "")), external_groups=groups))
+        area, takes_rest = _area_entry(e, f"{org}: area {k + 1}", ps, gen_bus, all_buses, seen_gen, seen_bus,
+                                       [a.name for a in areas], rest)
+        rest = area.name if takes_rest else rest
+        areas.append(area)
+    _assign_buses(org, areas, gen_bus, all_buses, seen_gen, seen_bus, rest)
+    _find_ties(org, case, areas, seen_bus)
+    for a in areas:
+        a.neighbours = sorted({seen_bus[t.far] for t in a.ties})
+        if a.external_groups is not None:
+            flat = [g for gr in a.external_groups for g in gr]
+            ext = sorted(g for g in gen_bus if g not in a.generators)
+            if sorted(flat) != ext:
+                raise AreaConfigError(f"{org}: area {a.name}: external_groups must hold every generator outside "
+                                      f"the area exactly once (outside: {ext})")
+    for a in areas:
+        a.pmus = pmu_placement(a, ps)
+    return AreaSet(name=str(doc.get("name", org)), case_name=str(doc.get("case", case.name)), areas=areas)
+
+
+def _area_entry(e, where: str, ps, gen_bus: dict, all_buses: list, seen_gen: dict, seen_bus: dict,
+                names: list, rest: str | None) -> tuple[Area, bool]:
+    """One ``[[area]]`` entry checked (name, generators, buses, devices, external groups); records
+    its generators and buses in ``seen_gen``/``seen_bus``. Returns the area and whether it takes
+    the rest of the buses."""
+    if not isinstance(e, dict):
+        raise AreaConfigError(f"{where}: must be a table")
+    unknown = set(e) - {"name", "generators", "buses", "devices", "description", "external_groups"}
+    if unknown:
+        raise AreaConfigError(f"{where}: unknown keys {', '.join(sorted(unknown))}")
+    name = e.get("name")
+    if not isinstance(name, str) or not name or not all(ch.isalnum() or ch in "_-" for ch in name):
+        raise AreaConfigError(f"{where}: name must be a non-empty string of letters, digits, '_' or '-'")
+    if name in names:
+        raise AreaConfigError(f"{where}: duplicate area name {name!r}")
+    gens = e.get("generators")
+    if not isinstance(gens, list) or not gens or not all(isinstance(g, int) for g in gens):
+        raise AreaConfigError(f"{where} ({name}): generators must be a non-empty list of generator numbers")
+    for g in gens:
+        if g not in gen_bus:
+            raise AreaConfigError(f"{where} ({name}): unknown generator {g}")
+        if g in seen_gen:
+            raise AreaConfigError(f"{where} ({name}): generator {g} is also in area {seen_gen[g]}")
+        seen_gen[g] = name
+    buses = e.get("buses", "rest")
+    takes_rest = buses == "rest"
+    if takes_rest:
+        if rest is not None:
+            raise AreaConfigError(f"{where} ({name}): only one area may take the 'rest' of the buses")
+        blist = []
+    elif isinstance(buses, list) and all(isinstance(b, int) for b in buses):
+        blist = list(buses)
+        for b in blist:
+            if b not in all_buses:
+                raise AreaConfigError(f"{where} ({name}): unknown bus {b}")
+            if b in seen_bus:
+                raise AreaConfigError(f"{where} ({name}): bus {b} is also in area {seen_bus[b]}")
+            seen_bus[b] = name
+    else:
+        raise AreaConfigError(f"{where} ({name}): buses must be a list of bus numbers or \"rest\"")
+    devices = e.get("devices", [])
+    if not isinstance(devices, list) or not all(isinstance(d, str) for d in devices):
+        raise AreaConfigError(f"{where} ({name}): devices must be a list of input names")
+    for d in devices:
+        if d not in ps.input_index or d.startswith("exc_"):
+            raise AreaConfigError(f"{where} ({name}): unknown device input {d!r}")
+    inputs = [f"exc_G{g}" for g in sorted(gens) if f"exc_G{g}" in ps.input_index] + list(devices)
+    groups = e.get("external_groups")
+    if groups is not None:
+        if (not isinstance(groups, list) or not groups
+                or not all(isinstance(gr, list) and gr and all(isinstance(g, int) for g in gr) for gr in groups)):
+            raise AreaConfigError(f"{where} ({name}): external_groups must be a list of lists of generator numbers")
+    return Area(name=name, generators=sorted(gens), buses=blist, inputs=inputs,
+                description=str(e.get("description", "")), external_groups=groups), takes_rest
+
+
+def _assign_buses(org: str, areas: list, gen_bus: dict, all_buses: list, seen_gen: dict, seen_bus: dict,
+                  rest: str | None) -> None:
+    """Every generator and bus in exactly one area (the ``rest`` area takes the buses no other
+    names), and every generator's terminal bus in its own area."""
     missing = sorted(set(gen_bus) - set(seen_gen))
     if missing:
         raise AreaConfigError(f"{org}: generators {missing} belong to no area")
@@ -222,7 +240,11 @@ def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
             if seen_bus[gen_bus[g]] != a.name:
                 raise AreaConfigError(f"{org}: generator {g}'s bus {gen_bus[g]} is in area {seen_bus[gen_bus[g]]}, "
                                       f"not in its own area {a.name}")
-    # tie lines in service (and TCSCs bridging two areas, which the configuration must avoid)
+
+
+def _find_ties(org: str, case, areas: list, seen_bus: dict) -> None:
+    """The tie lines in service of every area (measured at its end), and TCSCs each inside one
+    area, assigned to the area they sit in."""
     line = case.tables["line"]
     status = case.col("line", "status")
     for r, row in enumerate(line):
@@ -248,17 +270,6 @@ def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
                 if seen_bus[int(trow[1])] != d_area.name:
                     raise AreaConfigError(f"{org}: {d} is assigned to area {d_area.name} but sits in "
                                           f"{seen_bus[int(trow[1])]}")
-    for a in areas:
-        a.neighbours = sorted({seen_bus[t.far] for t in a.ties})
-        if a.external_groups is not None:
-            flat = [g for gr in a.external_groups for g in gr]
-            ext = sorted(g for g in gen_bus if g not in a.generators)
-            if sorted(flat) != ext:
-                raise AreaConfigError(f"{org}: area {a.name}: external_groups must hold every generator outside "
-                                      f"the area exactly once (outside: {ext})")
-    for a in areas:
-        a.pmus = pmu_placement(a, ps)
-    return AreaSet(name=str(doc.get("name", org)), case_name=str(doc.get("case", case.name)), areas=areas)
 
 
 def pmu_placement(area: Area, ps) -> tuple[PMUConfig, ...]:

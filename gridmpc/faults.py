@@ -364,13 +364,9 @@ def random_schedule(seed: int, n: int, t0: float, t1: float, areas: dict[str, li
 
 
 def to_toml_rows(specs: list[FaultSpec]) -> str:
-    """``[[inject]]`` tables for a scenario file."""
-    lines = []
-    for s in specs:
-        lines.append("[[inject]]")
-        lines.append(f"at = {s.t!r}")
-        lines.append(f'kind = "{s.kind}"')
-        for k, v in sorted(s.params.items()):
-            lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v!r}")
-        lines.append("")
-    return "\n".join(lines)
+    """The ``inject`` array of a scenario file (TOML; appended to a scenario's top-level keys)."""
+    import tomli_w
+
+    rows = [{**({"at": s.t} if s.t is not None else {}), "kind": s.kind, **dict(sorted(s.params.items()))}
+            for s in specs]
+    return tomli_w.dumps({"inject": rows}) if rows else ""

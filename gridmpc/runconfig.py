@@ -22,13 +22,13 @@ from __future__ import annotations
 import math
 import os
 import re
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from area_controller.schemes import SCHEMES
 from plant.checks import check_duration, check_number, check_step
 from plant.errors import SettingsError
+from plant.tomlfile import read_toml
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
@@ -130,10 +130,9 @@ class RunConfig:
             return []
         if s == "central":
             return ["central"]
-        from area_controller.areas import resolve_config_path
+        from area_controller.areas import AreaConfigError, resolve_config_path
 
-        with open(resolve_config_path(self.run.areas), "rb") as fh:
-            doc = tomllib.load(fh)
+        doc = read_toml(resolve_config_path(self.run.areas), AreaConfigError)
         return [a["name"] for a in doc.get("area", [])]
 
     def processes(self) -> list[str]:
@@ -304,25 +303,15 @@ class RunConfig:
         return self.processes() + ["launcher", "injector", "dashboard"]
 
     def to_toml(self) -> str:
-        lines = []
+        """The configuration as TOML (None values left out: TOML has no null, and None is their default)."""
+        import tomli_w
+
+        doc = {}
         for sec in ("run", "wams", "mpc", "bus"):
             obj = getattr(self, sec)
-            d = obj if isinstance(obj, dict) else asdict(obj)
-            lines.append(f"[{sec}]")
-            for k, v in d.items():
-                if v is None or isinstance(v, dict):
-                    continue
-                lines.append(f"{k} = {_toml_value(v)}")
-            if sec == "wams" and self.wams.c37118_idcodes:
-                lines.append("[wams.c37118_idcodes]")
-                for k, v in self.wams.c37118_idcodes.items():
-                    lines.append(f"{k} = {_toml_value(v)}")
-            if sec == "bus":
-                lines.append("[bus.endpoints]")
-                for k, v in self.bus.endpoints.items():
-                    lines.append(f"{k} = {_toml_value(v)}")
-            lines.append("")
-        return "\n".join(lines)
+            d = dict(obj) if isinstance(obj, dict) else asdict(obj)
+            doc[sec] = {k: v for k, v in d.items() if v is not None}
+        return tomli_w.dumps(doc)
 
     def write(self, path: Path) -> None:
         path = Path(path)
@@ -343,18 +332,6 @@ def check_pmu_rate(rate, control_period: float) -> None:
                             f"(control period {control_period:g} s): use a multiple of {1 / control_period:g}")
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} to TOML")
-
-
 def _apply(obj, d: dict, where: str) -> None:
     names = {f.name: f for f in fields(obj)}
     for k, v in d.items():
@@ -367,13 +344,7 @@ def load_run_config(path: str | Path | None = None, env: dict | None = None) -> 
     """Read a run configuration (file, then GRIDMPC_* environment overrides) and validate it."""
     cfg = RunConfig()
     if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                doc = tomllib.load(fh)
-        except OSError as exc:
-            raise SettingsError(f"cannot read run configuration {path}: {exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+        doc = read_toml(Path(path), SettingsError)
         for sec in ("run", "wams", "bus"):
             if sec in doc:
                 d = dict(doc[sec])

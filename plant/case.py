@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import CaseError
+from .tomlfile import read_toml, resolve_named
 
 CASES_DIR = Path(__file__).resolve().parent / "cases"
 
@@ -538,16 +538,7 @@ def table_from_rows(table: str, cols: list[str], rows: list, origin: str) -> np.
 
 def resolve_case_path(name_or_path: str | Path) -> Path:
     """A case name (``data16m``) from ``plant/cases`` or a path to a ``.toml`` or PST ``.m`` file."""
-    p = Path(name_or_path)
-    if p.suffix in (".toml", ".m") and p.exists():
-        return p
-    cand = CASES_DIR / f"{name_or_path}.toml"
-    if cand.exists():
-        return cand
-    if p.exists():
-        return p
-    known = sorted(q.stem for q in CASES_DIR.glob("*.toml"))
-    raise CaseError(f"case '{name_or_path}' not found: not a file, and not one of {', '.join(known)}")
+    return resolve_named(name_or_path, CASES_DIR, "case", CaseError, (".toml", ".m"))
 
 
 def load_case(name_or_path: str | Path) -> Case:
@@ -564,13 +555,7 @@ def _load_toml(path: Path, seen: tuple) -> Case:
     origin = path.name
     if path.resolve() in seen:
         raise CaseError(f"{origin}: 'extends' forms a cycle")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise CaseError(f"{origin}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise CaseError(f"{origin}: cannot read: {exc}") from None
+    doc = read_toml(path, CaseError)
     meta = doc.get("case", {})
     if not isinstance(meta, dict):
         raise CaseError(f"{origin}: [case] must be a table")

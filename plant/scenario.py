@@ -40,13 +40,13 @@ load_step          bus, dP, dQ: load change, split like the bus's load model
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .checks import check_duration
 from .errors import ScenarioError
 from .network import NetworkModel, Topology
+from .tomlfile import read_toml, resolve_named
 
 SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -130,14 +130,7 @@ def make_event(d: dict, origin: str = "event") -> Event:
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" and p.exists():
-        return p
-    cand = SCENARIOS_DIR / f"{name_or_path}.toml"
-    if cand.exists():
-        return cand
-    known = sorted(q.stem for q in SCENARIOS_DIR.glob("*.toml"))
-    raise ScenarioError(f"scenario '{name_or_path}' not found: not a .toml file, and not one of {', '.join(known)}")
+    return resolve_named(name_or_path, SCENARIOS_DIR, "scenario", ScenarioError)
 
 
 def load_scenario(name_or_path: str | Path, _seen: tuple = ()) -> Scenario:
@@ -149,11 +142,7 @@ def load_scenario(name_or_path: str | Path, _seen: tuple = ()) -> Scenario:
     org = path.name
     if path.resolve() in _seen:
         raise ScenarioError(f"{org}: 'extends' forms a cycle")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{org}: not valid TOML: {exc}") from None
+    doc = read_toml(path, ScenarioError)
     known = {"name", "description", "duration", "pst_steps", "events", "inject", "extends"}
     unknown = set(doc) - known
     if unknown:
