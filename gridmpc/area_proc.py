@@ -20,15 +20,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from bus_schemas import ControlCommand, Status, layout_hash
+from bus_schemas import ControlCommand, layout_hash
 from plant.errors import SettingsError
+from plant.timing import TIME_TOL, is_instant
 
 from .bus import Bus
+from .status import publish_status
 from .context import RunContext
 from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
 from .driver import PlantDriver
 
-TOL = 1e-6
 PLANT_GONE_S = 5.0   # wall s without the plant's liveliness token before a controller stops
 
 
@@ -106,8 +107,7 @@ class AreaProcess:
         self.status(bus, "running" if self.mode == "mpc" else "degraded", note=f"t={t:.2f}: {note}")
 
     def is_instant(self, t: float) -> bool:
-        k = round(t / self.dt)
-        return abs(t - k * self.dt) < TOL
+        return is_instant(t, self.dt)
 
     def on_state(self, s, signed=None) -> None:
         """``signed``: the plant's own snapshot relayed inside the WAMS's copy, its signature verified
@@ -141,7 +141,7 @@ class AreaProcess:
             self.answer(bus, m)
 
     def answer(self, bus: Bus, m) -> None:
-        if m.t_meas >= self.cfg.run.duration - TOL:
+        if m.t_meas >= self.cfg.run.duration - TIME_TOL:
             return                      # the run ends at this instant: nothing will apply a move
         if not self.lockstep and time.time() - m.t_send > self.dt:
             self.counters["skipped_stale"] += 1
@@ -153,7 +153,7 @@ class AreaProcess:
     def _await_state(self, bus: Bus, t: float) -> None:
         """The set says the state of t was delivered: it may still be in flight on its own key."""
         deadline = time.monotonic() + 1.0
-        while (self.state is None or abs(self.state[0].t_meas - t) > TOL) and time.monotonic() < deadline:
+        while (self.state is None or abs(self.state[0].t_meas - t) > TIME_TOL) and time.monotonic() < deadline:
             got = bus.recv(timeout=0.05)
             if got is None:
                 continue
@@ -189,7 +189,7 @@ class AreaProcess:
         mode = "fallback"
         st = self.state
         x = y = None
-        if st is None or abs(st[0].t_meas - t) > TOL:
+        if st is None or abs(st[0].t_meas - t) > TIME_TOL:
             self.counters["missing_state"] += 1
         else:
             self.follow_topology(bus, st[0], t)
@@ -200,7 +200,7 @@ class AreaProcess:
         now = {f.pmu_id: f for f in m.frames}
         prev_set = self.sets.get(round(max(t - self.rt.tau, 0.0), 9))
         prev = {f.pmu_id: f for f in prev_set[0].frames} if prev_set else None
-        if t - self.rt.tau < -TOL:
+        if t - self.rt.tau < -TIME_TOL:
             prev = now
         if self.age(m, t_calc) > self.max_age:
             # too old to act on (a latency spike): as if nothing had arrived
@@ -239,9 +239,7 @@ class AreaProcess:
             c["qp_us_median"] = int(np.median(ts) * 1e6)
             c["qp_us_p99"] = int(np.percentile(ts, 99) * 1e6)
             c["qp_us_max"] = int(ts.max() * 1e6)
-        bus.publish(bus.keys.status(self.name), Status(sender=self.name, seq=bus.next_seq(), t_meas=self.t_last,
-                                                       t_send=time.time(), process=self.name, state=state,
-                                                       counters={k: int(v) for k, v in c.items()}, note=note))
+        publish_status(bus, self.name, self.t_last, state, c, note)
 
     def run(self, bus: Bus) -> int:
         last = 0.0

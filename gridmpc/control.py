@@ -27,6 +27,7 @@ from area_controller.build import ControllerBundle, build_controllers
 from area_controller.schemes import MPCSettings
 from plant.network import Topology
 from plant.system import PowerSystem
+from plant.timing import TIME_TOL   # a reading must be stamped at the instant it is used for
 from area_controller.estimators import BoundaryEstimator
 from area_controller.schemes import StepInfo
 
@@ -36,8 +37,6 @@ MAX_PREDICT = 5       # control periods a controller may bridge with its own mod
 VM_MAX = 2.0          # pu: a voltage magnitude above this is bad data
 S_MAX = 50.0          # pu (5 GW): a line flow above this is bad data
 Y_MAX = 0.05          # pu (3 Hz): a speed deviation above this is bad data
-T_TOL = 1e-6          # s: a reading must be stamped at the instant it is used for
-
 
 _log = logging.getLogger(__name__)
 
@@ -74,7 +73,7 @@ class ControllerRuntime:
         if getattr(f, "flags", 0):
             return "flagged"
         ts = getattr(f, "t_meas", getattr(f, "t", None))
-        if t is not None and ts is not None and abs(ts - t) > T_TOL:
+        if t is not None and ts is not None and abs(ts - t) > TIME_TOL:
             return "stale" if ts < t else "future"
         p, q = np.asarray(f.p, float), np.asarray(f.q, float)
         if not (np.isfinite(f.vm) and np.isfinite(f.va) and np.isfinite(p).all() and np.isfinite(q).all()):

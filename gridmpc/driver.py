@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant.errors import SettingsError
-from plant.simulator import TIME_TOL, Simulator
+from plant.simulator import Simulator
+from plant.timing import TIME_TOL
 from plant.system import PowerSystem
 from wams.pmu import PMU, PMUConfig, PMUReading
 

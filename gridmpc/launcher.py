@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from plant.timing import TIME_TOL
+
 from .runconfig import RunConfig
 
 GRACE_S = 5.0
@@ -315,21 +317,19 @@ class Supervision:
                                                              reason=reason))
 
     def note(self, text: str) -> None:
-        from bus_schemas import Status
+        from .status import publish_status
 
         self.notes.append(text)
-        self.bus.publish(self.bus.keys.status("launcher"), Status(
-            sender="launcher", seq=self.bus.next_seq(), t_meas=self.t, t_send=time.time(), process="launcher",
-            state="running", counters={}, note=text))
+        publish_status(self.bus, "launcher", self.t, "running", note=text)
 
     def due(self) -> None:
         """Apply the process faults whose time has come, and continue hung processes."""
         for name, t_resume in list(self.resume.items()):
-            if self.t >= t_resume - 1e-9:
+            if self.t >= t_resume - TIME_TOL:
                 self.sup.send_signal(name, signal.SIGCONT)
                 del self.resume[name]
                 self.note(f"t={self.t:.2f}: continued {name}")
-        while self.pending and (self.pending[0].t is None or self.pending[0].t <= self.t + 1e-9):
+        while self.pending and (self.pending[0].t is None or self.pending[0].t <= self.t + TIME_TOL):
             spec = self.pending.pop(0)
             name = spec.params["process"]
             if spec.kind == "proc_kill":

@@ -41,16 +41,17 @@ from collections import Counter
 
 import numpy as np
 
-from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, Status, Trace, layout_hash
+from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, Trace, layout_hash
+from plant.timing import TIME_TOL
 
 from .bus import Bus
+from .status import publish_status
 from .context import RunContext
 from .driver import PlantDriver, frame_of
 from .guard import ActuatorGuard
 from .faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
 from .results import timeseries_table
 
-TOL = 1e-9
 
 
 def publish_frames(bus: Bus, readings, t_send: float) -> None:
@@ -168,21 +169,21 @@ class PlantProcess:
         if t_apply - d.answers > self.max_age:
             self.counters["rejected_stale"] += 1   # computed from data too old to act on
             return
-        if lockstep and t_apply < t_now - TOL:
+        if lockstep and t_apply < t_now - TIME_TOL:
             self.counters["rejected_late"] += 1
-            if self.silent[d.area] and d.answers >= self.t_silent[d.area] - TOL:
+            if self.silent[d.area] and d.answers >= self.t_silent[d.area] - TIME_TOL:
                 # it answers an instant since it went silent: wait for it again, so that it can
                 # catch up with a plant that ran on without it
                 self._rejoin(d.area, t_now, "caught up")
             return
-        if not lockstep and d.answers < t_now - 2 * dt - TOL:
+        if not lockstep and d.answers < t_now - 2 * dt - TIME_TOL:
             self.counters["rejected_late"] += 1    # computed from data older than two periods
             return
-        if not lockstep and t_apply > d.answers + dt + TOL:
+        if not lockstep and t_apply > d.answers + dt + TIME_TOL:
             self.counters["late"] += 1
-        if self.silent[d.area] and d.answers >= t_now - TOL - (0 if lockstep else dt):
+        if self.silent[d.area] and d.answers >= t_now - TIME_TOL - (0 if lockstep else dt):
             self._rejoin(d.area, t_now, "answers on time")
-        elif lockstep and self.silent[d.area] and d.answers >= self.t_silent[d.area] - TOL:
+        elif lockstep and self.silent[d.area] and d.answers >= self.t_silent[d.area] - TIME_TOL:
             # behind, but in time for its application: it keeps up again, so wait for it
             self._rejoin(d.area, t_now, "caught up")
         before = self.driver.clipped
@@ -237,7 +238,7 @@ class PlantProcess:
         hold, ramp = self.cfg.run.hold_s, self.cfg.run.ramp_s
         for a in self.answered:
             gap = t - self.t_cmd[a]
-            if gap <= hold + TOL or self.ramp[a] == 0.0:
+            if gap <= hold + TIME_TOL or self.ramp[a] == 0.0:
                 continue
             f = max(0.0, 1.0 - (gap - hold) / ramp) if ramp > 0 else 0.0
             if f < self.ramp[a]:
@@ -338,9 +339,7 @@ class PlantProcess:
             c.update({f"c37serve_{k}": v for k, v in self.c37.counters.items()})
         if self.c37_epoch is not None:
             c["c37118_epoch"] = self.c37_epoch
-        bus.publish(bus.keys.status("plant"), Status(sender="plant", seq=bus.next_seq(), t_meas=self.driver.sim.t,
-                                                     t_send=time.time(), process="plant", state=state,
-                                                     counters={k: int(v) for k, v in c.items()}, note=note))
+        publish_status(bus, "plant", self.driver.sim.t, state, c, note)
 
     # ------------------------------------------------------------------ main loop
     def run(self, bus: Bus) -> int:
@@ -373,13 +372,13 @@ class PlantProcess:
                 while True:
                     self.watch_liveliness(bus, t)
                     live = {a for a in expected if (a in bus.alive or a in self.answering) and not self.silent[a]
-                            and t > self.grace[a] + TOL}
-                    if all(self.answered[a] >= t - TOL for a in live):
+                            and t > self.grace[a] + TIME_TOL}
+                    if all(self.answered[a] >= t - TIME_TOL for a in live):
                         break
                     left = deadline - time.monotonic()
                     if left <= 0:
                         self.counters["timeouts"] += 1
-                        for a in sorted(a for a in live if self.answered[a] < t - TOL):
+                        for a in sorted(a for a in live if self.answered[a] < t - TIME_TOL):
                             self._silence(a, t, f"no command within the {cfg.run.timeout_s:g} s deadline")
                         break
                     self.drain(bus, timeout=min(left, 0.05))
@@ -428,7 +427,7 @@ class PlantProcess:
         t_send = t_end
         while True:
             t_next = d.next_reading_time
-            if t_next >= t_end - TOL:
+            if t_next >= t_end - TIME_TOL:
                 return d.advance(t_end)
             self._frames(bus, d.advance(t_next), t_send)
 
@@ -437,7 +436,7 @@ class PlantProcess:
         readings = []
         speed = self.cfg.run.speed
         d = self.driver
-        while d.sim.t < t_end - TOL:
+        while d.sim.t < t_end - TIME_TOL:
             t_next = min(t_end, d.sim.t + d.pmu_dt)
             readings.extend(d.advance(t_next))
             # frames go out as they are measured

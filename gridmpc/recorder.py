@@ -145,13 +145,10 @@ class RecorderProcess:
         """The recorder's Status (its state and notes reach the launcher's console)."""
         if self.bus is None:
             return
-        from bus_schemas import Status
+        from .status import publish_status
 
         try:
-            self.bus.publish(self.bus.keys.status("recorder"), Status(
-                sender="recorder", seq=self.bus.next_seq(), t_meas=max(self.t_last, 0.0), t_send=time.time(),
-                process="recorder", state=state, counters={k: int(v) for k, v in self.counts.items()},
-                note=note[:4096]))
+            publish_status(self.bus, "recorder", max(self.t_last, 0.0), state, self.counts, note[:4096])
         except Exception as exc:  # noqa: BLE001 - the bus going away must not take the record with it
             self.log.warning("could not publish the recorder's status: %s", exc)
 

@@ -35,17 +35,17 @@ from collections import Counter
 
 import numpy as np
 
-from bus_schemas import AreaState, ControlCommand, Delivery, FaultAck, MeasurementSet, SchemaError, Status
+from bus_schemas import AreaState, ControlCommand, Delivery, FaultAck, MeasurementSet, SchemaError
 from wams.channel import Link, LinkConfig
 from wams.pdc import PDC
+from plant.timing import TIME_TOL, is_instant
 from wams.tamper import MeasurementFaults
 
 from .bus import Bus
+from .status import publish_status
 from .context import RunContext
 from .faults import KINDS, FaultError, Targets, check_targets, from_command
 
-TOL = 1e-9
-EPS = 1e-7   # s: fault windows start and end this much early
 
 
 def _seed(base: int, name: str) -> int:
@@ -111,7 +111,7 @@ class WamsProcess:
             t0 = self.t_sim if spec.t is None else spec.t
             t1 = t0 + spec.duration
             # windows cover the PMU and control instants in [t0, t1) despite rounding of k * period
-            w0, w1 = t0 - EPS, t1 - EPS
+            w0, w1 = t0 - TIME_TOL, t1 - TIME_TOL
             p = spec.params
             if spec.kind.startswith("pmu_"):
                 self.tamper.set_window(p["area"], p["pmu"], spec.kind[4:], t0, t1, p.get("value"))
@@ -252,7 +252,7 @@ class WamsProcess:
             for st in stamps:
                 if not ids <= self.got.get((area, st), set()):
                     return False
-            if (area, round(t, 9)) not in self.state_ok and t < self.cfg.run.duration - 1e-9:
+            if (area, round(t, 9)) not in self.state_ok and t < self.cfg.run.duration - TIME_TOL:
                 return False
         return True
 
@@ -275,7 +275,7 @@ class WamsProcess:
             else:
                 self.dispatch(bus, got)
         self.last_tick_t = tick.t_meas
-        t_poll = max([tick.t_meas] + list(self.arrivals.values())) + self.wait + 1e-9
+        t_poll = max([tick.t_meas] + list(self.arrivals.values())) + self.wait + TIME_TOL
         stamp_k = round(tick.t_meas, 9)
         for key in self.early:
             self.got.pop(key, None)
@@ -285,7 +285,7 @@ class WamsProcess:
             # only this tick's stamps: with a plant a tick ahead, later ones may be complete already
             for s in self._release(bus, area, t_poll, t_max=tick.t_meas):
                 self.got.pop((area, round(s.t_meas, 9)), None)
-                served |= abs(s.t_meas - tick.t_meas) < 1e-6
+                served |= abs(s.t_meas - tick.t_meas) < TIME_TOL
             self.got.pop((area, stamp_k), None)
             if not served and tick.phase != "stop":
                 # nothing of this instant reached the area's PDC: no command can answer it
@@ -325,13 +325,12 @@ class WamsProcess:
             if self._is_instant(t) or not ids <= self.got.get((area, round(t, 9)), set()):
                 return
         if pend:
-            t_poll = max([pend[-1]] + list(self.arrivals.values())) + self.wait + 1e-9
+            t_poll = max([pend[-1]] + list(self.arrivals.values())) + self.wait + TIME_TOL
             for s in self._release(bus, area, t_poll):
                 self.early.append((area, round(s.t_meas, 9)))
 
     def _is_instant(self, t: float) -> bool:
-        k = round(t / self.dt)
-        return abs(t - k * self.dt) < 1e-6
+        return is_instant(t, self.dt)
 
     def _publish_set(self, bus: Bus, area: str, s, t_release: float) -> None:
         frames = tuple(v[0] if isinstance(v, tuple) else v for v in s.frames.values())
@@ -453,9 +452,7 @@ class WamsProcess:
             for k, v in pdc.stats().items():
                 if k in ("late", "future", "bad_time", "duplicate", "unknown", "stale") and v:
                     c[f"pdc_{area}_{k}"] = int(v)
-        bus.publish(bus.keys.status("wams"), Status(sender="wams", seq=bus.next_seq(), t_meas=self.t_sim, t_send=time.time(),
-                                                    process="wams", state=state,
-                                                    counters={k: int(v) for k, v in c.items()}))
+        publish_status(bus, "wams", self.t_sim, state, c)
 
 
 def main(ctx: RunContext, log) -> int:

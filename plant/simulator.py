@@ -29,9 +29,9 @@ from .errors import NetworkSolutionError, RunStopped, ScenarioError, SettingsErr
 from .network import Topology
 from .checks import check_duration, check_step
 from .scenario import Event, Scenario, apply_event, check_event, make_event, pst_time_grid
+from .timing import TIME_TOL  # noqa: F401 - also imported from here
 from .system import Evaluation, PowerSystem
 
-TIME_TOL = 1e-9
 OUT_OF_STEP = ("stop", "trip")
 _max, _min = np.maximum.reduce, np.minimum.reduce
 
