@@ -55,9 +55,8 @@ class BoundaryEstimator:
     """
 
     #: gain of the speed observer: speed = predicted speed + gain * (fitted - predicted angle) /
-    #: (omega_b * elapsed time); None = the two-frame difference (phi(t) - phi(t - tau)) / (omega_b tau).
-    #: coord2 on fault-bus1: J_omega 1.012e-5 / 1.035e-5 / 1.191e-5 at 0 / 0.2 / 0.5 % PMU TVE noise
-    #: against 1.061e-5 / 2.103e-5 / 9.907e-5 with the two-frame difference
+    #: (omega_b * elapsed time); None = the two-frame difference (phi(t) - phi(t - tau)) / (omega_b tau)
+    #: (what each costs under PMU noise: README, Known limits)
     speed_gain = 0.6
 
     #: [pu current] a boundary bus whose fit residual exceeds this is taken as bad data: model
@@ -65,9 +64,8 @@ class BoundaryEstimator:
     bad_data_residual = 6.0
 
     #: smallest / largest singular value of the fit's Jacobian at the operating point below which the
-    #: neighbours' equivalent angles count as unobservable from the boundary PMUs (paper70: 1.0 with
-    #: one equivalent per neighbour; 0.001-0.014 for the areas of paper70-2areas-coherent4 and
-    #: paper70-5areas, whose controllers then collapse the grid on the paper's fault)
+    #: neighbours' equivalent angles count as unobservable from the boundary PMUs (the values of the
+    #: shipped configurations, and what their controllers do below it: README, Commands, --areas)
     min_observability = 0.05
 
     def __init__(self, model: AreaModel, area_case, plant_state_names: list[str], x0_plant: np.ndarray,
