@@ -36,7 +36,10 @@ def run(tmp: Path, name: str, sc: Path, duration: float, scheme: str = "coord2",
     cfg.run.scheme = scheme
     cfg.run.scenario = str(sc)
     cfg.run.duration = duration
-    cfg.run.timeout_s = 2.0
+    # lockstep: the plant waits this long (wall) for a command before it calls the controller silent;
+    # generous, so that a loaded machine (a model rebuild, a slow solve) does not make one silent.
+    # The hang/restart group sets it short: there, going silent is what is tested.
+    cfg.run.timeout_s = 30.0
     for k, v in kw.items():
         setattr(cfg.run, k, v)
     rc = launch(cfg.validate(), progress=False)
@@ -348,7 +351,7 @@ duration = 1.0
 at = 4.0
 kind = "proc_restart"
 process = "A1"
-""", duration=PROC_T, silent_speed=1.0)   # while a controller is silent: 1 sim s per wall s (room to restart)
+""", duration=PROC_T, silent_speed=1.0, timeout_s=2.0)   # silent after 2 s; then 1 sim s per wall s
 
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
