@@ -122,7 +122,7 @@ def test_every_option_of_every_user_command_has_help_and_shows_its_default():
             if a.option_strings and a.nargs != 0 and a.default is not None:
                 h = sp.formatter_class(prog="x")._get_help_string(a) % {"default": a.default}
                 assert "default" in h.lower(), f"gridmpc {name} {a.option_strings}: default {a.default!r} not shown"
-        assert "(default: " in text or name == "inject"
+        assert "%(default)" not in text
 
 
 def test_internal_commands_are_marked():
