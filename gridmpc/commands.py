@@ -298,7 +298,7 @@ def cmd_launch(args) -> int:
     r.estimator = _estimator(args)
     r.state, r.pmu_noise, w.pmu_rate = args.state, args.pmu_noise, args.pmu_rate
     w.latency_ms, w.jitter_ms, w.loss = args.latency_ms, args.jitter_ms, args.loss
-    for name in ("timeout_s", "hold_s", "ramp_s", "silent_speed", "max_speed"):
+    for name in ("timeout_s", "startup_s", "hold_s", "ramp_s", "silent_speed", "max_speed"):
         if getattr(args, name) is not None:
             setattr(r, name, getattr(args, name))
     r.update_models = not args.no_model_update
@@ -554,6 +554,8 @@ def register_processes(sub) -> None:
     la.add_argument("--timeout-s", dest="timeout_s", type=float, default=None,
                     help="lockstep: wall seconds the plant waits for a command before calling its controller "
                          f"silent (default {d.timeout_s:g})")
+    la.add_argument("--startup-s", dest="startup_s", type=float, default=None,
+                    help=f"wall seconds every process has to join before the launch gives up (default {d.startup_s:g})")
     la.add_argument("--hold-s", dest="hold_s", type=float, default=None,
                     help=f"sim seconds the plant holds a silent controller's last command (default {d.hold_s:g})")
     la.add_argument("--ramp-s", dest="ramp_s", type=float, default=None,

@@ -86,7 +86,8 @@ class BackgroundLaunch:
 
         self.out = Path(out)
         self.p = subprocess.Popen([sys.executable, "-m", "gridmpc.cli", "launch", "-q", "--duration", str(duration),
-                                   "--max-speed", str(max_speed), *map(str, args), "--out", str(out)],
+                                   "--max-speed", str(max_speed), "--timeout-s", "60", "--startup-s", "300",
+                                   *map(str, args), "--out", str(out)],
                                   cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
 

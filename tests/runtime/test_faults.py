@@ -40,6 +40,7 @@ def run(tmp: Path, name: str, sc: Path, duration: float, scheme: str = "coord2",
     # generous, so that a loaded machine (a model rebuild, a slow solve) does not make one silent.
     # The hang/restart group sets it short: there, going silent is what is tested.
     cfg.run.timeout_s = 30.0
+    cfg.run.startup_s = 300.0      # a deadline for the processes to join (a first compile under load)
     for k, v in kw.items():
         setattr(cfg.run, k, v)
     rc = launch(cfg.validate(), progress=False)

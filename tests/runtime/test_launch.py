@@ -20,6 +20,10 @@ def config(tmp_path, name, **kw) -> RunConfig:
     cfg.run.out = str(tmp_path / name)
     cfg.run.scheme = kw.pop("scheme", "coord2")
     cfg.run.duration = kw.pop("duration", 20.0)
+    # deadlines (wall) generous enough that a loaded machine does not change the run: in lockstep no
+    # controller goes silent because a model rebuild or a solve was slow, nor the startup time out
+    # while the plant's step compiles
+    cfg.run.timeout_s, cfg.run.startup_s = kw.pop("timeout_s", 60.0), kw.pop("startup_s", 300.0)
     for k, v in kw.items():
         setattr(cfg.wams if k in ("latency_ms", "jitter_ms", "loss") else cfg.run, k, v)
     return cfg.validate()
@@ -173,7 +177,8 @@ def test_hostile_messages_are_dropped_and_counted(tmp_path):
     finally:
         bg.stop()
     pr = sm["processes"]
-    # nothing hostile was applied: nothing invalid got through to the plant's checks
-    assert not {c: v for c, v in pr["plant"].items() if c.startswith("rejected_") and v}
+    # nothing hostile was applied: what the authentication refuses (unsigned commands) aside, nothing
+    # got through to the plant's checks
+    assert not {c: v for c, v in pr["plant"].items() if c.startswith("rejected_") and c != "rejected_auth" and v}
     ts = read_csv(tmp_path / "hostile" / "timeseries.csv")
     assert ts["t"].size > 0 and all(np.isfinite(v).all() for v in ts.values())
