@@ -4,6 +4,7 @@
     python benchmarks/user_timings.py                   # compare warm and cold
     python benchmarks/user_timings.py --tests           # also both test-suite runs (minutes)
     python benchmarks/user_timings.py --only tests      # only the test suite
+    python benchmarks/user_timings.py --only not-slow   # only the -m "not slow" run
 
 Each figure is one run (the commands take tens of seconds to minutes: repeats would not fit a
 session), printed with the machine (CPU model, cores) and its load: the 1-minute load average
@@ -55,18 +56,20 @@ def timed(label: str, argv: list[str], env: dict | None = None) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tests", action="store_true", help="also time the test suite (all, and not slow)")
-    ap.add_argument("--only", choices=("compare", "tests"), default=None, help="time only this")
+    ap.add_argument("--only", choices=("compare", "tests", "not-slow"), default=None,
+                    help="time only this (not-slow: only the -m 'not slow' run of the tests)")
     args = ap.parse_args()
     print(f"machine: {machine()}; load average now {os.getloadavg()[0]:.1f} (1 min)")
     py = sys.executable
-    if args.only != "tests":
+    if args.only not in ("tests", "not-slow"):
         with tempfile.TemporaryDirectory() as tmp:
             cold_env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "numba-cache"))
             timed("compare, first run (cold cache)", [py, "-m", "gridmpc.cli", "compare", "-q", "--out",
                                                       str(Path(tmp) / "cold")], cold_env)
             timed("compare, warm", [py, "-m", "gridmpc.cli", "compare", "-q", "--out", str(Path(tmp) / "warm")])
-    if args.tests or args.only == "tests":
+    if args.tests or args.only in ("tests", "not-slow"):
         timed('tests -m "not slow"', [py, "-m", "pytest", "-q", "-x", "-m", "not slow", "-p", "no:cacheprovider"])
+    if args.tests or args.only == "tests":
         timed("tests, all", [py, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider"])
     return 0
 
