@@ -120,11 +120,7 @@ def config_estimator(name_or_path: str | Path) -> str | None:
     "coi"), or None. A configuration whose areas' boundary PMUs cannot observe their neighbour
     equivalents says ``estimator = "coi"`` (and why, in a comment); an explicit --estimator wins."""
     path = resolve_config_path(name_or_path)
-    try:
-        with open(path, "rb") as fh:
-            est = tomllib.load(fh).get("estimator")
-    except tomllib.TOMLDecodeError as exc:
-        raise AreaConfigError(f"{path.name}: not valid TOML: {exc}") from None
+    est = read_toml(path, AreaConfigError).get("estimator")
     if est is not None and est not in ESTIMATORS:
         raise AreaConfigError(f"{path.name}: estimator must be one of {', '.join(ESTIMATORS)}, got {est!r}")
     return est
