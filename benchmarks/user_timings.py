@@ -47,9 +47,12 @@ def timed(label: str, argv: list[str], env: dict | None = None) -> float:
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    tail = [ln for ln in p.stdout.strip().splitlines() if ln.strip()][-1:] or [""]
+    lines = [ln for ln in p.stdout.strip().splitlines() if ln.strip()]
     print(f"{label:<34} {wall:8.1f} s wall  {cpu:8.1f} s CPU  load {load0:5.1f} -> {os.getloadavg()[0]:5.1f}"
-          f"  rc {p.returncode}  {tail[0][:80]}", flush=True)
+          f"  rc {p.returncode}  {(lines[-1:] or [''])[0][:80]}", flush=True)
+    for ln in lines:               # a figure from a failing run says which tests failed
+        if ln.startswith(("FAILED ", "ERROR ")):
+            print(f"    {ln[:160]}", flush=True)
     return wall
 
 
@@ -68,9 +71,9 @@ def main() -> int:
                                                       str(Path(tmp) / "cold")], cold_env)
             timed("compare, warm", [py, "-m", "gridmpc.cli", "compare", "-q", "--out", str(Path(tmp) / "warm")])
     if args.tests or args.only in ("tests", "not-slow"):
-        timed('tests -m "not slow"', [py, "-m", "pytest", "-q", "-x", "-m", "not slow", "-p", "no:cacheprovider"])
+        timed('tests -m "not slow"', [py, "-m", "pytest", "-q", "-m", "not slow", "-p", "no:cacheprovider"])
     if args.tests or args.only == "tests":
-        timed("tests, all", [py, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider"])
+        timed("tests, all", [py, "-m", "pytest", "-q", "-p", "no:cacheprovider"])
     return 0
 
 
