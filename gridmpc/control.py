@@ -132,7 +132,7 @@ class ControllerRuntime:
         ng = len(self._gen_ids)
         nt = len(self._tcsc_ids)
         for ts, frames in series:
-            if dse.t is not None and ts <= dse.t + 1e-9:
+            if dse.t is not None and ts <= dse.t + TIME_TOL:
                 continue
             V = np.zeros(ng, complex)
             S = np.zeros(ng, complex)

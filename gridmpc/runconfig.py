@@ -216,8 +216,6 @@ class RunConfig:
         for name in ("reorder", "c37118_udp"):
             if not isinstance(getattr(w, name), bool):
                 raise SettingsError(f"wams {name} must be true or false, got {getattr(w, name)!r}")
-        # a frame at least every control period, and at most one per plant step
-        check_number("wams pmu_rate", w.pmu_rate, 1 / r.control_period, 1 / r.step, unit=" frames/s")
         self._validate_c37118()
         check_pmu_rate(w.pmu_rate, r.control_period)
         if self.bus.mode not in ("peer", "client"):
