@@ -7,10 +7,11 @@ A unit *trips* when, for its input:
 * **energy**: the oscillation energy at the unit grows while the input drives it. Over the last two
   windows of ``WINDOW_S`` seconds (sampled at the control instants), the variance of the unit's
   speed deviation [pu²] (exciters: their machine; the TCSC: the mean of its area's machines) rose
-  by more than ``growth`` times and is above ``ENERGY_FLOOR``, the input's RMS over the last window
+  by more than ``growth`` (3) times and is above ``ENERGY_FLOOR``, the input's RMS over the last window
   is above ``U_MIN`` [pu] and the input is coherent with the speed oscillation (the correlation of
   the input with the speed deviation and with its derivative, √(r₁² + r₂²), above ``COHERENCE``:
-  the input and the swing share their frequency, whatever the phase);
+  the input and the swing share their frequency, whatever the phase), at ``PERSIST`` control
+  instants in a row;
 * **rate**: its commands change faster than ``rate_limit`` [pu/s] ``RATE_COUNT`` times within
   ``RATE_WINDOW_S`` seconds;
 * **timing**: its area's commands arrive outside the expected timing (a command answering an instant
@@ -18,7 +19,10 @@ A unit *trips* when, for its input:
   ``RATE_WINDOW_S`` seconds.
 
 A tripped input is ramped linearly to zero over ``RAMP_S`` and locked out (held at zero whatever
-is commanded) until it is re-armed: after ``quiet_s`` seconds without a further violation, or by
+is commanded), and with it every other input of its area: the area's controller plans with all of
+them, and a plan carried out in part can harm (in a real-time run with a few of one area's units
+locked out the grid lost synchronism; the PSSs alone are the known-safe state). The area re-arms
+after ``quiet_s`` seconds without a further violation at any of its units, or by
 :meth:`ActuatorGuard.rearm` (an operator's command). Every trip and re-arm is a note (the plant
 sends it as a Status note; the recorder lists it under ``guard_trips``). Times are simulation
 seconds, inputs pu; all checks are vectorized over the inputs of an area.
@@ -36,7 +40,8 @@ WINDOW_S = 2.0        # s: energy windows (about one period of the inter-area mo
 ENERGY_FLOOR = 1e-9   # pu^2: speed-deviation variance below which nothing is "growing" (RMS 3e-5 pu)
 U_MIN = 0.02          # pu: input RMS below which the input drives nothing
 COHERENCE = 0.7
-RATE_COUNT = 3
+PERSIST = 5           # control instants in a row the energy criterion must hold (0.5 s at 10 Hz)
+RATE_COUNT = 2
 TIMING_COUNT = 3
 RATE_WINDOW_S = 3.0
 RAMP_S = 0.5
@@ -58,12 +63,13 @@ class _Area:
     a_prev: float = -math.inf
     u_hist: deque = field(default_factory=deque)      # (t, u applied) at the control instants
     w_hist: deque = field(default_factory=deque)      # (t, local speed deviations)
+    hits: np.ndarray | None = None                    # per input: instants in a row the energy criterion held
 
 
 class ActuatorGuard:
     """The guards of every input of the areas of ``specs`` (``gridmpc.driver.AreaSpec``)."""
 
-    def __init__(self, ps, specs, dt: float, rate_limit: float = 1.5, growth: float = 2.0, quiet_s: float = 10.0,
+    def __init__(self, ps, specs, dt: float, rate_limit: float = 1.5, growth: float = 3.0, quiet_s: float = 10.0,
                  enabled: bool = True):
         self.dt, self.rate_limit, self.growth, self.quiet_s, self.enabled = dt, rate_limit, growth, quiet_s, enabled
         self.n_win = max(3, int(round(WINDOW_S / dt)))
@@ -111,10 +117,9 @@ class ActuatorGuard:
                                        f"{RATE_WINDOW_S:g} s")
         while a.timing_v and a.timing_v[0] < t - RATE_WINDOW_S:
             a.timing_v.popleft()
-        if len(a.timing_v) >= TIMING_COUNT:
-            for i in np.flatnonzero(~a.tripped):
-                self._trip(area, i, t, f"{len(a.timing_v)} commands outside the control period's timing in "
-                                       f"{RATE_WINDOW_S:g} s")
+        if len(a.timing_v) >= TIMING_COUNT and not a.tripped.all():
+            self._trip(area, int(np.flatnonzero(~a.tripped)[0]), t,
+                       f"{len(a.timing_v)} commands outside the control period's timing in {RATE_WINDOW_S:g} s")
         return u * a.f
 
     def apply(self, area: str, u: np.ndarray) -> np.ndarray:
@@ -141,9 +146,8 @@ class ActuatorGuard:
             # ramps of tripped inputs, and re-arming after a quiet time
             ramp = np.clip(1.0 - (t - a.t_trip) / RAMP_S, 0.0, 1.0)
             a.f = np.where(a.tripped, np.minimum(a.f, ramp), a.f)
-            quiet = a.tripped & (t - np.maximum(a.t_trip, a.t_last_violation) >= self.quiet_s - 1e-9)
-            for i in np.flatnonzero(quiet):
-                self.rearm(name, a.names[i], t, f"quiet for {self.quiet_s:g} s")
+            if a.tripped.any() and t - max(a.t_trip.max(), a.t_last_violation.max()) >= self.quiet_s - 1e-9:
+                self.rearm(name, None, t, f"quiet for {self.quiet_s:g} s")
             if not np.array_equal(f0, a.f):
                 changed.append(name)
         return changed
@@ -163,6 +167,8 @@ class ActuatorGuard:
             return np.where(den > 0, (x * y).sum(axis=0) / np.where(den > 0, den, 1.0), 0.0)
         coh = np.sqrt(corr(un, new) ** 2 + corr(un, dn) ** 2)
         bad = (e_new > self.growth * e_old) & (e_new > ENERGY_FLOOR) & (u_rms > U_MIN) & (coh > COHERENCE)
+        a.hits = np.where(bad, (a.hits if a.hits is not None else 0) + 1, 0)
+        bad &= a.hits >= PERSIST
         for i in np.flatnonzero(bad):
             a.t_last_violation[i] = t
             if not a.tripped[i]:
@@ -173,25 +179,34 @@ class ActuatorGuard:
     # ------------------------------------------------------------------ trips
     def _trip(self, area: str, i: int, t: float, why: str) -> None:
         a = self.areas[area]
+        first = not a.tripped.any()
         a.tripped[i] = True
         a.t_trip[i] = t
         a.t_last_violation[i] = max(a.t_last_violation[i], t)
         self.trips.append({"t": t, "area": area, "input": a.names[i], "reason": why})
         self.notes.append(f"guard: t={t:.2f} {area} {a.names[i]} tripped: {why}; ramped out over {RAMP_S:g} s "
                           f"and locked out")
+        if first:                 # the rest of the area goes with it (its controller plans with all)
+            for j in np.flatnonzero(~a.tripped):
+                a.tripped[j] = True
+                a.t_trip[j] = t
+                self.trips.append({"t": t, "area": area, "input": a.names[j], "reason": f"with {a.names[i]}"})
+                self.notes.append(f"guard: t={t:.2f} {area} {a.names[j]} tripped: with {a.names[i]} (the area's "
+                                  f"controller plans with every input of the area); ramped out and locked out")
 
-    def rearm(self, area: str, name: str, t: float, why: str = "operator") -> bool:
-        """Put a tripped input back in service (False if it is not tripped)."""
+    def rearm(self, area: str, name: str | None, t: float, why: str = "operator") -> bool:
+        """Put an area's tripped inputs back in service (``name``: one of them, or None; False if
+        nothing of the area is tripped)."""
         a = self.areas.get(area)
-        if a is None or name not in a.names:
+        if a is None or (name is not None and name not in a.names) or not a.tripped.any():
             return False
-        i = a.names.index(name)
-        if not a.tripped[i]:
-            return False
-        a.tripped[i] = False
-        a.f[i] = 1.0
-        a.rate_v[i].clear()
-        self.notes.append(f"guard: t={t:.2f} {area} {name} re-armed: {why}")
+        for i in np.flatnonzero(a.tripped):
+            a.tripped[i] = False
+            a.f[i] = 1.0
+            a.rate_v[i].clear()
+            self.notes.append(f"guard: t={t:.2f} {area} {a.names[i]} re-armed: {why}")
+        a.timing_v.clear()
+        a.hits = None
         return True
 
     def counters(self) -> dict[str, int]:

@@ -60,8 +60,8 @@ class RunSection:
     after_gen_trip: str = "stop"   # "stop": controllers stop (PSSs only) once a generator trips; "keep"
     max_speed: float = 0.0         # lockstep: at most this many sim seconds per wall second (0: no limit)
     guard: bool = True             # do-no-harm guard at every actuator (gridmpc/guard.py)
-    guard_rate_limit: float = 1.5  # pu/s: faster input changes are violations (3 in 3 s trip the unit)
-    guard_growth: float = 2.0      # oscillation-energy growth over 2 s that trips a unit driven by its input
+    guard_rate_limit: float = 1.5  # pu/s: faster input changes are violations (2 in 3 s trip the unit)
+    guard_growth: float = 3.0      # oscillation-energy growth over 2 s that trips a unit driven by its input
     guard_quiet_s: float = 10.0    # s of simulated time without a violation before a tripped unit re-arms
     state: str = "pmu"             # the controllers' own-area state: "pmu" (estimated) or "ideal" (benchmark)
     pmu_noise: float = 0.0         # RMS TVE of every PMU (fraction)

@@ -64,15 +64,15 @@ def test_fast_changes_trip_on_the_rate_criterion():
     sq = lambda t: 0.1 * np.sign(np.sin(2 * np.pi * 0.45 * t) + 1e-12) * np.ones(2)
     drive(g, 5.0, sq, lambda t: np.zeros(2))
     assert [tr["input"] for tr in g.trips] == ["exc_G1", "tcsc_1"]
-    assert all("rate of change" in tr["reason"] for tr in g.trips)
-    assert g.trips[0]["t"] == pytest.approx(3.4, abs=0.15)            # the third edge of 0.2 pu in 0.1 s
+    assert "rate of change" in g.trips[0]["reason"] and g.trips[1]["reason"] == "with exc_G1"   # the area goes too
+    assert g.trips[0]["t"] == pytest.approx(2.3, abs=0.15)            # the second edge of 0.2 pu in 0.1 s
 
 
 def test_commands_off_the_control_grid_trip_on_timing():
     g = guard()
     for k, ans in enumerate([0.1, 0.2, 0.2, 0.25, 0.3, 0.3]):
         g.admit("A1", 0.1 * (k + 1), ans, np.zeros(2))
-    assert len(g.trips) == 2 and all("timing" in tr["reason"] for tr in g.trips)
+    assert len(g.trips) == 2 and "timing" in g.trips[0]["reason"]
 
 
 def test_a_tripped_unit_re_arms_after_the_quiet_time_or_by_the_operator():
@@ -86,7 +86,7 @@ def test_a_tripped_unit_re_arms_after_the_quiet_time_or_by_the_operator():
     drive(g, 11.0, sq, lambda t: np.zeros(2), t0=7.1)
     assert g.areas["A1"].tripped.all()
     assert g.rearm("A1", "exc_G1", 11.0) and not g.rearm("A1", "exc_G1", 11.0) and not g.rearm("A9", "x", 11.0)
-    assert g.areas["A1"].f.tolist() == [1.0, 0.0]
+    assert g.areas["A1"].f.tolist() == [1.0, 1.0]                    # the operator re-arms the area
 
 
 def test_a_disabled_guard_passes_everything():
