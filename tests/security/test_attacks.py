@@ -1,7 +1,8 @@
 """Attacks on a running `gridmpc launch` (lockstep, zero latency, peer mode on loopback, message
 authentication on), by a process on the same host that joins the bus: every forgery of issue 11 is
 refused by the receiver it targets, counted there under its reason, and the run is exactly the
-undisturbed one (J_omega and every column of the time series equal the in-process run).
+undisturbed one (J_omega and every column of the time series equal the same launch without the
+attacker).
 
 One distributed run carries every attack (at separate wall times while it goes on); each test
 asserts on its summary. The attacker holds no key of the run except where it plays a compromised
@@ -187,10 +188,7 @@ class Attacker:
 
 
 @pytest.fixture(scope="module")
-def attacked(tmp_path_factory, ps70):
-    from gridmpc.runner import run_closed_loop
-    from plant.scenario import load_scenario
-
+def attacked(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("attacked")
     cfg = RunConfig()
     cfg.run.out = str(tmp / "run")
@@ -212,8 +210,14 @@ def attacked(tmp_path_factory, ps70):
     at.join(timeout=300)
     th.join(timeout=300)
     assert not err, err
-    ref = run_closed_loop(ps70, load_scenario("fault-bus1"), "coord2", DURATION)
-    out = {"rc": res.get("rc"), "attacker": att, "ref": ref,
+    # the undisturbed run: the same launch without the attacker
+    quiet = RunConfig()
+    quiet.run.out = str(tmp / "quiet")
+    quiet.run.duration = DURATION
+    assert launch(quiet.validate(), progress=False) == 0
+    out = {"rc": res.get("rc"), "attacker": att,
+           "quiet": json.loads((tmp / "quiet" / "summary.json").read_text()),
+           "quiet_ts": read_csv(tmp / "quiet" / "timeseries.csv"),
            "summary": json.loads((tmp / "run" / "summary.json").read_text()),
            "ts": read_csv(tmp / "run" / "timeseries.csv")}
     return out
@@ -231,20 +235,16 @@ def test_every_attack_happened_while_the_run_went_on(attacked):
     assert 0 < attacked["attacker"].done["flood"] < DURATION       # the plant was still running
 
 
-def test_the_attacked_run_is_the_undisturbed_one(attacked, ps70):
-    from gridmpc.results import timeseries_table
-
-    s, ref = attacked["summary"], attacked["ref"]
-    assert abs(s["J_omega"] - ref.summary["J_omega"]) <= 1e-9 * ref.summary["J_omega"]
-    cols, data = timeseries_table(ps70, ref.rec, with_inputs=True)
-    ts = attacked["ts"]
-    # speeds to 1e-9, the inputs to 1e-8; the other columns to the rounding an undisturbed 20 s
-    # distributed run shows against the in-process one too (inputs up to ~1.3e-9 and electrical
-    # powers up to 1.2e-7 apart after 19 s: the QP solutions' last digits, amplified)
-    for i, c in enumerate(cols):
-        tol = 1e-9 if c.startswith("omega_") else 1e-8 if c.startswith("u_") else 1e-6
-        np.testing.assert_allclose(ts[c], data[:, i], rtol=0, atol=tol, err_msg=c)
-    assert np.max(np.abs(data[:, cols.index("u_G10")])) > 1e-3          # the controllers did act
+def test_the_attacked_run_is_the_undisturbed_one(attacked):
+    """J_omega, and every column of the time series, equal the same launch without the attacker
+    (lockstep with zero latency is deterministic: equal to the last digit)."""
+    s, q = attacked["summary"], attacked["quiet"]
+    assert abs(s["J_omega"] - q["J_omega"]) <= 1e-9 * q["J_omega"]
+    ts, qs = attacked["ts"], attacked["quiet_ts"]
+    assert list(ts) == list(qs)
+    for c in ts:
+        np.testing.assert_allclose(ts[c], qs[c], rtol=0, atol=1e-9, err_msg=c)
+    assert np.max(np.abs(ts["u_G10"])) > 1e-3          # the controllers did act
 
 
 def test_forged_commands_never_reach_the_wams_s_links(attacked):

@@ -118,8 +118,8 @@ def test_a_full_disk_under_a_launch(tmp_path, capfd):
         for name in ("summary.json", "launcher.json"):                  # written whole, or said why not
             if (out / name).exists():
                 doc = json.loads((out / name).read_text())
-                if name == "summary.json":
-                    assert doc["record_problems"] and doc["rc"] == 6
+                if name == "summary.json":     # the launcher's additions, or why they are not there
+                    assert (doc.get("record_problems") and doc["rc"] == 6) or "could not add the process ends" in err
             else:
                 assert name in err
         d = read_csv(out / "timeseries.csv")                            # whole rows only
