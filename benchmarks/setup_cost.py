@@ -67,7 +67,7 @@ def parts(case, areas, scenario, duration) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def compare_first_result(case, areas, scenario, duration) -> tuple[float, float, str]:
+def compare_first_result(case, areas, scenario, duration, first_only=False) -> tuple[float, float, str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -78,6 +78,10 @@ def compare_first_result(case, areas, scenario, duration) -> tuple[float, float,
         while p.poll() is None:
             if first is None and (Path(d) / "none" / "summary.json").exists():
                 first = time.perf_counter() - t0
+                if first_only:
+                    p.terminate()
+                    p.wait()
+                    return first, float("nan"), ""
             time.sleep(0.01)
         total = time.perf_counter() - t0
         log = p.stdout.read()
@@ -93,20 +97,25 @@ def main(argv=None):
     ap.add_argument("--scenario", default="fault-bus1")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--no-compare", action="store_true")
+    ap.add_argument("--first-only", action="store_true", help="stop gridmpc compare at its first result")
+    ap.add_argument("--no-parts", action="store_true", help="only time gridmpc compare")
     a = ap.parse_args(argv)
     load = os.getloadavg()[0]
-    T = parts(a.case, a.areas, a.scenario, a.duration)
-    print(f"set-up parts, {a.case} / {a.areas} / {a.scenario}, fresh interpreter (load average {load:.1f}):")
+    T = {} if a.no_parts else parts(a.case, a.areas, a.scenario, a.duration)
+    if T:
+        print(f"set-up parts, {a.case} / {a.areas} / {a.scenario}, fresh interpreter (load average {load:.1f}):")
     for k, v in T.items():
         print(f"  {k:36s} {v:7.3f} s")
-    setup = sum(v for k, v in T.items() if not k.startswith(("loop", "write")))
-    print(f"  {'set-up (all but loops and writing)':36s} {setup:7.3f} s")
-    print(f"  {'loops':36s} {sum(v for k, v in T.items() if k.startswith('loop')):7.3f} s")
-    print(f"  {'writing (CSV, JSON, figure)':36s} {sum(v for k, v in T.items() if k.startswith('write')):7.3f} s")
+    if T:
+        setup = sum(v for k, v in T.items() if not k.startswith(("loop", "write")))
+        print(f"  {'set-up (all but loops and writing)':36s} {setup:7.3f} s")
+        print(f"  {'loops':36s} {sum(v for k, v in T.items() if k.startswith('loop')):7.3f} s")
+        print(f"  {'writing (CSV, JSON, figure)':36s} {sum(v for k, v in T.items() if k.startswith('write')):7.3f} s")
     if not a.no_compare:
-        first, total, _ = compare_first_result(a.case, a.areas, a.scenario, a.duration)
-        print(f"gridmpc compare: first result (none/summary.json) after {first:.2f} s, all five schemes and "
-              f"the comparison after {total:.2f} s (load average {os.getloadavg()[0]:.1f})")
+        first, total, _ = compare_first_result(a.case, a.areas, a.scenario, a.duration, a.first_only)
+        print(f"gridmpc compare --case {a.case}: first result (none/summary.json) after {first:.2f} s"
+              + ("" if a.first_only else f", all five schemes and the comparison after {total:.2f} s")
+              + f" (load average {os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":
