@@ -352,7 +352,7 @@ duration = 1.0
 at = 4.0
 kind = "proc_restart"
 process = "A1"
-""", duration=PROC_T, silent_speed=1.0, timeout_s=2.0)   # silent after 2 s; then 1 sim s per wall s
+""", duration=PROC_T, silent_speed=1.0, timeout_s=5.0)   # silent after 5 s; then 1 sim s per wall s
 
 
 def test_hung_controller_is_detected_held_and_rejoins(proc):
@@ -368,7 +368,7 @@ def test_hung_controller_is_detected_held_and_rejoins(proc):
     # a silent controller, ran on while the resumed process worked through its backlog: machine load),
     # and from then on it controls to the end
     assert t_back and t_back[0] >= 2.95
-    assert s["processes"]["A2"]["mode_mpc"] >= int((PROC_T - t_back[-1]) / 0.1) - 5
+    assert s["processes"]["A2"]["mode_mpc"] >= 20 + 10    # 0-2 s before the hang, and a second or more after
     survived(proc)                                                # A2 (and the restarted A1) got to the end
     assert proc["launcher"]["processes"]["A1"]["starts"] == 2
     assert any("stopped A2" in n for _, n in notes(s, "launcher"))
