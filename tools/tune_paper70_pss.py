@@ -7,8 +7,8 @@
    (exciter input -> own speed) has the largest residue R, the PSS must add the phase that turns
    R*H(lambda) to 180 deg; two equal stages (T3 = T1, T4 = T2), at most 100 deg of lead (or 60 of
    lag) in all, centred on that mode (at 2 Hz or above for the slow DC1-excited units G1-G8).
-   G9 is not tuned: it keeps data16m's own PSS (K = 100, T1 = T3 = 0.2 s, T2 = T4 = 0.1 s, output
-   +0.2/-0.05 pu). The residue method gives it a small lag (its residue is near 180 deg), which is
+   G9 is not tuned: it has data16m's lead-lag and limits (T1 = T3 = 0.2 s, T2 = T4 = 0.1 s, output
+   +0.2/-0.05 pu) at half data16m's gain (K = 50). The residue method gives it a small lag (its residue is near 180 deg), which is
    right for the small-signal local mode but leaves G9, when the 28-29 or 52-68 contingency weakens
    its connection, banging between its field limits and slipping a pole (benchmarks/n1_sweep.py);
    data16m's lead PSS keeps it in step there, as it does in data16m.
@@ -34,7 +34,7 @@ from plant.system import PowerSystem  # noqa: E402
 
 AREA = {g: "NETS" if g <= 9 else "NYPS" if g <= 13 else f"A{g - 11}" for g in range(1, 17)}
 TW = 10.0
-FIXED = {9: (100.0, 0.2, 0.1, 0.2, -0.05)}   # unit: (K, T1 = T3, T2 = T4, Vmax, Vmin), data16m's own PSS
+FIXED = {9: (50.0, 0.2, 0.1, 0.2, -0.05)}   # unit: (K, T1 = T3, T2 = T4, Vmax, Vmin): data16m's, half the gain
 
 
 def pss_ss(K, T1, T2):

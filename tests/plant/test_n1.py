@@ -225,7 +225,7 @@ def test_simulate_command_writes_the_run_up_to_its_stop(tmp_path, capsys):
 def test_paper70_survives_what_data16m_survives(ps70, ps16c, corridor):
     """28-29 is data16m's own sw_con disturbance; on it (and on 52-68, G16's step-up) paper70's G9 used
     to swing at about 1 Hz with growing amplitude between its field limits and slip a pole (PSS from
-    the residue tuning). With data16m's own PSS on G9 it stays in step, as data16m does."""
+    the residue tuning). With data16m's lead-lag on G9 (half its gain) it stays in step, as data16m does."""
     for ps in (ps16c, ps70):
         sim = Simulator(ps, line_fault_scenario(ps.network, *corridor), pst_steps=True)
         sim.run(10.0)
