@@ -7,12 +7,7 @@
    (exciter input -> own speed) has the largest residue R, the PSS must add the phase that turns
    R*H(lambda) to 180 deg; two equal stages (T3 = T1, T4 = T2), at most 100 deg of lead (or 60 of
    lag) in all, centred on that mode (at 2 Hz or above for the slow DC1-excited units G1-G8).
-   G9 is not tuned: it has data16m's lead-lag and limits (T1 = T3 = 0.2 s, T2 = T4 = 0.1 s, output
-   +0.2/-0.05 pu) at half data16m's gain (K = 50). The residue method gives it a small lag (its residue is near 180 deg), which is
-   right for the small-signal local mode but leaves G9, when the 28-29 or 52-68 contingency weakens
-   its connection, banging between its field limits and slipping a pole (benchmarks/n1_sweep.py);
-   data16m's lead PSS keeps it in step there, as it does in data16m.
-3. Gains of the other 15 units by bounded minimisation (Powell) of sum(K^2) subject to penalties: every local mode
+3. Gains by bounded minimisation (Powell) of sum(K^2) subject to penalties: every local mode
    zeta >= 5.5 %, the NETS-NYPS inter-area mode zeta in [3 %, 4.5 %], other inter-area modes
    zeta >= 3 %, every other oscillatory mode zeta >= 10 %, all eigenvalues in the left half plane.
    A PSS (exciter input u = H(s) * speed) closes the loop exactly in the linear model, so each cost
@@ -34,7 +29,6 @@ from plant.system import PowerSystem  # noqa: E402
 
 AREA = {g: "NETS" if g <= 9 else "NYPS" if g <= 13 else f"A{g - 11}" for g in range(1, 17)}
 TW = 10.0
-FIXED = {9: (50.0, 0.2, 0.1, 0.2, -0.05)}   # unit: (K, T1 = T3, T2 = T4, Vmax, Vmin): data16m's, half the gain
 
 
 def pss_ss(K, T1, T2):
@@ -99,21 +93,10 @@ def main():
         T2[i] = 1 / (w * np.sqrt(a))
         T1[i] = a * T2[i]
 
-    free = [i for i, g in enumerate(gens) if g not in FIXED]
-    K_all = np.zeros(16)
-    for i, g in enumerate(gens):
-        if g in FIXED:
-            K_all[i], T1[i], T2[i] = FIXED[g][:3]
-
-    def full(logK):
-        K = K_all.copy()
-        K[free] = np.exp(logK)
-        return K
-
     def cost(logK):
-        K = full(logK)
+        K = np.exp(logK)
         md = modes_of(close_loop(lm, K, T1, T2), lm, gens)
-        J = 1e-2 * np.sum((K[free] / 20) ** 2)
+        J = 1e-2 * np.sum((K / 20) ** 2)
         if md.eigenvalues.real.max() > 0:
             J += 1e3 * (1 + md.eigenvalues.real.max())
         em = set()
@@ -130,14 +113,13 @@ def main():
         J += 1e3 * sum(max(0, 0.10 - z[k]) ** 2 for k in osc)
         return J
 
-    bounds = [(np.log(0.5), np.log(25)) if gens[i] <= 8 else (np.log(1.0), np.log(25)) for i in free]
-    res = minimize(cost, np.log(np.full(len(free), 5.0)), method="Powell", bounds=bounds,
+    bounds = [(np.log(0.5), np.log(25))] * 8 + [(np.log(1.0), np.log(25))] * 8
+    res = minimize(cost, np.log(np.full(16, 5.0)), method="Powell", bounds=bounds,
                    options={"maxfev": 4000, "xtol": 1e-3, "ftol": 1e-7})
-    K = full(res.x)
+    K = np.exp(res.x)
     print("[pss] rows (type, gen, K, Tw, T1, T2, T3, T4, Vmax, Vmin):")
     for i, g in enumerate(gens):
-        vmax, vmin = FIXED[g][3:] if g in FIXED else (0.1, -0.1)
-        print(f"  [1, {g:2d}, {K[i]:.2g}, {TW:g}, {T1[i]:.3f}, {T2[i]:.3f}, {T1[i]:.3f}, {T2[i]:.3f}, {vmax:g}, {vmin:g}],")
+        print(f"  [1, {g:2d}, {K[i]:.2g}, {TW:g}, {T1[i]:.3f}, {T2[i]:.3f}, {T1[i]:.3f}, {T2[i]:.3f}, 0.1, -0.1],")
     md = modes_of(close_loop(lm, K, T1, T2), lm, gens)
     for mo in classify_modes(md, AREA):
         print(f"  {mo.freq_hz:6.3f} Hz  zeta {100 * mo.damping:5.2f} %  {mo.kind:10s} {'-'.join(mo.between):10s} "

@@ -221,12 +221,21 @@ def test_simulate_command_writes_the_run_up_to_its_stop(tmp_path, capsys):
                  "--out", str(tmp_path / "c")]) == 2
 
 
-@pytest.mark.parametrize("corridor", [(28, 29), (52, 68)])
-def test_paper70_survives_what_data16m_survives(ps70, ps16c, corridor):
-    """28-29 is data16m's own sw_con disturbance; on it (and on 52-68, G16's step-up) paper70's G9 used
-    to swing at about 1 Hz with growing amplitude between its field limits and slip a pole (PSS from
-    the residue tuning). With data16m's lead-lag on G9 (half its gain) it stays in step, as data16m does."""
-    for ps in (ps16c, ps70):
-        sim = Simulator(ps, line_fault_scenario(ps.network, *corridor), pst_steps=True)
+def test_paper70_g9_lead_lag_pss_survives_what_data16m_survives(ps70, ps16c):
+    """28-29 is data16m's own sw_con disturbance; on it (and on 52-68, G16's step-up) paper70's G9
+    (residue-tuned PSS, K = 14 with a lag) swings at about 1 Hz between its field limits with growing
+    amplitude and slips a pole; data16m survives both. With data16m's lead-lag on G9 (half its gain)
+    paper70 stays in step too (plant/cases/paper70.md, "N-1 robustness": not adopted yet)."""
+    sim = Simulator(ps70, line_fault_scenario(ps70.network, 28, 29), pst_steps=True)
+    with pytest.raises(RunStopped) as ei:
         sim.run(10.0)
-        assert sim.stopped is None and not [r for r in sim.reports if r["kind"] == "loss_of_synchronism"]
+    assert ei.value.kind == "loss_of_synchronism" and ei.value.info["machines"] == ["G9"]
+    c = load_case("paper70")
+    t = c.tables["pss"]
+    t[[i for i in range(len(t)) if int(t[i, 1]) == 9][0], 2:] = [50, 10, 0.2, 0.1, 0.2, 0.1, 0.2, -0.05]
+    ps = PowerSystem(c)
+    for corridor in ((28, 29), (52, 68)):
+        for p in (ps16c, ps):
+            sim = Simulator(p, line_fault_scenario(p.network, *corridor), pst_steps=True)
+            sim.run(10.0)
+            assert sim.stopped is None and not [r for r in sim.reports if r["kind"] == "loss_of_synchronism"]
