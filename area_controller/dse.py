@@ -72,6 +72,9 @@ class DSESettings:
     #: multiplied by y_g (25-430 pu on paper70), a current input's by 1 (benchmarks/dse_speed.py
     #: compares them: fault-bus1 at 1 % TVE, speed RMS 1.4e-4 / 2.7e-4 pu, angle 0.39 / 0.52 deg in A2)
     input: str = "current"
+    #: the terminal voltage the exciter models see: "model" (the machine filter's mean, with a current
+    #: input |psi - I / y_g|) or "measured" (the PMU's, interpolated; its noise reaches E_fd times KA)
+    exciter_voltage: str = "model"
     r_floor: float = 2e-3           # pu current: model mismatch floor of the output noise (voltage input)
     r_floor_v: float = 1e-4         # pu voltage: the same with the current as input
     input_noise_gain: float = 1.0   # scale of the input noise's contribution to the process noise
@@ -150,6 +153,12 @@ class UnitModel:
             f2 = self.rhs(x + h * f1, Wr[j + 1], vb[j], pb[j])
             x += 0.5 * h * (f1 + f2)
         return x.T.reshape(b, k, 6)
+
+    def terminal(self, x: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """Terminal voltage magnitude of states x (6, b k) with input phasors W."""
+        if self.mode == "voltage":
+            return np.abs(W)
+        return np.abs(self.current(x, W)[3] - W / self.yg)
 
     def measure(self, X: np.ndarray, W: np.ndarray) -> np.ndarray:
         """Output [Re, Im] (b, k, 2) of points X (b, k, 6) with input phasors W (b,)."""
@@ -251,16 +260,21 @@ class UnitControls:
         """Heun over len(eterm) - 1 sub-steps of the controls jointly with the machines' mean states
         xm (6, nu) (``machine``: a UnitModel of one point per unit, V (s+1, nu) their terminal
         voltages), so that the PSSs and governors see the speed as it evolves over the interval.
+        ``eterm`` (s+1, nu): the terminal voltage magnitudes the exciters see; None: the machines'
+        mean model's (with a current input, |psi - I / y_g|: the measured voltage's noise filtered
+        through the machine states, ten times less at 1 % TVE on paper70).
         Returns vex, pm (s, nu) of both Heun stages of each sub-step and the machines' mean states."""
-        ns = eterm.shape[0] - 1
+        ns = V.shape[0] - 1
         va, vb, pa, pb = (np.empty((ns, self.nu)) for _ in range(4))
         for j in range(ns):
             x0 = (self.xs, self.xd, self.xp, self.xg)
-            d1, va[j], pa[j] = self.evaluate(*x0, eterm[j], xm[1], u_exc)
+            e1 = machine.terminal(xm, V[j]) if eterm is None else eterm[j]
+            d1, va[j], pa[j] = self.evaluate(*x0, e1, xm[1], u_exc)
             f1 = machine.rhs(xm, V[j], va[j], pa[j])
             x1 = tuple(a + h * da for a, da in zip(x0, d1))
             xm1 = xm + h * f1
-            d2, vb[j], pb[j] = self.evaluate(*x1, eterm[j + 1], xm1[1], u_exc)
+            e2 = machine.terminal(xm1, V[j + 1]) if eterm is None else eterm[j + 1]
+            d2, vb[j], pb[j] = self.evaluate(*x1, e2, xm1[1], u_exc)
             f2 = machine.rhs(xm1, V[j + 1], vb[j], pb[j])
             self.xs, self.xd, self.xp, self.xg = (a + 0.5 * h * (f + g) for a, f, g in zip(x0, d1, d2))
             xm = xm + 0.5 * h * (f1 + f2)
@@ -484,6 +498,8 @@ class AreaDSE:
         Ws = W0[None, :] + lam * (W1 - W0)[None, :]
         Et = np.abs(Vt0[None, :] + lam * (Vt1 - Vt0)[None, :])
         u_exc = np.where(self.u_exc_pos >= 0, u[np.maximum(self.u_exc_pos, 0)] if u.size else 0.0, 0.0)
+        if self.s.exciter_voltage == "model":
+            Et = None
         va, vb, pa, pb, _xm = self.ctl.advance(Et, u_exc, h, self.model1, self.ukf.x.T.copy(), Ws)
         model = self.model
         # a jump's timing inside the interval is unknown: that step's prediction gets extra uncertainty,
