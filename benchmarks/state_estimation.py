@@ -138,8 +138,11 @@ def accuracy(ps) -> None:
 def closed_loop(ps, scenarios) -> None:
     print("J_omega improvement over the PSSs alone with PMU-only controllers, as a share of the same "
           "scheme's improvement with the exact state (20 s)")
-    print("| scenario | scheme | J_none | J ideal | " + " | ".join(f"{100 * n:g} % TVE" for n in NOISE) + " |")
-    print("|---|---|---|---|" + "---|" * len(NOISE))
+    print("(last column: the exact own state at 1 % TVE, where only the boundary estimator and the tie "
+          "readings see the noise)")
+    print("| scenario | scheme | J_none | J ideal | " + " | ".join(f"{100 * n:g} % TVE" for n in NOISE)
+          + " | ideal state, 1 % TVE |")
+    print("|---|---|---|---|" + "---|" * (len(NOISE) + 1))
     for name in scenarios:
         sc = load_scenario(name)
         Jn = run_closed_loop(ps, sc, "none", 20.0).summary["J_omega"]
@@ -149,6 +152,8 @@ def closed_loop(ps, scenarios) -> None:
             for noise in NOISE:
                 Jp = run_closed_loop(ps, sc, scheme, 20.0, state="pmu", pmu_noise=noise).summary["J_omega"]
                 cells.append(f"{100 * (Jn - Jp) / (Jn - Ji):.1f} % ({Jp:.3e})")
+            Jn1 = run_closed_loop(ps, sc, scheme, 20.0, state="ideal", pmu_noise=NOISE[-1]).summary["J_omega"]
+            cells.append(f"{100 * (Jn - Jn1) / (Jn - Ji):.1f} % ({Jn1:.3e})")
             print(f"| {name} | {scheme} | {Jn:.3e} | {Ji:.3e} | " + " | ".join(cells) + " |", flush=True)
 
 

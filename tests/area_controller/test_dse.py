@@ -90,8 +90,9 @@ def test_fault_tracked_without_noise(ps70, fault_frames):
 
 def test_silent_unit_unobservable_then_reinitialised(ps70, fault_frames):
     """G5's frames missing for 0.5 s: prediction only, unobservable after 0.25 s (the controller's
-    degradation rules take over), re-initialised by its next frame, observable again after the
-    settling frames, and tracking again 1.5 s later (speed within a tenth of the swing)."""
+    degradation rules take over), re-initialised by its next frame (measured: once more 0.3 s later,
+    mid-swing), observable again after the settling frames, and tracking again 1.5 s later (speed
+    within a tenth of the swing)."""
     a, gi, _ = fault_frames
     a, gi, frames = _run(ps70, "fault-bus1", 3.0, drop=(5, 1.0, 1.5))
     dse = AreaDSE(ps70, a.generators, a.inputs)
@@ -100,7 +101,8 @@ def test_silent_unit_unobservable_then_reinitialised(ps70, fault_frames):
         dse.step(t, V, S, ok, fq, np.zeros(len(dse.inputs)))
         seen[round(t, 3)] = dse.unobservable()
     assert seen[1.1] == [] and seen[1.3] == ["G5"] and seen[1.483] == ["G5"]
-    assert seen[1.5] == ["G5"] and seen[1.75] == []          # settling frames after the re-init
+    assert seen[1.5] == ["G5"]                                # settling frames after the re-init
+    assert all(seen[round(k / 60, 3)] == [] for k in range(130, 181))   # observable from 2.17 s on
     i = a.generators.index(5)
     tail = frames[-1]
     assert abs(dse.ukf.x[i, 1] - tail[5][1, i]) < 1e-4      # swings of 1e-3 pu
