@@ -16,6 +16,7 @@ controllers as a share of the same scheme's improvement with the exact state.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -62,15 +63,17 @@ def cost(ps) -> None:
     dse = AreaDSE(ps, a.generators, a.inputs, settings=DSESettings(noise_tve=0.01))
     ok = np.ones(len(a.generators), bool)
     u = np.zeros(len(a.inputs))
-    w = []
+    w, c = [], []
     for t, V, S, fq in fr:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         dse.step(t, V, S, ok, fq, u)
         w.append(time.perf_counter() - t0)
-    w = np.array(w[1:]) * 1e3
-    print(f"AreaDSE.step, A2 ({len(a.generators)} units), {len(w)} reporting instants at 60 frames/s, 1 % TVE:")
-    print(f"  median {np.median(w):.3f} ms, p99 {np.percentile(w, 99):.3f} ms, max {w.max():.3f} ms "
-          f"(a reporting interval is 16.7 ms)")
+        c.append(time.process_time() - c0)
+    w, c = np.array(w[1:]) * 1e3, np.array(c[1:]) * 1e3
+    print(f"AreaDSE.step, A2 ({len(a.generators)} units), {len(w)} reporting instants at 60 frames/s, 1 % TVE "
+          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores):")
+    print(f"  wall: median {np.median(w):.3f} ms, p99 {np.percentile(w, 99):.3f} ms; CPU: median "
+          f"{np.median(c):.3f} ms, p99 {np.percentile(c, 99):.3f} ms (a reporting interval is 16.7 ms)")
     # one generator: this filter against filterpy's
     try:
         from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter

@@ -64,10 +64,9 @@ def test_generator_pmu_fault(tmp_path, ps70, baseline, kind, value):
     assert s["J_omega"] < 1.25 * pmu["J_omega"]
     d = [b for b in res.bundles if b.name == "A2"][0].dse
     i = d.gens.index(5)
-    t, _dl, w = d.history[-1]
-    truth = res.truth[-1]
-    assert abs(truth[0] - t) < 0.02
-    assert abs(w[i] - truth[2][d.gidx[i]]) < 1e-4
+    t, _dl, w = d.history[-1]                      # the estimate at the last control instant
+    truth = [r for r in res.truth if abs(r[0] - t) < 1e-6][0]
+    assert t > 5.8 and abs(w[i] - truth[2][d.gidx[i]]) < 1e-4
 
 
 def test_cli_state_options(tmp_path):
