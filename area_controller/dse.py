@@ -73,8 +73,10 @@ class DSESettings:
     #: compares them: fault-bus1 at 1 % TVE, speed RMS 1.4e-4 / 2.7e-4 pu, angle 0.39 / 0.52 deg in A2)
     input: str = "current"
     #: the terminal voltage the exciter models see: "model" (the machine filter's mean, with a current
-    #: input |psi - I / y_g|) or "measured" (the PMU's, interpolated; its noise reaches E_fd times KA)
-    exciter_voltage: str = "model"
+    #: input |psi - I / y_g|), "measured" (the PMU's, interpolated; its noise reaches E_fd times KA) or
+    #: "auto": measured with exact PMUs (noise_tve 0; the model's residual bias of ~3e-4 pu would
+    #: move G9's E'q by 0.01 through its KA = 200 exciter), the model's with noisy ones
+    exciter_voltage: str = "auto"
     r_floor: float = 2e-3           # pu current: model mismatch floor of the output noise (voltage input)
     r_floor_v: float = 1e-4         # pu voltage: the same with the current as input
     input_noise_gain: float = 1.0   # scale of the input noise's contribution to the process noise
@@ -498,7 +500,7 @@ class AreaDSE:
         Ws = W0[None, :] + lam * (W1 - W0)[None, :]
         Et = np.abs(Vt0[None, :] + lam * (Vt1 - Vt0)[None, :])
         u_exc = np.where(self.u_exc_pos >= 0, u[np.maximum(self.u_exc_pos, 0)] if u.size else 0.0, 0.0)
-        if self.s.exciter_voltage == "model":
+        if self.s.exciter_voltage == "model" or (self.s.exciter_voltage == "auto" and self.s.noise_tve > 0):
             Et = None
         va, vb, pa, pb, _xm = self.ctl.advance(Et, u_exc, h, self.model1, self.ukf.x.T.copy(), Ws)
         model = self.model
