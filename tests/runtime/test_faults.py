@@ -41,6 +41,9 @@ def run(tmp: Path, name: str, sc: Path, duration: float, scheme: str = "coord2",
     # The hang/restart group sets it short: there, going silent is what is tested.
     cfg.run.timeout_s = 30.0
     cfg.run.startup_s = 300.0      # a deadline for the processes to join (a first compile under load)
+    # these rules are the state snapshot's (missing, frozen, flagged STATE): the ideal own state,
+    # which is where the snapshot carries the area's states (the PMU-estimated path: test_pmu_state)
+    kw.setdefault("state", "ideal")
     for k, v in kw.items():
         setattr(cfg.run, k, v)
     rc = launch(cfg.validate(), progress=False)
@@ -263,7 +266,7 @@ def test_bad_value_is_rejected_as_out_of_range(meas):
 
 def test_wrong_timestamp_is_refused_by_the_pdc(meas):
     pr = meas["summary"]["processes"]
-    assert pr["wams"]["pdc_A1_future"] == 25               # 0.5 s of 50 frames/s, stamped 0.4 s ahead
+    assert pr["wams"]["pdc_A1_future"] == 30               # 0.5 s of 60 frames/s (the default rate), stamped 0.4 s ahead
 
 
 def test_measurement_faults_leave_the_loop_better_than_pss_alone(meas):

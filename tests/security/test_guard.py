@@ -120,6 +120,7 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
     cfg.run.duration = 14.0
     cfg.run.max_speed = 2.0
     cfg.bus.auth = False
+    cfg.run.state = "ideal"        # the guard acts at the plant, whatever the controllers estimate
     cfg.run.guard_quiet_s = 5.0
     res = {}
     th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
