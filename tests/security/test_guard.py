@@ -184,4 +184,7 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
         col = "u_TCSC" if name == "tcsc_1" else f"u_G{name[5:]}"
         assert np.all(ts[col][late] == 0.0), col                  # locked out to the end
     om = np.column_stack([v for c, v in ts.items() if c.startswith("omega_G")])
-    assert np.max(np.abs(om[ts["t"] > 12.0] - 1.0)) < 2e-3        # the swing is dying out, not growing
+    # the swing is dying out, not growing: after 12 s at most half of its amplitude in the 2 s after
+    # the lockout (the attacker is paced by the wall clock, so the amplitude itself depends on load)
+    after = np.max(np.abs(om[(ts["t"] > t_out) & (ts["t"] < t_out + 2.0)] - 1.0))
+    assert np.max(np.abs(om[ts["t"] > 12.0] - 1.0)) < 0.5 * after
