@@ -387,8 +387,16 @@ def test_restarted_controller_rejoins_and_resumes_within_a_few_periods(proc):
     u1 = inputs(ts, A1_INPUTS)
     later = ts["t"] > t_join
     moving = np.any(u1 != 0.0, axis=1) & later
-    # the ramp zeroed A1's inputs while it was down; the new process moves them within 5 periods
-    assert np.all(u1[window(ts, t_join - 0.05, t_join)] == 0.0)
+    # while A1 was down the plant held its last command, then ramped it to zero: at zero from 1 s
+    # (hold 0.5 s + ramp 0.5 s) after it went silent at the latest, if the new process took that long
+    # (how much sim time a restart takes depends on the machine: it can be back within the hold)
+    t_sil = [t for t, n in notes(s, "plant") if "A1 silent" in n]
+    assert t_sil and 3.95 <= t_sil[0] <= t_join
+    u_last = np.abs(u1[window(ts, t_sil[0] - 0.1, t_sil[0])]).max(axis=0)
+    down = window(ts, t_sil[0], t_join)
+    assert np.all(np.abs(u1[down]) <= u_last + 1e-12)            # held or ramped, never more
+    assert np.all(u1[window(ts, t_sil[0] + 1.0 + 0.05, t_join)] == 0.0)
+    # the new process moves them within 5 periods
     assert moving.any() and ts["t"][moving][0] <= t_join + 0.5
     # the new process controls from its rejoin to the end (how much sim time passed while it started
     # depends on how fast the plant runs on without it: machine load)
