@@ -107,6 +107,7 @@ def cmd_simulate(args) -> int:
 
     from .figures import plot_response
     from .results import columns, timeseries_table, write_csv, write_json
+    from .stops import exit_code, stop_line, stop_record
 
     t0 = time.perf_counter()
     if args.duration is not None:
@@ -140,14 +141,14 @@ def cmd_simulate(args) -> int:
     write_csv(out / "timeseries.csv", cols, data)
     om = rec.omega()
     summary = {
-        "case": ps.case.name, "scenario": sc.name, "duration_s": duration,
+        "case": ps.case.name, "scenario": sc.name, "duration_s": duration, "duration_requested_s": duration,
         "settings": {"step_s": None if args.pst_steps else args.step, "pst_steps": args.pst_steps,
                      "pst_compat": ps.pst_compat, "network_tol_pu": sim.tol,
                      "case_max_step_s": sim.max_step, "lv_load": ps.lv_load, "out_of_step": sim.out_of_step,
                      "overspeed_trip_pu": sim.overspeed_trip},
         "monitored_lines": sim.monitor_names,
         "events": [{"t": t, "event": d} for t, d in sim.applied],
-        "stopped": (None if stop is None else {"kind": stop.kind, "t": stop.t, "message": str(stop), **stop.info}),
+        "stopped": stop_record(stop),
         "reports": sim.reports, "islands": sim.islands(),
         "steps": sim.n_steps, "samples": rec.n,
         "wall_time_s": sim.wall, "wall_per_sim_s": sim.wall / duration,
@@ -165,10 +166,10 @@ def cmd_simulate(args) -> int:
         if r["kind"] not in ("loss_of_synchronism",) and (stop is None or r["message"] != str(stop)):
             print(r["message"])
     if stop is not None:
-        print(f"stopped: {stop}", file=sys.stderr)
+        print(stop_line(stop, duration), file=sys.stderr)
         print(f"simulated {sim.t:g} of {duration:g} s of {ps.case.name}/{sc.name} in {sim.wall:.2f} s "
-              f"({sim.n_steps} steps); results in {out}")
-        return 0 if stop.kind == "loss_of_synchronism" else 1
+              f"({sim.n_steps} steps); results up to the stop in {out}")
+        return exit_code(stop)
     print(f"simulated {duration:g} s of {ps.case.name}/{sc.name} in {sim.wall:.2f} s "
           f"({sim.n_steps} steps); results in {out}")
     return 0

@@ -75,12 +75,17 @@ def cmd_run(args) -> int:
     res = run_closed_loop(ps, sc, args.scheme, args.duration, areas=args.areas, settings=settings,
                           step=args.step, estimator=_estimator(args), progress=_bar(f"{args.scheme}", enabled=not args.quiet),
                           update_models=not args.no_model_update, after_gen_trip=args.after_gen_trip,
-                          state=args.state, pmu_noise=args.pmu_noise, pmu_rate=args.pmu_rate)
+                          state=args.state, pmu_noise=args.pmu_noise, pmu_rate=args.pmu_rate, on_stop="record")
     for u in res.summary.get("model_updates", []):
         print(f"t = {u['t']:.2f} s: {u['note']}")
     s = write_run(Path(args.out), res, areas=_areas(args, ps))
     from .measured_modes import first_damping
+    from .stops import exit_code, stop_line
 
+    if res.stopped is not None:
+        print(f"{args.scheme}: {stop_line(res.stopped, args.duration)}; results up to the stop in {args.out}",
+              file=sys.stderr)
+        return exit_code(res.stopped)
     zeta, f, sig = first_damping(s.get("modes_measured", []))
     print(f"{args.scheme}: J_omega = {s['J_omega']:.4e} pu^2 s, J_tie = {s['J_tie']:.4f} pu^2 s, "
           f"inter-area mode on {sig}: {f:.3f} Hz, damping {100 * zeta:.1f} %, wall {res.wall_s:.2f} s; "
@@ -127,13 +132,18 @@ def cmd_compare(args) -> int:
             res = run_closed_loop(ps, sc, scheme, args.duration, areas=args.areas, settings=settings, step=args.step,
                                   estimator=_estimator(args), update_models=not args.no_model_update,
                                   after_gen_trip=args.after_gen_trip, state=args.state,
-                                  pmu_noise=args.pmu_noise, pmu_rate=args.pmu_rate)
+                                  pmu_noise=args.pmu_noise, pmu_rate=args.pmu_rate, on_stop="record")
             write_run(out / scheme, res, areas=_areas(args, ps))
             results[scheme] = res
             bar.update(1)
     table = write_comparison(out, results, areas=_areas(args, ps))
     print(table)
-    return 0
+    from .stops import exit_code, stop_line
+
+    stopped = [(k, r.stopped) for k, r in results.items() if r.stopped is not None]
+    for k, st in stopped:
+        print(stop_line(st, args.duration, what=k) + f"; its results up to the stop in {out / k}", file=sys.stderr)
+    return max((exit_code(st) for _, st in stopped), default=0)
 
 
 def _tve(v: str) -> float:
@@ -320,6 +330,18 @@ def cmd_launch(args) -> int:
         check_port(args.dashboard)
         print(f"launch: dashboard on http://127.0.0.1:{args.dashboard}/", flush=True)
     rc = launch(cfg, progress=not args.quiet, dashboard=args.dashboard)
+    from .stops import STOP_CODES, stop_line
+
+    if rc in STOP_CODES:
+        import json
+
+        try:
+            st = json.loads((Path(args.out) / "summary.json").read_text()).get("stopped")
+        except (OSError, ValueError):
+            st = None
+        line = (stop_line(st, args.duration) if st else
+                f"stopped before its end by the plant (exit code {rc}; see {args.out}/logs/plant.log)")
+        print(f"{args.scheme}: {line}; results up to the stop in {args.out}", file=sys.stderr)
     if rc in (0, 5, 6):
         import json
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from plant.timing import TIME_TOL
 
 from .runconfig import RunConfig
+from .stops import STOP_CODES
 
 GRACE_S = 5.0
 
@@ -359,7 +360,9 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
     """Run the distributed system; returns 0 on success, 5 when the run completed degraded (a
     controller was lost: it died and was not running at the end), 6 when it completed but the record
     is incomplete (a write error: full disk, permissions), 3 on a timeout, 2 when the plant, WAMS or
-    recorder failed, 4 when the scenario's fault schedule was refused. ``dashboard``: a port on
+    recorder failed, 4 when the scenario's fault schedule was refused, 7 or 8 when the plant stopped
+    the run before its end (a loss of synchronism or an island that cannot be simulated; a failed
+    network solution: :mod:`gridmpc.stops`; the record up to the stop is complete). ``dashboard``: a port on
     127.0.0.1 to serve the live operator view on (:mod:`gridmpc.dashboard`, a child like the
     others, stopped at the end)."""
     from plant.scenario import load_scenario
@@ -402,9 +405,11 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
             rec = sup.children["recorder"].poll()
             exited = sup.exited()
             # a core process that fails ends the run; any process whose input was refused (exit 2) too
+            # (the plant's exit 7 or 8 is the grid's stop of the run: the others end on its stop tick)
+            plant_stop = plant in STOP_CODES
             bad = [n for n, c in exited.items() if c != 0 and (n in ("plant", "wams", "recorder")
                                                               or (c == 2 and n not in sv.expected_exit))
-                   and n != "dashboard"]
+                   and n != "dashboard" and not (n == "plant" and plant_stop)]
             if bad:
                 raise ChildExit(sup, bad)
             if "dashboard" in exited and "dashboard" not in reported:
@@ -417,7 +422,7 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                     reported.add((n, sup.starts[n]))
                     print(f"launch: controller {n} exited with code {code}; the plant holds and then ramps "
                           f"its inputs to zero (see {cfg.run.out}/logs/{n}.log)", file=sys.stderr)
-            if plant == 0 and rec == 0:
+            if (plant == 0 or plant_stop) and rec == 0:
                 # controllers and WAMS stop on the plant's stop tick
                 for name, p in sup.children.items():
                     if name == "dashboard":    # serves until the launcher stops it
@@ -426,10 +431,12 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                         p.wait(timeout=GRACE_S)
                     except subprocess.TimeoutExpired:
                         pass
-                rc = 0
+                rc = plant if plant_stop else 0
                 sv.poll(0.3)            # the recorder's last status (a write error) may be in flight
                 lost = [n for n in cfg.controllers() if sup.children[n].poll() not in (None, 0)]
-                if lost:
+                if plant_stop:
+                    pass                # the grid's stop says most: degraded and lost are in summary.json
+                elif lost:
                     rc = 5
                 elif sv.record_problems:
                     rc = 6
@@ -478,7 +485,7 @@ def lost_and_restarted(cfg: RunConfig, sup: Supervisor) -> tuple[list[str], list
     ends = {}
     for n, p in sup.children.items():
         code = p.poll()
-        died = code not in (None, 0) and n not in sup.terminated
+        died = code not in (None, 0) and n not in sup.terminated and not (n == "plant" and code in STOP_CODES)
         ends[n] = {"exit": code, "starts": sup.starts.get(n, 0), "died": died,
                    "stopped_by_launcher": n in sup.terminated}
     lost = [n for n in cfg.controllers() if ends.get(n, {}).get("died")]

@@ -42,6 +42,7 @@ from collections import Counter
 import numpy as np
 
 from bus_schemas import AreaState, ClockTick, Delivery, FaultAck, PMUBatch, Trace, layout_hash
+from plant.errors import RunStopped
 from plant.timing import TIME_TOL
 
 from .bus import Bus
@@ -51,6 +52,7 @@ from .driver import PlantDriver, frame_of
 from .guard import ActuatorGuard
 from .faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
 from .results import timeseries_table
+from .stops import exit_code, stop_note
 
 
 
@@ -356,10 +358,13 @@ class PlantProcess:
         t_pace = wall0
         for k in range(n + 1):
             t = min(k * dt, T)
-            if lockstep:
-                readings = self._advance_lockstep(bus, t)
-            else:
-                readings = self._advance_realtime(bus, t, wall0)
+            try:
+                if lockstep:
+                    readings = self._advance_lockstep(bus, t)
+                else:
+                    readings = self._advance_realtime(bus, t, wall0)
+            except RunStopped as exc:
+                return self.stopped_by_grid(bus, k, exc)
             stop = k == n
             if stop:
                 self.driver.sim.finish()
@@ -402,6 +407,16 @@ class PlantProcess:
             self.watch_actuators(t)
             self.flush_notes(bus)
         return 0
+
+    def stopped_by_grid(self, bus: Bus, k: int, stop: RunStopped) -> int:
+        """The simulator stopped the run before its end (a loss of synchronism...): the reason as the
+        plant's last Status note (the recorder puts it in summary.json, :mod:`gridmpc.stops`), then a
+        stop tick at the stop's time, which ends the WAMS, the controllers and the recorder as the
+        end of the run does, with the record up to the stop. Returns the exit code (7 or 8)."""
+        self.log.warning("%s", stop)
+        self.status(bus, "stopped", note=stop_note(stop))
+        self.publish_instant(bus, float(self.driver.sim.t), k, [], stop=True)
+        return exit_code(stop)
 
     def watch_actuators(self, t: float) -> None:
         """The do-no-harm guard at a control instant (``gridmpc.guard``): energy at each unit, ramps

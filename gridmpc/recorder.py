@@ -26,6 +26,7 @@ import numpy as np
 
 from .bus import Bus
 from .guard import parse_note
+from .stops import parse_stop_note
 from .context import RunContext
 from .measured_modes import measured_modes
 from .metrics import integral, j_omega, j_osc, j_tie, tie_column
@@ -290,6 +291,10 @@ class RecorderProcess:
             s["faults"] = self.fault_report(np.zeros(0), None, None)
             s["events"] = []
         s["process_events"] = sorted(self.events, key=lambda e: e["t"])
+        # the plant's stop before the end time (a loss of synchronism...): why and when (gridmpc.stops)
+        s["duration_requested_s"] = self.ctx.cfg.run.duration
+        s["stopped"] = next((r for r in (parse_stop_note(e["note"]) for e in s["process_events"]
+                                         if e["process"] == "plant") if r), None)
         # the do-no-harm guard's trips and re-arms (the plant's Status notes, gridmpc.guard)
         guard = [g for g in (parse_note(e["note"]) for e in s["process_events"] if e["process"] == "plant") if g]
         s["guard_trips"] = [{k: g[k] for k in ("t", "area", "input", "reason")} for g in guard if g["what"] == "tripped"]

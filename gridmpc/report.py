@@ -8,6 +8,7 @@ import numpy as np
 
 from .measured_modes import first_damping
 from .results import write_csv
+from .stops import stop_brief
 
 FIGURES = (
     ("fig4_none.png", ("none",), "No MPC (PSSs only)"),
@@ -43,24 +44,31 @@ def write_comparison(out: Path, results: dict, areas=None) -> str:
     """comparison.csv, comparison.md and the figures; returns the markdown table."""
     out = Path(out)
     s = {k: r.summary for k, r in results.items()}
-    Jn, Jc = s["none"]["J_omega"], s["central"]["J_omega"]
+    # a scheme whose run was stopped (a loss of synchronism...) has J over a shorter time: not compared
+    Jn, Jc = (float("nan") if s[k].get("stopped") else s[k]["J_omega"] for k in ("none", "central"))
     rows = []
     sig = first_damping(s["none"].get("modes_measured", []))[2]     # the monitored tie of the table
     for k in results:
         e = s[k]
         z, f, _ = first_damping(e.get("modes_measured", []), sig)
-        rows.append((k, e["J_omega"], e["J_tie"], improvement(e["J_omega"], Jn, Jc), z, f,
+        stop = stop_brief(e["stopped"]) if e.get("stopped") else ""
+        rows.append((k, e["J_omega"], e["J_tie"], float("nan") if stop else improvement(e["J_omega"], Jn, Jc), z, f,
                      e["qp_ms_p99"] if e["qp_ms_p99"] is not None else float("nan"), e.get("J_osc", float("nan")),
-                     state_label(e)))
+                     state_label(e), stop))
     with open(out / "comparison.csv", "w") as fh:
-        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},freq_Hz_{sig},qp_ms_p99,J_osc,state\n")
+        fh.write(f"scheme,J_omega,J_tie,improvement_pct,damping_{sig},freq_Hz_{sig},qp_ms_p99,J_osc,state,stopped\n")
         for r in rows:
-            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.4f},{r[7]:.6e},\"{r[8]}\"\n")
+            fh.write(f"{r[0]},{r[1]:.6e},{r[2]:.6e},{r[3]:.2f},{r[4]:.5f},{r[5]:.4f},{r[6]:.4f},{r[7]:.6e},\"{r[8]}\","
+                     f"\"{r[9]}\"\n")
     lines = [f"| scheme | J_omega [pu²s] | J_tie [pu²s] | improvement [%] | inter-area mode on {sig} | QP p99 [ms] "
              "| J_osc [pu²s] | own state (worst area's RMS angle, speed error) |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         mode = "no valid mode" if np.isnan(r[4]) else f"{r[5]:.2f} Hz, {100 * r[4]:.1f} %"
+        if r[9]:      # J up to the stop only: said in the row
+            lines.append(f"| {r[0]} | {r[1]:.4e} (to the stop) | {r[2]:.4f} (to the stop) | - | {r[9]} | "
+                         f"{'' if np.isnan(r[6]) else f'{r[6]:.3f}'} | {r[7]:.4e} (to the stop) | {r[8]} |")
+            continue
         lines.append(f"| {r[0]} | {r[1]:.4e} | {r[2]:.4f} | {r[3]:.1f} | {mode} | "
                      f"{'' if np.isnan(r[6]) else f'{r[6]:.3f}'} | {r[7]:.4e} | {r[8]} |")
     sc = next(iter(results.values()))

@@ -154,6 +154,9 @@ def _run_section(d: Path, s: dict, cols: dict, heading: str, figs: bool = True) 
     info = [["case", _fmt(s.get("case"))], ["scenario", _fmt(s.get("scenario"))], ["scheme", _fmt(name)],
             ["clock", _fmt(s.get("clock", "in process"))], ["duration [s]", _fmt(s.get("duration_s"), ".3g")],
             ["complete", _fmt(s.get("complete", True))]]
+    if s.get("stopped"):      # the plant stopped the run before its end (gridmpc.stops)
+        info.append(["stopped", html.escape(f"at t = {s['stopped']['t']:.3f} s of {_fmt(s.get('duration_requested_s'))} s: "
+                                            f"{s['stopped'].get('message', '')}")])
     out.append(_table(["", ""], info))
     z, f, sig = first_damping(s.get("modes_measured", []))
     out.append(_table(["J_omega [pu²s]", "J_tie [pu²s]", "J_osc [pu²s]", "max |u| [pu]", f"inter-area mode on {sig or 'the tie flows'}"],

@@ -18,6 +18,7 @@ import numpy as np
 from area_controller.build import ControllerBundle, build_controllers
 from area_controller.schemes import MPCSettings
 from plant.checks import check_duration
+from plant.errors import RunStopped
 from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
@@ -28,6 +29,7 @@ from .driver import AreaSpec, PlantDriver
 from .measured_modes import measured_modes
 from .metrics import j_omega, j_osc, j_tie, tie_column
 from .runconfig import check_pmu_rate
+from .stops import stop_record
 from .metrics import estimation_errors
 
 log = logging.getLogger(__name__)
@@ -43,6 +45,7 @@ class RunResult:
     wall_s: float
     summary: dict = field(default_factory=dict)
     truth: list = field(default_factory=list)     # (t, angles, speeds) of every machine at each PMU reading
+    stopped: RunStopped | None = None             # what ended the run before its end time (on_stop="record")
 
 
 def specs_for(ps: PowerSystem, bundles: list[ControllerBundle], settings: MPCSettings) -> list[AreaSpec]:
@@ -54,7 +57,8 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                     equivalent: str = "aggregate", estimator: str = "boundary",
                     bundles: list[ControllerBundle] | None = None, progress=None, pmu_rate: float = PMU_RATE,
                     seed: int = 1, delay: float = 0.0, pmu_noise: float = 0.0,
-                    update_models: bool = True, after_gen_trip: str = "stop", state: str = "ideal") -> RunResult:
+                    update_models: bool = True, after_gen_trip: str = "stop", state: str = "ideal",
+                    on_stop: str = "raise") -> RunResult:
     """Run ``scheme`` on ``scenario`` for ``duration`` s; returns the recorder and the controllers.
 
     ``delay``: a fixed dead time [s] between a measurement and the application of the command
@@ -66,7 +70,12 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     generator trips, the PSSs go on alone) or "keep" (see :func:`gridmpc.control.gen_trip_note`).
     ``state``: "pmu" (each controller estimates its own area's state from its PMUs, assuming their
     noise is ``pmu_noise``: ``area_controller.dse``) or "ideal" (the plant's exact states: a
-    benchmark, not deployable)."""
+    benchmark, not deployable). ``on_stop``: when the plant stops the run before ``duration``
+    (:class:`plant.errors.RunStopped`: a loss of synchronism, an island that cannot be simulated, a
+    failed network solution), "raise" it, or "record" it: the result then holds the run up to the
+    stop, its summary says why and when (``stopped``, :func:`gridmpc.stops.stop_record`)."""
+    if on_stop not in ("raise", "record"):
+        raise ValueError(f"on_stop must be 'raise' or 'record', got {on_stop!r}")
     settings = (settings or MPCSettings()).validate()
     check_pmu_rate(pmu_rate, settings.dt)
     T = scenario.duration if duration is None else check_duration(duration)
@@ -88,46 +97,58 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     stopped = None                             # why the controllers stopped (a generator trip)
     model_updates = []
     w0 = time.perf_counter()
-    for k in range(n):
-        t = k * settings.dt
-        driver.advance(t)
-        if tampering is not None:
-            tampering(driver)
-        if bundles and not stopped:
-            stopped = gen_trip_note(driver.gens_out(), after_gen_trip)
-            if stopped:
-                model_updates.append({"t": t, "note": stopped, "rebuilt": False})
-                log.warning("t=%.2f: %s", t, stopped)
-        lines = driver.model_lines_out()
-        if update_models and bundles and lines != model_lines:
-            model_lines = lines
-            new, note = rebuild_for_lines(ps, lines, bundles, scheme, areas, settings, equivalent, estimator,
-                                          state=state, pmu_noise=pmu_noise)
-            model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
-            if new is not None:
-                bundles = new
-                runtimes = [ControllerRuntime(b, tau=tau) for b in bundles]
-        for rt in runtimes:
-            x, y = driver.area_state(rt.name)
-            now = driver.readings_at(t) if rt.needs_frames else None
-            prev = driver.readings_at(max(t - rt.tau, 0.0)) if rt.needs_frames else None
-            series = driver.readings_since(rt.dse.t, t) if rt.dse is not None else None
-            try:
+    stop = None
+    try:
+        for k in range(n):
+            t = k * settings.dt
+            driver.advance(t)
+            if tampering is not None:
+                tampering(driver)
+            if bundles and not stopped:
+                stopped = gen_trip_note(driver.gens_out(), after_gen_trip)
                 if stopped:
+                    model_updates.append({"t": t, "note": stopped, "rebuilt": False})
+                    log.warning("t=%.2f: %s", t, stopped)
+            lines = driver.model_lines_out()
+            if update_models and bundles and lines != model_lines:
+                model_lines = lines
+                new, note = rebuild_for_lines(ps, lines, bundles, scheme, areas, settings, equivalent, estimator,
+                                              state=state, pmu_noise=pmu_noise)
+                model_updates.append({"t": t, "note": note, "rebuilt": new is not None})
+                if new is not None:
+                    bundles = new
+                    runtimes = [ControllerRuntime(b, tau=tau) for b in bundles]
+            for rt in runtimes:
+                x, y = driver.area_state(rt.name)
+                now = driver.readings_at(t) if rt.needs_frames else None
+                prev = driver.readings_at(max(t - rt.tau, 0.0)) if rt.needs_frames else None
+                series = driver.readings_since(rt.dse.t, t) if rt.dse is not None else None
+                try:
+                    if stopped:
+                        u = np.zeros(len(rt.b.u_index))
+                    else:
+                        u = rt.step(t, x, y, now, prev, series).u
+                except MissingMeasurement as exc:
+                    log.warning("%s: %s; zero input", rt.name, exc)
                     u = np.zeros(len(rt.b.u_index))
-                else:
-                    u = rt.step(t, x, y, now, prev, series).u
-            except MissingMeasurement as exc:
-                log.warning("%s: %s; zero input", rt.name, exc)
-                u = np.zeros(len(rt.b.u_index))
-            driver.schedule(rt.name, t + delay, u)
+                driver.schedule(rt.name, t + delay, u)
+            if progress is not None:
+                progress(k + 1, n)
+        driver.advance(T)
+        sim.finish()
+    except RunStopped as exc:
+        if on_stop == "raise":
+            raise
+        stop = exc
+        log.info("%s", exc)
         if progress is not None:
-            progress(k + 1, n)
-    driver.advance(T)
-    sim.finish()
+            progress(n, n)
     wall = time.perf_counter() - w0
-    res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall, truth=driver.truth)
+    res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall, truth=driver.truth,
+                    stopped=stop)
     res.summary = summarize(res, scenario, settings, areas)
+    res.summary["duration_requested_s"] = T
+    res.summary["stopped"] = stop_record(stop)
     res.summary["state"] = state
     res.summary["pmu_noise"] = pmu_noise
     res.summary["pmu_rate"] = pmu_rate

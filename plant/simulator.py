@@ -467,6 +467,10 @@ class Simulator:
             return
         msg = f"loss of synchronism at t = {self.t:.3f} s: {units} ({crit})"
         self._report(self.t, "loss_of_synchronism", msg, machines=self._names(lost), criterion=crit)
+        try:
+            self.finish()          # the record ends with the sample at the stop (the angle past the limit)
+        except SimulationError:    # pragma: no cover - the state at a slip is finite and solvable
+            pass
         raise RunStopped("loss_of_synchronism", self.t, msg, {"machines": self._names(lost), "criterion": crit})
 
     def _trip(self, gens, kind: str, why: str, los: bool = False) -> None:
@@ -681,10 +685,17 @@ class Simulator:
         self.rec.add(self.t, x, self.u, ev, self._line_flows(ev, self.net), self.net)
 
     def evaluate_now(self) -> Evaluation:
-        """Algebraic solution at the current state (no integration)."""
+        """Algebraic solution at the current state (no integration). A network solution that fails
+        (e.g. PST's load switch at the instant of a fault) stops the run as a step would
+        (:class:`plant.errors.RunStopped`)."""
+        if self.stopped is not None:
+            raise self.stopped
         x = self.x.copy()
-        _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, tol=self.tol, frozen=self.frozen,
-                                 anchor=self._anchor)
+        try:
+            _, ev = self.ps.evaluate(x, self.u, self.net, self.Vn, tol=self.tol, frozen=self.frozen,
+                                     anchor=self._anchor)
+        except SimulationError as exc:
+            raise self._stop(exc) from None
         return ev
 
     def network_solution(self) -> tuple[np.ndarray, np.ndarray]:

@@ -191,8 +191,8 @@ def test_loss_of_synchronism_is_an_event(ps70):
 
 def test_simulate_command_writes_the_run_up_to_its_stop(tmp_path, capsys):
     """gridmpc simulate: a PST load-switch stop writes the results up to the stop, says why in the
-    summary and on stderr, and exits 1; a loss of synchronism is a physical end (exit 0); the islands
-    are listed."""
+    summary and on stderr, and exits 8 (the model's end); the islands are listed. (A loss of
+    synchronism, a physical end, exits 7: tests/runtime/test_run_stops.py.)"""
     import json
 
     from gridmpc.cli import main
@@ -207,7 +207,8 @@ def test_simulate_command_writes_the_run_up_to_its_stop(tmp_path, capsys):
                "--no-plot"])
     err = capsys.readouterr().err
     s = json.loads((tmp_path / "a" / "summary.json").read_text())
-    assert rc == 1 and "stopped: bus 26: non-conforming load switches model at 0.5 pu" in err
+    assert rc == 8 and "stopped at t = 0.100 of 1 s: bus 26: non-conforming load switches model at 0.5 pu" in err
+    assert err.rstrip().endswith("(exit code 8)")
     assert s["stopped"]["kind"] == "pst_load_switch" and s["stopped"]["bus"] == 26 and s["settings"]["lv_load"] == "pst"
     rc = main(["simulate", "--case", "data16m", "--scenario", str(sc), "--pst-steps", "--lv-load", "continuous",
                "--overspeed-trip", "1.01", "--out", str(tmp_path / "b"), "--no-plot"])
