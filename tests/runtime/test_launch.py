@@ -49,12 +49,13 @@ def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known defect, open: on npcc48 the distributed run leaves the in-process "
-                   "one by ~3e-6 pu in speed from the line trip at 0.2 s (every area rebuilds there); "
-                   "equal to 5e-14 when the test was written, diverged after later changes; see README, Known limits")
-def test_lockstep_equals_in_process_on_npcc48_with_five_area_processes(tmp_path):
+@pytest.mark.parametrize("state", ["pmu", "ideal"])
+def test_lockstep_equals_in_process_on_npcc48_with_five_area_processes(tmp_path, state):
     """npcc48 / npcc48-5areas, its own line-to-ground fault (line 111-105 lost at 0.2 s: every area
-    rebuilds), coord2: one OS process per area, lockstep, zero latency, equals the in-process run."""
+    rebuilds), coord2: one OS process per area, lockstep, zero latency, equals the in-process run.
+    Both with the same state source, stated on both sides: each area's own states from its PMUs
+    (launch's default) or exact, the neighbours' centres of inertia from the snapshot. (This test
+    once compared a PMU-estimated launch with an ideal-state in-process run and failed by 3e-6.)"""
     from gridmpc.results import timeseries_table
     from gridmpc.runner import run_closed_loop
     from plant.case import load_case
@@ -62,12 +63,14 @@ def test_lockstep_equals_in_process_on_npcc48_with_five_area_processes(tmp_path)
     from plant.system import PowerSystem
 
     cfg = config(tmp_path, "n48", duration=2.0, case="npcc48", areas="npcc48-5areas", estimator="coi",
-                 scenario="npcc48-slg-111")
+                 scenario="npcc48-slg-111", state=state)
     assert cfg.controllers() == ["A1", "A2", "A3", "A4", "A5"]
     assert launch(cfg, progress=False) == 0
     dist = read_csv(tmp_path / "n48" / "timeseries.csv")
     ps = PowerSystem(load_case("npcc48"))
-    res = run_closed_loop(ps, load_scenario("npcc48-slg-111"), "coord2", 2.0, areas="npcc48-5areas", estimator="coi")
+    res = run_closed_loop(ps, load_scenario("npcc48-slg-111"), "coord2", 2.0, areas="npcc48-5areas", estimator="coi",
+                          state=state)
+    assert [u["t"] for u in res.summary["model_updates"]] == [0.2]
     cols, data = timeseries_table(ps, res.rec, with_inputs=True)
     assert list(dist) == cols
     for i, c in enumerate(cols):
