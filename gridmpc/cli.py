@@ -93,7 +93,13 @@ def _step_diagnosis(ps, sc, args) -> str:
     cap = ps.case.option("max_step")
     if args.pst_steps and cap is not None:
         h = min(h, cap)
-    h_max, lam = heun_step_limit(np.linalg.eigvals(linearize(ps).A))
+    if ps.starting_motors:   # no equilibrium to linearize about: the start's own limit, the flux at standstill
+        from plant.models.induction import flux_eigenvalues
+
+        eig = flux_eigenvalues(ps.mot.take(ps.mot.starting), 1.0)
+    else:
+        eig = np.linalg.eigvals(linearize(ps).A)
+    h_max, lam = heun_step_limit(eig)
     if h <= h_max:
         return ""
     return (f"; the largest step, {h:g} s, is beyond Heun's stability limit for this case, {h_max:.4g} s "

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .errors import SettingsError
+from .errors import CaseError, SettingsError
 from .network import Topology
 from .system import Evaluation, PowerSystem
 
@@ -149,6 +149,10 @@ def linearize(ps: PowerSystem, inputs: list[str] | None = None, outputs: list[st
     inputs: input names (default all, see PowerSystem.input_names); outputs: output names
     (default the generator speeds). Central differences with step eps * max(1, |x_i|).
     """
+    if x0 is None and ps.starting_motors:
+        raise CaseError(f"{ps.case.name}: {', '.join(ps.starting_motors)} starts from standstill at t = 0, so the "
+                        f"initial state is a motor start, not an equilibrium: no linear model about it (PST's "
+                        f"mac_ind has no linearization either)")
     inputs = list(ps.input_names) if inputs is None else list(inputs)
     outputs = [f"omega_G{g}" for g in ps.gen_numbers] if outputs is None else list(outputs)
     for nm in inputs:

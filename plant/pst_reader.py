@@ -912,9 +912,6 @@ def _motors(f: _PstFile) -> dict[str, np.ndarray]:
         for col, what in ((10, "double-cage rotor"), (12, "deep-bar rotor"), (13, "leakage saturation")):
             if r[col - 1] != 0:
                 raise CaseError(f"{where}: motor {int(r[0])} has a {what} (column {col}), which is not supported")
-        if r[14] == 0:
-            raise CaseError(f"{where}: motor {int(r[0])} starts from standstill (column 15, its share of the bus "
-                            f"load, is 0): a motor-starting case does not start at rest; not supported")
         if int(r[0]) not in set(ld[:, 0].astype(int).tolist()):
             raise CaseError(f"{where}: motor {int(r[0])} has no load in mld_con (PST needs one per motor)")
     # induction generators (PST mac_igen): the motor's circuit with a negative share of a negative bus

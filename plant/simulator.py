@@ -290,6 +290,9 @@ class Simulator:
         self._Hsys = m.H / m.s                      # inertia constants on the system base [s]
         self._islands_seen: dict = {}
         self._note_islands(0.0, initial=True)
+        for name in ps.starting_motors:   # the case's own disturbance at t = 0 (PST mac_ind)
+            self._report(0.0, "motor_start", f"t = 0 s: {name} starts from standstill (its share of the bus "
+                                             f"load is 0, PST ind_con column 15)", motor=name)
         self._apply_events_upto(0.0)
         from . import jit as _jit
 

@@ -119,12 +119,29 @@ class PowerSystem:
         if check_rest:
             self.check_rest()
 
+    @property
+    def starting_motors(self) -> list[str]:
+        """The motors that start from standstill at t = 0 (PST ind_con column 15 = 0): the case's own
+        disturbance at its first instant, so its initial state is not an equilibrium."""
+        return [f"MOT{i}" for i in self.mot.id[self.mot.starting]]
+
     def rest_residual(self) -> tuple[float, str]:
-        """max |dx/dt| over the active states at the initial state and zero inputs, and that state."""
+        """max |dx/dt| over the active states at the initial state and zero inputs, and that state.
+        A starting motor is checked as not yet connected (its internal voltage at its bus's, so it
+        draws nothing) and its own states are left out: the rest of the system must be at rest."""
         net = self.network.reduced(self.topology0)
-        dx, _ = self.evaluate(self.x0.copy(), self.u0, net, self.Vn0, tol=1e-11)
+        x = self.x0.copy()
+        active = self.active
+        st = self.mot.starting
+        if np.any(st):
+            xm = self.view(x, "mot")
+            V = self.pf.V[self.mot.bus[st]]
+            xm[0, st], xm[1, st] = V.real, V.imag
+            active = active.copy()
+            self.view(active, "mot")[:, st] = False
+        dx, _ = self.evaluate(x, self.u0, net, self.Vn0, tol=1e-11)
         net.reset_solver()
-        a = np.abs(np.where(self.active, dx, 0.0))
+        a = np.abs(np.where(active, dx, 0.0))
         k = int(np.argmax(a))
         return float(a[k]), self.state_names[k]
 

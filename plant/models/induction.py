@@ -12,6 +12,9 @@ reactive power at that slip is taken out of the bus load too, and the load coeff
 scaled so that T_load(s0) = T_e0 (PST). Tables ``motor`` = ind_con (id, bus, mva, rs, xs, Xm, rr,
 xr, H, then double-cage rr2, xr2, deep-bar factor, saturation current: unsupported unless 0, col 14
 unused, frac) and ``motor_load`` = mld_con (id, bus, f1, i1, f2, i2). States (3, n): vdp, vqp, slip.
+A motor with share 0 starts from standstill at t = 0, as PST's mac_ind starts it: slip 1, no rotor
+flux (v' = 0: it draws its locked-rotor current V/(r_s + j X'_s) from the first network solution),
+none of its bus's load, and its load coefficients as given (unscaled; T_load(1) = f1).
 An induction generator (PST mac_igen, the same circuit) is a motor with a negative share of power
 (a negative bus load), a negative slip and a constant mechanical torque (i1 = i2 = 0).
 """
@@ -48,6 +51,15 @@ class MotorParams:
         return self.id.size
 
     @property
+    def starting(self) -> np.ndarray:
+        """Motors that start from standstill at t = 0 (share 0, PST ind_con column 15)."""
+        return self.frac == 0
+
+    def take(self, k: np.ndarray) -> "MotorParams":
+        """The motors ``k`` (an index or a mask) alone."""
+        return MotorParams(**{f: (v[k] if isinstance(v, np.ndarray) else v) for f, v in self.__dict__.items()})
+
+    @property
     def z_sys(self) -> np.ndarray:
         """Stator impedance r_s + j X'_s on the system base."""
         return (self.rs + 1j * self.Xsp) * self.s
@@ -76,14 +88,10 @@ def _impedance(p: MotorParams, slip):
     return y, zr, zi, den
 
 
-def motor_init(p: MotorParams, V: np.ndarray, Pl: np.ndarray, names=None):
-    """States (3, n), scaled load coefficients (f1, f2) and the motors' complex power [pu, system
-    base] at bus voltages V (complex) and bus active loads Pl [pu]. ValueError if the slip does not
-    converge (PST: 'slip calculation failed')."""
-    if p.n == 0:
-        return np.zeros((3, 0)), np.zeros(0), np.zeros(0), np.zeros(0, complex)
-    P = Pl * p.frac * p.s                   # demand, motor base
-    vm2 = np.abs(V) ** 2
+def _running_slip(p: MotorParams, vm2: np.ndarray, P: np.ndarray, names) -> np.ndarray:
+    """The slip at which each motor of ``p`` draws P [pu, motor base] at |V|^2 = vm2 (PST's Newton
+    on the input impedance). ValueError if it does not converge (PST: 'slip calculation failed') or
+    lies outside (0, 1) (below 0 for a generator)."""
     slip = np.where(P < 0, -0.01, 0.01)     # an induction generator (negative load) runs below synchronism
     for _ in range(30):
         y, zr, zi, den = _impedance(p, slip)
@@ -99,21 +107,58 @@ def motor_init(p: MotorParams, V: np.ndarray, Pl: np.ndarray, names=None):
             break
     else:
         k = int(np.argmax(np.abs(new - slip)))
-        raise ValueError(f"{names[k] if names else f'motor row {k + 1}'}: the slip for its load does not converge "
-                         f"(PST's mac_ind stops too)")
+        raise ValueError(f"{names[k]}: the slip for its load does not converge (PST's mac_ind stops too)")
     bad = ~np.isfinite(slip) | (np.abs(slip) >= 1) | (slip * P <= 0)
     if np.any(bad):
         k = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"{names[k] if names else f'motor row {k + 1}'}: no running slip in (0, 1) carries its "
-                         f"load {P[k] / p.s[k]:.4g} pu (slip {slip[k]:.4g})")
-    _, zr, zi, _ = _impedance(p, slip)
-    i = V / (zr + 1j * zi)                     # motor base
-    vp = V - (p.rs + 1j * p.Xsp) * i
-    te = (vp * np.conj(i)).real
-    tl = p.f1 * slip ** p.i1 + p.f2 * (1 - slip) ** p.i2
-    scale = te / tl
-    S = V * np.conj(i) / p.s                   # system base
-    return np.vstack([vp.real, vp.imag, slip]), p.f1 * scale, p.f2 * scale, S
+        raise ValueError(f"{names[k]}: no running slip in (0, 1) carries its load {P[k] / p.s[k]:.4g} pu "
+                         f"(slip {slip[k]:.4g})")
+    return slip
+
+
+def motor_init(p: MotorParams, V: np.ndarray, Pl: np.ndarray, names=None):
+    """States (3, n), scaled load coefficients (f1, f2) and the motors' complex power [pu, system
+    base] at bus voltages V (complex) and bus active loads Pl [pu]. A running motor is at rest on its
+    share of the load; a starting one (:attr:`MotorParams.starting`) is at standstill with no flux,
+    takes no power from the bus load and keeps its load coefficients. ValueError if a running
+    motor's slip does not converge or carries no load."""
+    if p.n == 0:
+        return np.zeros((3, 0)), np.zeros(0), np.zeros(0), np.zeros(0, complex)
+    names = list(names) if names else [f"motor row {k + 1}" for k in range(p.n)]
+    run = ~p.starting
+    x = np.zeros((3, p.n))
+    x[2] = 1.0                                  # standstill
+    f1, f2, S = p.f1.copy(), p.f2.copy(), np.zeros(p.n, complex)
+    if np.any(run):
+        r = p.take(run)
+        Vr = V[run]
+        slip = _running_slip(r, np.abs(Vr) ** 2, Pl[run] * r.frac * r.s, [n for n, k in zip(names, run) if k])
+        _, zr, zi, _ = _impedance(r, slip)
+        i = Vr / (zr + 1j * zi)                 # motor base
+        vp = Vr - (r.rs + 1j * r.Xsp) * i
+        te = (vp * np.conj(i)).real
+        tl = r.f1 * slip ** r.i1 + r.f2 * (1 - slip) ** r.i2
+        scale = te / tl
+        x[:, run] = np.vstack([vp.real, vp.imag, slip])
+        f1[run], f2[run] = r.f1 * scale, r.f2 * scale
+        S[run] = Vr * np.conj(i) / r.s          # system base
+    return x, f1, f2, S
+
+
+def _power(b: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """b**e as PST's ind_ldto takes it (a negative slip keeps its sign under an odd integer
+    exponent: the stiction term f1 s changes sign with s); |b|**e for non-integer exponents, where
+    PST's power of a negative number would be complex."""
+    odd = (e == np.round(e)) & (np.round(e) % 2 == 1) & (b < 0)
+    return np.where(odd, -1.0, 1.0) * np.abs(b) ** e
+
+
+def flux_eigenvalues(p: MotorParams, slip) -> np.ndarray:
+    """Eigenvalue [1/s] of each motor's rotor-flux equation at slip ``slip`` behind a fixed bus
+    voltage: d v'/dt = -(v' - j dX i)/T'_0 - j omega_b s v' with i = (V - v')/(r_s + j X'_s), so
+    lam = -(1 + j dX/(r_s + j X'_s))/T'_0 - j omega_b s (at standstill about -j omega_b: the
+    step limit of a motor start)."""
+    return -p.iT0 * (1 + 1j * p.dX / (p.rs + 1j * p.Xsp)) - 1j * p.omega_b * np.asarray(slip, float)
 
 
 def motor_currents(p: MotorParams, x: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -128,5 +173,5 @@ def motor_step(p: MotorParams, x: np.ndarray, f1, f2, i: np.ndarray, out: np.nda
     ws = s * p.omega_b
     out[0] = -(iqm * p.dX + vdp) * p.iT0 + vqp * ws
     out[1] = (idm * p.dX - vqp) * p.iT0 - vdp * ws
-    tl = f1 * np.abs(s) ** p.i1 + f2 * np.abs(1 - s) ** p.i2
+    tl = f1 * _power(s, p.i1) + f2 * _power(1 - s, p.i2)
     out[2] = (tl - (vdp * idm + vqp * iqm)) / (2 * p.H)

@@ -286,3 +286,75 @@ def test_induction_generator_is_the_motor_circuit_below_synchronism():
     out = np.zeros((3, 1))
     indm.motor_step(p, x0.copy(), f1, f2, i, out)
     assert np.max(np.abs(out)) < 1e-9
+
+
+def test_induction_motor_locked_rotor_is_the_equivalent_circuit_at_slip_one():
+    """Held at standstill (slip 1) at 1 pu, the transient model's fluxes settle where the textbook
+    circuit puts the locked rotor: its current and its starting torque."""
+    from scipy.integrate import solve_ivp
+
+    p = _motor()
+    V = np.array([1.0 + 0j])
+
+    def rhs(t, y):
+        x = np.array([[y[0]], [y[1]], [1.0]])
+        out = np.zeros((3, 1))
+        indm.motor_step(p, x.copy(), p.f1, p.f2, indm.motor_currents(p, x, V), out)
+        return out[:2, 0]
+
+    sol = solve_ivp(rhs, (0, 2.0), [0.0, 0.0], rtol=1e-11, atol=1e-13, method="LSODA")
+    x = np.array([[sol.y[0, -1]], [sol.y[1, -1]], [1.0]])
+    i = indm.motor_currents(p, x, V)
+    i_ref, te_ref = _circuit(1.0)
+    assert abs(i[0]) == pytest.approx(abs(i_ref), rel=1e-6)
+    assert (x[0] * i.real + x[1] * i.imag)[0] == pytest.approx(te_ref, rel=1e-6)
+
+
+def test_induction_motor_starts_from_standstill_to_its_running_slip():
+    """A motor with share 0 (PST ind_con column 15 = 0) starts at slip 1 with no flux, takes none of
+    its bus's load and keeps its load as given; at a fixed 1 pu it runs up to the slip where the
+    equivalent circuit's torque meets the load's, and the torque it developed on the way equals the
+    kinetic energy it gained plus the work done on its load (energy balance of the rotor)."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import brentq
+
+    p = _motor()
+    p = indm.MotorParams(**{**p.__dict__, "frac": np.array([0.0])})
+    V = np.array([1.0 + 0j])
+    x0, f1, f2, S = indm.motor_init(p, V, np.array([5.0]))
+    assert np.array_equal(x0[:, 0], [0.0, 0.0, 1.0]) and S[0] == 0 and (f1, f2) == (p.f1, p.f2)
+
+    def rhs(t, y):
+        x = y[:3].reshape(3, 1)
+        out = np.zeros((3, 1))
+        i = indm.motor_currents(p, x, V)
+        indm.motor_step(p, x.copy(), f1, f2, i, out)
+        te = (x[0] * i.real + x[1] * i.imag)[0]
+        tl = f1[0] * x[2, 0] ** 1.0 + f2[0] * (1 - x[2, 0]) ** 5.0
+        w = 1 - x[2, 0]
+        return np.concatenate([out.ravel(), [te * w, tl * w]])
+
+    sol = solve_ivp(rhs, (0, 10.0), [0.0, 0.0, 1.0, 0.0, 0.0], rtol=1e-10, atol=1e-12, method="LSODA")
+    s_end = sol.y[2, -1]
+    s_ref = brentq(lambda s: _circuit(s)[1] - (f1[0] * s + f2[0] * (1 - s) ** 5.0), 1e-4, 0.2)
+    assert s_end == pytest.approx(s_ref, rel=1e-6)
+    kinetic = H * (1 - s_end) ** 2          # H omega^2 [pu s, motor base], from standstill
+    assert sol.y[3, -1] - sol.y[4, -1] == pytest.approx(kinetic, rel=1e-6)
+
+
+def test_induction_motor_flux_eigenvalue_is_the_jacobian_of_its_equations():
+    """flux_eigenvalues (the step limit of a motor start) against the finite-difference Jacobian of
+    motor_step's flux equations at a fixed bus voltage, at standstill and at a running slip."""
+    p = _motor()
+    V = np.array([1.0 + 0j])
+    for s in (1.0, 0.02):
+        def f(vp):
+            x = np.array([[vp[0]], [vp[1]], [s]])
+            out = np.zeros((3, 1))
+            indm.motor_step(p, x.copy(), p.f1, p.f2, indm.motor_currents(p, x, V), out)
+            return out[:2, 0]
+        x0, eps = np.array([0.3, 0.4]), 1e-7
+        J = np.column_stack([(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in np.eye(2)])
+        lam = np.linalg.eigvals(J)
+        ref = indm.flux_eigenvalues(p, s)[0]
+        assert min(abs(lam - ref)) < 1e-5 * abs(ref) and min(abs(lam - np.conj(ref))) < 1e-5 * abs(ref)

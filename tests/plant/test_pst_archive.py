@@ -20,19 +20,24 @@ REFUSED = {
     "d2a_vs.m": r"required table 'mac_con' is missing",                       # a load-flow case only
     "datane.m": r"exciter of G2 \(IEEE DC1\): initial V_R = 5\.\d+ pu exceeds its upper limit",  # as PST
     "d_testdc.m": r"dcsp_con \(HVDC converters\) is not supported",
-    "da3m9bst.m": r"motor 1 starts from standstill .*a motor-starting case does not start at rest",
 }
 AT_REST_MIN = 42   # files of the archive that must run at rest
+MOTOR_START = {"da3m9bst.m"}   # runs as PST runs it: a motor starts from standstill at t = 0
 
 
 def _outcome(name: str):
-    """None if the file runs at rest, else the refusal message; raises on anything else."""
+    """None if the file runs at rest, "motor start" if it starts a motor from standstill (the rest
+    of it at rest), else the refusal message; raises on anything else."""
     try:
         ps = PowerSystem(load_case(ARCHIVE / name))
     except GridMPCError as exc:
         return str(exc)
-    sim = Simulator(ps, None, step=0.01, monitor=[], record=True)
+    # a starting motor's rotor flux turns at the slip frequency (60 Hz at standstill): the file's 2.5 ms step
+    sim = Simulator(ps, None, step=0.0025 if ps.starting_motors else 0.01, monitor=[], record=True)
     rec = sim.run(1.0)
+    if ps.starting_motors:
+        assert np.all(np.isfinite(rec.x)) and [r["kind"] for r in sim.reports] == ["motor_start"], name
+        return "motor start"
     dev = float(np.max(np.abs(rec.omega() - 1.0)))
     assert dev < 1e-7, f"{name}: speed deviation {dev:.3g} pu over 1 s of the flat scenario"
     return None
@@ -47,6 +52,10 @@ def test_archive_runs_at_rest_or_is_refused_clearly():
     at_rest, refused = [], {}
     for name in FILES:
         why = _outcome(name)
+        if why == "motor start":
+            assert name in MOTOR_START, f"{name} starts a motor unexpectedly"
+            continue
+        assert name not in MOTOR_START, f"{name}: {why}"
         if why is None:
             at_rest.append(name)
             assert name not in REFUSED, f"{name} now runs: take it out of REFUSED"
@@ -73,7 +82,7 @@ def test_archive_own_disturbances_run():
 
     ran, lost = 0, []
     for name in FILES:
-        if name in REFUSED:
+        if name in REFUSED or name in MOTOR_START:   # the motor start's own run: test_motor_start_as_pst
             continue
         try:
             sc = read_pst_scenario(ARCHIVE / name)
@@ -93,3 +102,37 @@ def test_archive_own_disturbances_run():
             lost.append(name)
         ran += 1
     assert ran >= 28 and len(lost) <= 3, (ran, lost)   # d19jlm loses synchronism under its fault
+
+
+def test_motor_start_as_pst():
+    """da3m9bst.m: motor 1 starts from standstill at t = 0 on the file's own step schedule; speeds,
+    slips and the motor buses' voltages equal PST 3.0's own run (Octave, tests/data) to 1e-9 up to
+    the file's fault at 2 s, and the rest of the system starts at rest. (From the fault's last step
+    on, PST 3's corrector takes the next interval's network by sample index, the project PST 4's by
+    time: the runs part there, as on every file.)"""
+    if not (ARCHIVE / "da3m9bst.m").is_file():
+        pytest.skip(f"{ARCHIVE / 'da3m9bst.m'} not available (the PST 3.0 archive of the shared folder)")
+    from plant.errors import CaseError
+    from plant.linearize import linearize
+    from plant.pst_reader import read_pst_scenario
+    from tests.conftest import read_table
+
+    ps = PowerSystem(load_case(ARCHIVE / "da3m9bst.m"))
+    assert ps.starting_motors == ["MOT1"] and ps.rest_residual()[0] < 1e-9
+    ref = read_table("pst_da3m9bst_start.csv")
+    sim = Simulator(ps, read_pst_scenario(ARCHIVE / "da3m9bst.m"), pst_steps=True, monitor=[])
+    rec = sim.run(1.995)
+    k = np.searchsorted(rec.t, ref["t_s"] - 1e-9)
+    assert np.max(np.abs(rec.t[k] - ref["t_s"])) < 1e-9
+    xm = rec.x[k][:, ps.slices["mot"]]
+    w = rec.omega()[k]
+    V = np.abs(rec.V[k])
+    for j in range(3):
+        assert np.max(np.abs(w[:, j] - ref[f"spd_g{j + 1}_pu"])) < 1e-9
+    for j in range(2):
+        assert np.max(np.abs(xm[:, 4 + j] - ref[f"slip_m{j + 1}"])) < 1e-9
+    for b in (7, 9):
+        assert np.max(np.abs(V[:, ps.bus_idx[b]] - ref[f"Vmag_bus{b}_pu"])) < 1e-9
+    assert ref["slip_m1"][0] == 1.0 and ref["slip_m1"][-1] < 0.02      # it did start
+    with pytest.raises(CaseError, match="MOT1 starts from standstill .*no linear model"):
+        linearize(ps)
