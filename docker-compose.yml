@@ -7,7 +7,7 @@
 #
 # Results (timeseries.csv, summary.json) are written by the recorder into ./out. The run is
 # configured by environment variables only (docker/run.env, GRIDMPC_<SECTION>_<FIELD>, see
-# gridmpc/runconfig.py); every process is a Zenoh client of the router (no multicast scouting).
+# gridmpc/runtime/runconfig.py); every process is a Zenoh client of the router (no multicast scouting).
 # The local equivalent without Docker (Zenoh peers on loopback, no router) is `gridmpc launch`:
 #   gridmpc launch --scheme coord2 --latency-ms 50 --jitter-ms 10 --loss 0.01 --out out/launch
 #

@@ -5,7 +5,7 @@
    with one line, a MeasurementSet of one area (10 frames, as area A1 of paper70), an AreaState
    (x of 60 floats, and 133 as area A2 of paper70), a ControlCommand and a Delivery (8 inputs).
 2. Zenoh round trip between two OS processes over loopback (peer mode, tcp/127.0.0.1, multicast
-   scouting off, one free port per process, :class:`gridmpc.bus.Bus` on both sides): the "plant"
+   scouting off, one free port per process, :class:`gridmpc.runtime.bus.Bus` on both sides): the "plant"
    publishes an AreaState, the "controller" process decodes it and answers with a ControlCommand,
    which the plant decodes. Back to back (as under the lockstep clock) and paced every 10 ms (as
    under the real-time clock), after a warm-up; median, p90, p99 and max [ms], and the median of each
@@ -80,9 +80,9 @@ logging.disable(logging.WARNING)
 from bus_schemas import (AreaState, ClockTick, ControlCommand, Delivery, MeasurementSet,  # noqa: E402
                          PMUFrame, decode, layout_hash)
 from bus_schemas.auth import Verifier, generate_keyrings, seal, write_keyrings  # noqa: E402
-from gridmpc.bus import Bus  # noqa: E402
-from gridmpc.launcher import free_ports, launch  # noqa: E402
-from gridmpc.runconfig import RunConfig  # noqa: E402
+from gridmpc.runtime.bus import Bus  # noqa: E402
+from gridmpc.runtime.launcher import free_ports, launch  # noqa: E402
+from gridmpc.runtime.runconfig import RunConfig  # noqa: E402
 
 AREA = "A1"
 N_INPUTS = 8                      # area A1 of paper70: 7 exciters + 1 TCSC

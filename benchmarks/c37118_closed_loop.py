@@ -18,8 +18,8 @@ import json
 import statistics
 from pathlib import Path
 
-from gridmpc.launcher import free_ports, launch
-from gridmpc.runconfig import RunConfig
+from gridmpc.runtime.launcher import free_ports, launch
+from gridmpc.runtime.runconfig import RunConfig
 
 
 def run(out: Path, duration: float, c37: bool, speed: float = 1.0) -> tuple[float, int] | None:

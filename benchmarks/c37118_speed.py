@@ -20,9 +20,9 @@ import socket
 import statistics
 import time
 
-from gridmpc.c37118_io import C37Server, C37Source, idcodes_of, run_pmus
-from gridmpc.context import build_context
-from gridmpc.runconfig import RunConfig
+from gridmpc.runtime.c37118_io import C37Server, C37Source, idcodes_of, run_pmus
+from gridmpc.runtime.context import build_context
+from gridmpc.runtime.runconfig import RunConfig
 from wams import c37118 as c
 from wams.c37118_map import StreamDecoder, StreamEncoder, StreamSettings, make_reading
 

@@ -1,7 +1,7 @@
 """CPU of the live operator view (gridmpc dashboard) during a 2-area run: prints the dashboard
 process's CPU time over the wall time while the run is live, as a share of one core.
 
-A launch (gridmpc.launcher.launch, as `gridmpc launch --dashboard PORT --max-speed 1` does) of
+A launch (gridmpc.runtime.launcher.launch, as `gridmpc launch --dashboard PORT --max-speed 1` does) of
 coord2 on paper70 / fault-bus1, lockstep held to real time so that the view is fed at the rate an
 operator would watch it; a websocket client
 (standing in for the browser) takes every snapshot the server sends at its default 5 per second.
@@ -56,8 +56,8 @@ def main() -> None:
         port = s.getsockname()[1]
     out = Path(tempfile.mkdtemp(prefix="dashcpu-"))
     sys.path.insert(0, str(ROOT))
-    from gridmpc.launcher import launch as run_launch
-    from gridmpc.runconfig import RunConfig
+    from gridmpc.runtime.launcher import launch as run_launch
+    from gridmpc.runtime.runconfig import RunConfig
 
     rc = RunConfig()
     rc.run.out, rc.run.duration, rc.run.max_speed = str(out), args.duration, 1.0

@@ -53,8 +53,8 @@ def main() -> int:
     ap.add_argument("--only", default="", help="comma-separated substrings of the rows to run")
     args = ap.parse_args()
 
-    from gridmpc.launcher import launch
-    from gridmpc.runconfig import RunConfig
+    from gridmpc.runtime.launcher import launch
+    from gridmpc.runtime.runconfig import RunConfig
     from gridmpc.runner import run_closed_loop
     from plant.case import load_case
     from plant.scenario import load_scenario

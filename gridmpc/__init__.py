@@ -1,5 +1,6 @@
-"""The gridmpc application: command-line interface, in-process closed-loop runner, process
-launcher, recorder and reports. The numerical core lives in plant/, area_controller/, wams/ and
+"""The gridmpc application: command-line interface, in-process closed-loop runner and reports,
+with the closed loop's pieces shared with the distributed runtime (``gridmpc.runtime``: the
+processes, their launcher and the bus). The numerical core lives in plant/, area_controller/, wams/ and
 bus_schemas/; nothing here is needed to use them as a library.
 
 BLAS runs single-threaded in every gridmpc process unless the environment says otherwise: the

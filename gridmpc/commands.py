@@ -251,7 +251,7 @@ def cmd_report(args) -> int:
 
 
 def _proc_config(args):
-    from .runconfig import load_run_config
+    from .runtime.runconfig import load_run_config
 
     path = args.config or os.environ.get("GRIDMPC_CONFIG")
     return load_run_config(path)
@@ -277,28 +277,28 @@ def cmd_process(args) -> int:
 
 
 def _run_process(args) -> int:
-    from .context import build_context, setup_process
+    from .runtime.context import build_context, setup_process
 
     name = args.area if args.cmd == "area" else args.cmd
     log = setup_process(name, getattr(args, "verbose", False))
     cfg = _proc_config(args)
     ctx = build_context(cfg, only=args.area if args.cmd == "area" else None)
     if args.cmd == "plant":
-        from .plant_proc import main
+        from .runtime.plant_proc import main
         return main(ctx, log)
     if args.cmd == "wams":
-        from .wams_proc import main
+        from .runtime.wams_proc import main
         return main(ctx, log)
     if args.cmd == "recorder":
-        from .recorder import main
+        from .runtime.recorder import main
         return main(ctx, log)
-    from .area_proc import main
+    from .runtime.area_proc import main
     return main(ctx, args.area, log)
 
 
 def cmd_launch(args) -> int:
-    from .launcher import launch
-    from .runconfig import RunConfig
+    from .runtime.launcher import launch
+    from .runtime.runconfig import RunConfig
 
     cfg = RunConfig()
     r, w = cfg.run, cfg.wams
@@ -320,7 +320,7 @@ def cmd_launch(args) -> int:
     if args.c37118_format:
         w.c37118_format = args.c37118_format
     if args.c37118_idcodes:
-        from .c37118_io import parse_idcodes
+        from .runtime.c37118_io import parse_idcodes
         w.c37118_idcodes = parse_idcodes(args.c37118_idcodes)
     if args.pmu_rate is not None:
         w.pmu_rate = args.pmu_rate
@@ -377,7 +377,7 @@ def check_port(port: int) -> None:
 
     from plant.errors import GridMPCError
 
-    from .dashboard import missing_packages
+    from .runtime.dashboard import missing_packages
 
     if missing_packages():
         raise GridMPCError(f"the dashboard needs {', '.join(missing_packages())}: pip install -e '.[dashboard]'")
@@ -392,7 +392,7 @@ def check_port(port: int) -> None:
 
 
 def cmd_dashboard(args) -> int:
-    """The live operator view (gridmpc.dashboard) of the run configured by --config."""
+    """The live operator view (gridmpc.runtime.dashboard) of the run configured by --config."""
     from plant.errors import GridMPCError
 
     if not 1.0 <= args.rate <= 10.0:
@@ -401,8 +401,8 @@ def cmd_dashboard(args) -> int:
         raise GridMPCError(f"--threshold must be a damping ratio between 0 and 1, got {args.threshold:g}")
     check_port(args.port)
     cfg = _proc_config(args)
-    from .context import setup_process
-    from .dashboard import serve
+    from .runtime.context import setup_process
+    from .runtime.dashboard import serve
 
     log = setup_process("dashboard", getattr(args, "verbose", False))
     return serve(cfg, args.port, args.rate, args.threshold, log)
@@ -426,7 +426,7 @@ def cmd_inject(args) -> int:
 
     from bus_schemas import FaultCommand
 
-    from .bus import Bus
+    from .runtime.bus import Bus
     from .faults import FaultError, parse
 
     cfg = _proc_config(args)
@@ -483,7 +483,7 @@ def cmd_keys(args) -> int:
     from bus_schemas.auth import generate_keyrings, write_keyrings
     from plant.errors import SettingsError
 
-    from .runconfig import RunConfig
+    from .runtime.runconfig import RunConfig
 
     names = list(args.process or [])
     if not names:
@@ -511,10 +511,10 @@ def cmd_keys(args) -> int:
 
 def cmd_compose(args) -> int:
     """Write docker-compose.yml, docker/zenohd.json5 (router access control), docker/run.env and
-    docker/auth/ for the run's processes under --out (gridmpc/compose.py)."""
+    docker/auth/ for the run's processes under --out (gridmpc/runtime/compose.py)."""
     from plant.errors import SettingsError
 
-    from .compose import write_deployment
+    from .runtime.compose import write_deployment
 
     estimator = args.estimator
     if estimator is None and args.scheme not in ("none", "central"):
@@ -557,7 +557,7 @@ def register_processes(sub) -> None:
     a.add_argument("--area", required=True, help="the area's name in the area configuration, or central")
     a.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
     a.set_defaults(func=cmd_process)
-    from .runconfig import RunSection
+    from .runtime.runconfig import RunSection
 
     d = RunSection()
     la = sub.add_parser("launch", help="run the distributed system: plant, WAMS, controllers, recorder")

@@ -28,7 +28,7 @@ from .driver import AreaSpec, PlantDriver
 
 from .measured_modes import measured_modes
 from .metrics import j_omega, j_osc, j_tie, tie_column
-from .runconfig import check_pmu_rate
+from .runtime.runconfig import check_pmu_rate
 from .stops import stop_record
 from .metrics import estimation_errors
 

@@ -93,7 +93,7 @@ class BackgroundLaunch:
 
     def config(self, timeout: float = 300.0):
         """The run's configuration, once the run is going (the recorder has the plant's status)."""
-        from gridmpc.runconfig import load_run_config
+        from gridmpc.runtime.runconfig import load_run_config
 
         self._wait(lambda: (self.out / "run.toml").exists(), timeout, "run.toml")
         self.until(lambda s: s["processes"]["plant"]["state"] in ("running", "degraded"), timeout,

@@ -7,7 +7,7 @@ A Zenoh router runs in this process with the very configuration docker-compose g
 and the path of its user dictionary (docker/auth/users.txt in the repository instead of the
 container's /etc/zenoh/users.txt) replaced. The processes log in as the compose services do: a
 gridmpc run configuration from GRIDMPC_BUS_* variables (client mode, GRIDMPC_BUS_USER and
-GRIDMPC_BUS_PASSWORD_FILE = docker/auth/<user>.password) and gridmpc.bus.Bus.
+GRIDMPC_BUS_PASSWORD_FILE = docker/auth/<user>.password) and gridmpc.runtime.bus.Bus.
 
 "Not delivered" is proved without sleeping for a guess: after its forbidden puts every sender puts
 on a key it may use (a fence); Zenoh keeps the order of one session's messages through the router to
@@ -29,8 +29,8 @@ import pytest
 import zenoh
 
 from bus_schemas import ControlCommand, Keys
-from gridmpc.bus import Bus, zenoh_config
-from gridmpc.runconfig import load_run_config
+from gridmpc.runtime.bus import Bus, zenoh_config
+from gridmpc.runtime.runconfig import load_run_config
 from plant.errors import SettingsError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -460,7 +460,7 @@ def test_generated_rules_give_each_area_its_own_keys(tmp_path, case, areas):
     """`gridmpc compose` for 2, 5 and 10 areas: every area's controller logs in as its own user and
     may put on its own command and status keys only, not on another area's."""
     from area_controller.areas import CONFIG_DIR
-    from gridmpc.compose import write_deployment
+    from gridmpc.runtime.compose import write_deployment
 
     import tomllib
 

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from gridmpc.c37118_io import C37Server, C37Source, parse_endpoint
+from gridmpc.runtime.c37118_io import C37Server, C37Source, parse_endpoint
 from wams import c37118 as c
 from wams.c37118_map import StreamEncoder, StreamSettings, default_idcodes, make_reading
 from wams.pmu import PMUConfig
@@ -334,7 +334,7 @@ def test_ingest_waits_for_the_run_clock(server):
 
 
 def test_launch_idcodes_option_and_its_errors(tmp_path, capsys):
-    from gridmpc.c37118_io import parse_idcodes
+    from gridmpc.runtime.c37118_io import parse_idcodes
     from gridmpc.cli import main
 
     assert parse_idcodes("B1=1001, G3=17") == {"B1": 1001, "G3": 17}

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from gridmpc.launcher import free_ports, launch
-from gridmpc.runconfig import RunConfig, load_run_config
+from gridmpc.runtime.launcher import free_ports, launch
+from gridmpc.runtime.runconfig import RunConfig, load_run_config
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
 

@@ -25,7 +25,7 @@ import time
 
 import pytest
 
-from gridmpc.c37118_io import C37Server, C37Source
+from gridmpc.runtime.c37118_io import C37Server, C37Source
 from wams import c37118 as c
 from wams.c37118_map import StreamEncoder, StreamSettings, default_idcodes, make_reading
 from wams.pmu import FLAG_STALE, FLAG_TIME_UNLOCKED, PMUConfig

@@ -22,9 +22,9 @@ from pathlib import Path
 import pytest
 
 from bus_schemas import Keys
-from gridmpc import launcher
+from gridmpc.runtime import launcher
 from gridmpc.cli import build_parser
-from gridmpc.runconfig import NAME_RE, load_run_config
+from gridmpc.runtime.runconfig import NAME_RE, load_run_config
 from plant.errors import SettingsError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -875,7 +875,7 @@ def test_generated_compose_passes_every_check(tmp_path, case, areas, n):
 def test_the_shipped_deployment_is_what_the_generator_writes(tmp_path):
     """docker-compose.yml and docker/zenohd.json5 of the repository are `gridmpc compose`'s output for
     coord2 on paper70-2areas (up to comments and the build context)."""
-    from gridmpc.compose import write_deployment
+    from gridmpc.runtime.compose import write_deployment
 
     write_deployment(tmp_path, "paper70", "fault-bus1", "coord2", "paper70-2areas", repo=tmp_path)
     gen = load_compose((tmp_path / "docker-compose.yml").read_text())

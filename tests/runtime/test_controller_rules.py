@@ -125,7 +125,7 @@ def test_a_snapshot_naming_unknown_generators_does_not_stop_the_controller(ps70)
     from collections import Counter
     from types import SimpleNamespace
 
-    from gridmpc.area_proc import AreaProcess
+    from gridmpc.runtime.area_proc import AreaProcess
 
     me = SimpleNamespace(stopped=None, counters=Counter(), log=logging.getLogger("test"),
                          ctx=SimpleNamespace(ps=ps70), cfg=SimpleNamespace(run=SimpleNamespace(after_gen_trip="stop")))

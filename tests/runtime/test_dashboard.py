@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from bus_schemas import ControlCommand, FaultAck, FaultCommand, Status, Trace
-from gridmpc.dashboard import LiveView, _CleanView, make_app, plotly_js
+from gridmpc.runtime.dashboard import LiveView, _CleanView, make_app, plotly_js
 
 GENS = list(range(1, 17))
 COLS = ["t"] + [f"omega_G{g}" for g in GENS] + [f"delta_G{g}" for g in GENS] + ["P_1_2", "Q_1_2", "P_9_8", "P_1_27"]
@@ -88,7 +88,7 @@ def test_the_view_shows_the_latest_values_and_the_controllers_states(view):
     f = [e for e in s["timeline"] if e["kind"] == "fault"]
     assert f[0]["t"] == pytest.approx(3.2) and f[0]["accepted"] is True
     assert [e["t"] for e in s["timeline"] if e["kind"] == "event"] == [0.1, 0.15]
-    from gridmpc.dashboard import _clean
+    from gridmpc.runtime.dashboard import _clean
 
     json.dumps(_clean(s), allow_nan=False)
 
@@ -173,9 +173,9 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.by import By
 
-    from gridmpc.bus import Bus
-    from gridmpc.launcher import launch
-    from gridmpc.runconfig import RunConfig, load_run_config
+    from gridmpc.runtime.bus import Bus
+    from gridmpc.runtime.launcher import launch
+    from gridmpc.runtime.runconfig import RunConfig, load_run_config
 
     port = free_port()
     cfg = RunConfig()

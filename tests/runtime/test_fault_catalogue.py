@@ -7,8 +7,8 @@ from gridmpc.faults import (KINDS, FaultError, Targets, check_targets, grid_even
 
 @pytest.fixture(scope="module")
 def targets():
-    from gridmpc.context import build_context
-    from gridmpc.runconfig import RunConfig
+    from gridmpc.runtime.context import build_context
+    from gridmpc.runtime.runconfig import RunConfig
 
     cfg = RunConfig()
     cfg.run.duration = 10.0

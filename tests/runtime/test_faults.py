@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gridmpc.launcher import launch
+from gridmpc.runtime.launcher import launch
 from gridmpc.results import read_csv
-from gridmpc.runconfig import RunConfig
+from gridmpc.runtime.runconfig import RunConfig
 from tests.conftest import BackgroundLaunch, observer_config
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
@@ -517,7 +517,7 @@ def test_recorder_output_survives_a_kill(tmp_path):
 import os, signal, types, logging
 import numpy as np
 from bus_schemas import Trace
-from gridmpc.recorder import RecorderProcess
+from gridmpc.runtime.recorder import RecorderProcess
 ctx = types.SimpleNamespace(cfg=types.SimpleNamespace(run=types.SimpleNamespace(out={str(tmp_path)!r})))
 rec = RecorderProcess(ctx, logging.getLogger())
 cols = ("t", "a", "b")

@@ -7,9 +7,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from gridmpc.launcher import launch
+from gridmpc.runtime.launcher import launch
 from gridmpc.results import read_csv
-from gridmpc.runconfig import RunConfig
+from gridmpc.runtime.runconfig import RunConfig
 from tests.conftest import BackgroundLaunch, observer_config
 
 pytestmark = pytest.mark.bus

@@ -2,7 +2,7 @@
 test_settings_ranges.py)."""
 import pytest
 
-from gridmpc.runconfig import RunConfig, load_run_config
+from gridmpc.runtime.runconfig import RunConfig, load_run_config
 from plant.errors import SettingsError
 
 

@@ -6,7 +6,7 @@ from dataclasses import fields
 import pytest
 
 from area_controller.schemes import MPCSettings
-from gridmpc.runconfig import RunConfig, RunSection, WamsSection
+from gridmpc.runtime.runconfig import RunConfig, RunSection, WamsSection
 from plant.errors import GridMPCError, SettingsError
 
 NAN, INF = float("nan"), float("inf")

@@ -22,9 +22,9 @@ import pytest
 
 from bus_schemas import AreaState, ControlCommand, Delivery, Keys, MeasurementSet
 from bus_schemas.auth import KeyRing, seal
-from gridmpc.launcher import launch
+from gridmpc.runtime.launcher import launch
 from gridmpc.results import read_csv
-from gridmpc.runconfig import RunConfig, load_run_config
+from gridmpc.runtime.runconfig import RunConfig, load_run_config
 from tests.conftest import observer_config
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]

@@ -1,4 +1,4 @@
-"""The do-no-harm guard at the actuators (gridmpc.guard): unit checks on synthetic signals, and
+"""The do-no-harm guard at the actuators (gridmpc.runtime.guard): unit checks on synthetic signals, and
 the forged square wave of issue 11 against a launch with message authentication switched off."""
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from gridmpc.guard import ActuatorGuard, parse_note
+from gridmpc.runtime.guard import ActuatorGuard, parse_note
 
 DT = 0.1
 
@@ -109,8 +109,8 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
     import zenoh
 
     from bus_schemas import Delivery, Keys, decode
-    from gridmpc.launcher import launch
-    from gridmpc.runconfig import RunConfig, load_run_config
+    from gridmpc.runtime.launcher import launch
+    from gridmpc.runtime.runconfig import RunConfig, load_run_config
     from tests.conftest import observer_config
 
     from gridmpc.results import read_csv

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gridmpc.recorder import repair_csv
+from gridmpc.runtime.recorder import repair_csv
 from gridmpc.results import read_csv
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -37,7 +37,7 @@ RECORDER = """
 import logging, os, resource, signal, sys, types
 import numpy as np
 from bus_schemas import Trace
-from gridmpc.recorder import RecorderProcess
+from gridmpc.runtime.recorder import RecorderProcess
 limit, start, n = int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)          # a write beyond the limit fails with EFBIG
 if limit:
@@ -99,8 +99,8 @@ def test_a_full_disk_under_a_launch(tmp_path, capfd):
     says so first, keeps the file to whole rows and goes on; the launch ends with exit code 6;
     summary.json and launcher.json are whole (in the room the cut-back row left) or the console says
     why not; no traceback, no .tmp file, no process of the run left."""
-    from gridmpc.launcher import launch
-    from gridmpc.runconfig import RunConfig
+    from gridmpc.runtime.launcher import launch
+    from gridmpc.runtime.runconfig import RunConfig
 
     disk = tmp_path / "disk"
     if not _mount_tmpfs(disk, "400k"):
@@ -145,7 +145,7 @@ def test_realtime_command_latency_is_measured_on_one_clock(tmp_path):
     import types
 
     from bus_schemas import ClockTick, Delivery
-    from gridmpc.recorder import RecorderProcess
+    from gridmpc.runtime.recorder import RecorderProcess
 
     run = types.SimpleNamespace(out=str(tmp_path), clock="realtime")
     ctx = types.SimpleNamespace(cfg=types.SimpleNamespace(run=run, bus=types.SimpleNamespace(auth=False)))

@@ -27,8 +27,8 @@ from plant.timing import TIME_TOL, is_instant
 from .bus import Bus
 from .status import publish_status
 from .context import RunContext
-from .control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
-from .driver import PlantDriver
+from ..control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
+from ..driver import PlantDriver
 
 PLANT_GONE_S = 5.0   # wall s without the plant's liveliness token before a controller stops
 

@@ -48,11 +48,11 @@ from plant.timing import TIME_TOL
 from .bus import Bus
 from .status import publish_status
 from .context import RunContext
-from .driver import PlantDriver, frame_of
+from ..driver import PlantDriver, frame_of
 from .guard import ActuatorGuard
-from .faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
-from .results import timeseries_table
-from .stops import exit_code, stop_note
+from ..faults import KINDS, FaultError, Targets, check_targets, grid_events, parse
+from ..results import timeseries_table
+from ..stops import exit_code, stop_note
 
 
 
@@ -419,7 +419,7 @@ class PlantProcess:
         return exit_code(stop)
 
     def watch_actuators(self, t: float) -> None:
-        """The do-no-harm guard at a control instant (``gridmpc.guard``): energy at each unit, ramps
+        """The do-no-harm guard at a control instant (``gridmpc.runtime.guard``): energy at each unit, ramps
         and lock-outs of tripped inputs, re-arming."""
         d = self.driver
         omega = d.ps.view(d.sim.x, "mac")[1]

@@ -15,7 +15,7 @@ passes them; the launcher uses the file.
     [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra),
              user, password_file (client mode: Zenoh user/password login at the router),
              auth, keys_dir, key_file, auth_window_s, rate_limit, max_queue (message authentication
-             and receive limits: gridmpc/bus.py, bus_schemas/auth.py)
+             and receive limits: gridmpc/runtime/bus.py, bus_schemas/auth.py)
 """
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ class RunSection:
     update_models: bool = True     # controllers rebuild their models when lines go out of service
     after_gen_trip: str = "stop"   # "stop": controllers stop (PSSs only) once a generator trips; "keep"
     max_speed: float = 0.0         # lockstep: at most this many sim seconds per wall second (0: no limit)
-    guard: bool = True             # do-no-harm guard at every actuator (gridmpc/guard.py)
+    guard: bool = True             # do-no-harm guard at every actuator (gridmpc/runtime/guard.py)
     guard_rate_limit: float = 1.5  # pu/s: faster input changes are violations (2 in 3 s trip the unit)
     guard_growth: float = 3.0      # oscillation-energy growth over 2 s that trips a unit driven by its input
     guard_quiet_s: float = 10.0    # s of simulated time without a violation before a tripped unit re-arms
@@ -78,7 +78,7 @@ class WamsSection:
     reorder: bool = False
     pmu_rate: float = 60.0         # frames per second per PMU (C37.118.1, 60 Hz system: 10..60)
     pdc_wait_ms: float | None = None  # PDC wait window (default: 3 jitter + 20 ms)
-    # IEEE C37.118.2 streams (gridmpc.c37118_io): the WAMS's measurement source, and a PMU server
+    # IEEE C37.118.2 streams (gridmpc.runtime.c37118_io): the WAMS's measurement source, and a PMU server
     source: str = "bus"            # "bus": the plant's frames; "c37118": the streams of c37118_source
     c37118_source: list = field(default_factory=list)   # ["[udp:]HOST:PORT[/IDCODE]", ...]
     c37118_serve: str = ""         # "HOST:PORT": the plant serves the run's PMUs there (TCP and UDP)

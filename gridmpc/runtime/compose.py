@@ -117,7 +117,7 @@ def run_env_text(case: str, scenario: str, scheme: str, areas: str, estimator: s
     v = {**RUN_ENV_DEFAULTS, **{k: f"{x:g}" if isinstance(x, float) else str(x) for k, x in over.items() if x is not None}}
     lines = [
         "# The run configuration of every gridmpc service of docker-compose.yml (env_file): environment",
-        "# variables GRIDMPC_<SECTION>_<FIELD> as read by gridmpc/runconfig.py (no config file is used).",
+        "# variables GRIDMPC_<SECTION>_<FIELD> as read by gridmpc/runtime/runconfig.py (no config file is used).",
         "# Plain KEY=VALUE lines, no quotes, no variable substitution. Written by `gridmpc compose`.",
         f"GRIDMPC_RUN_ID={v['id']}", f"GRIDMPC_RUN_CASE={case}", f"GRIDMPC_RUN_SCENARIO={scenario}",
         f"GRIDMPC_RUN_SCHEME={scheme}", f"GRIDMPC_RUN_AREAS={areas}",
@@ -211,7 +211,7 @@ def write_deployment(out: Path, case: str, scenario: str, scheme: str, areas: st
     from .runconfig import RunConfig
 
     out = Path(out)
-    repo = Path(repo) if repo is not None else Path(__file__).resolve().parents[1]
+    repo = Path(repo) if repo is not None else Path(__file__).resolve().parents[2]
     cfg = RunConfig()
     r = cfg.run
     r.case, r.scenario, r.scheme, r.areas = case, scenario, scheme, areas

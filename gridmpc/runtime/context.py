@@ -14,7 +14,7 @@ from plant.errors import ScenarioError
 from plant.scenario import Scenario, check_event, load_scenario
 from plant.system import PowerSystem
 
-from .driver import AreaSpec
+from ..driver import AreaSpec
 from .runconfig import RunConfig
 
 

@@ -1,5 +1,5 @@
 """The operator view's page (HTML + JS); plotly.min.js comes from the installed plotly package,
-the data from the dashboard's websocket (see :mod:`gridmpc.dashboard`)."""
+the data from the dashboard's websocket (see :mod:`gridmpc.runtime.dashboard`)."""
 
 PAGE = r"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>__TITLE__</title>

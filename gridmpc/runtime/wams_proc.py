@@ -44,7 +44,7 @@ from wams.tamper import MeasurementFaults
 from .bus import Bus
 from .status import publish_status
 from .context import RunContext
-from .faults import KINDS, FaultError, Targets, check_targets, from_command
+from ..faults import KINDS, FaultError, Targets, check_targets, from_command
 
 
 
@@ -93,7 +93,7 @@ class WamsProcess:
         self.targets = Targets.of(ctx)
         self.t_sim = 0.0                                       # latest measurement time seen [s]
         self.faults: list[dict] = []
-        self.ingest = None                                     # C37.118 streams as the source (gridmpc.c37118_io)
+        self.ingest = None                                     # C37.118 streams as the source (gridmpc.runtime.c37118_io)
 
     # ------------------------------------------------------------------ faults
     def on_fault(self, bus: Bus, cmd) -> None:

@@ -26,11 +26,11 @@ import numpy as np
 
 from .bus import Bus
 from .guard import parse_note
-from .stops import parse_stop_note
+from ..stops import parse_stop_note
 from .context import RunContext
-from .measured_modes import measured_modes
-from .metrics import integral, j_omega, j_osc, j_tie, tie_column
-from .results import write_json
+from ..measured_modes import measured_modes
+from ..metrics import integral, j_omega, j_osc, j_tie, tie_column
+from ..results import write_json
 
 FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this window
 FSYNC_S = 1.0        # s of wall time between two fsyncs of timeseries.csv (flushed at every Trace)
@@ -232,7 +232,7 @@ class RecorderProcess:
 
     def plant_events(self, faults: list[dict], t_end: float) -> list[dict]:
         """The plant events up to t_end: the scenario's and the injected grid faults' (with their id)."""
-        from .faults import FaultError, grid_events, parse
+        from ..faults import FaultError, grid_events, parse
 
         out = [{"t": e.t, "event": e.describe()} for e in self.ctx.scenario.events if e.t <= t_end]
         for f in faults:
@@ -295,7 +295,7 @@ class RecorderProcess:
         s["duration_requested_s"] = self.ctx.cfg.run.duration
         s["stopped"] = next((r for r in (parse_stop_note(e["note"]) for e in s["process_events"]
                                          if e["process"] == "plant") if r), None)
-        # the do-no-harm guard's trips and re-arms (the plant's Status notes, gridmpc.guard)
+        # the do-no-harm guard's trips and re-arms (the plant's Status notes, gridmpc.runtime.guard)
         guard = [g for g in (parse_note(e["note"]) for e in s["process_events"] if e["process"] == "plant") if g]
         s["guard_trips"] = [{k: g[k] for k in ("t", "area", "input", "reason")} for g in guard if g["what"] == "tripped"]
         s["guard_rearms"] = [{k: g[k] for k in ("t", "area", "input", "reason")} for g in guard if g["what"] == "re-armed"]

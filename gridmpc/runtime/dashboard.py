@@ -31,7 +31,7 @@ import numpy as np
 
 from wams.modemeter import VALID, ringdown
 
-from .measured_modes import BAND, flow_columns
+from ..measured_modes import BAND, flow_columns
 
 STRIP_S = 30.0        # s of sim time kept in the strip charts
 STRIP_DT = 0.1        # s between strip-chart points

@@ -29,7 +29,7 @@ from pathlib import Path
 from plant.timing import TIME_TOL
 
 from .runconfig import RunConfig
-from .stops import STOP_CODES
+from ..stops import STOP_CODES
 
 GRACE_S = 5.0
 
@@ -290,9 +290,9 @@ class Supervision:
 
     def on_fault(self, cmd) -> None:
         """A process fault sent by ``gridmpc inject``."""
-        from .faults import FaultError, from_command
+        from ..faults import FaultError, from_command
 
-        from .faults import KINDS
+        from ..faults import KINDS
 
         try:
             spec = from_command(cmd)
@@ -363,13 +363,13 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
     recorder failed, 4 when the scenario's fault schedule was refused, 7 or 8 when the plant stopped
     the run before its end (a loss of synchronism or an island that cannot be simulated; a failed
     network solution: :mod:`gridmpc.stops`; the record up to the stop is complete). ``dashboard``: a port on
-    127.0.0.1 to serve the live operator view on (:mod:`gridmpc.dashboard`, a child like the
+    127.0.0.1 to serve the live operator view on (:mod:`gridmpc.runtime.dashboard`, a child like the
     others, stopped at the end)."""
     from plant.scenario import load_scenario
 
     from .context import check_run
-    from .faults import schedule_from
-    from .results import check_out_dir
+    from ..faults import schedule_from
+    from ..results import check_out_dir
 
     # everything a child would refuse at its start is refused here, before anything is written
     check_out_dir(cfg.run.out)
@@ -499,7 +499,7 @@ def _amend_summary(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
     (``controllers_lost``), ``degraded`` and the launch's ``rc``; or say why there is none."""
     import json
 
-    from .results import write_json
+    from ..results import write_json
 
     path = Path(cfg.run.out) / "summary.json"
     lost, restarted, ends = lost_and_restarted(cfg, sup)
