@@ -26,6 +26,7 @@ Prints figures only (no pass/fail):
     .venv/bin/python benchmarks/bus_speed.py            # 20 000 codec calls, 2000 round trips, 20 s run
     .venv/bin/python benchmarks/bus_speed.py --quick    # 3000 codec calls, 300 round trips, 5 s run
     .venv/bin/python benchmarks/bus_speed.py --e2e [--duration 20] [--repeat 5] [--no-auth]   # part 3 only
+    .venv/bin/python benchmarks/bus_speed.py --e2e --tls [--repeat 3]   # part 3 over tcp/ and tls/, interleaved
 
 On a shared machine the end-to-end figures vary by some 20 % from run to run (both runs are
 CPU-bound): ``--repeat`` runs the comparison several times and prints the median ratio.
@@ -503,9 +504,9 @@ class _CpuSampler:
 
 def run_distributed(duration: float, out: Path, case: str = "paper70", areas: str = "paper70-2areas",
                     scenario: str = "fault-bus1", estimator: str = "boundary", scheme: str = "coord2",
-                    auth: bool = True) -> dict:
+                    auth: bool = True, tls: bool = False) -> dict:
     cfg = RunConfig()
-    cfg.bus.auth = auth
+    cfg.bus.auth, cfg.bus.tls = auth, tls
     r = cfg.run
     r.case, r.scenario, r.scheme, r.areas, r.estimator = case, scenario, scheme, areas, estimator
     r.duration, r.clock, r.out = duration, "lockstep", str(out)
@@ -513,7 +514,12 @@ def run_distributed(duration: float, out: Path, case: str = "paper70", areas: st
     cfg.wams.latency_ms = cfg.wams.jitter_ms = cfg.wams.loss = 0.0
     # endpoints assigned here as launcher.prepare would, plus the watcher's
     names = cfg.processes() + ["launcher", "bench"]
-    cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+    proto = "tls" if tls else "tcp"
+    cfg.bus.endpoints = {n: f"{proto}/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+    if tls:                 # the run's CA and certificates (as launch --tls makes them, plus "bench")
+        from gridmpc.runtime.tls import make_certs
+
+        cfg.bus.tls_dir = str(make_certs(out / "tls", cfg.principals() + ["bench"]).resolve())
     if cfg.bus.auth:        # one key set for the run and the watcher (as launch makes it, plus "bench")
         from bus_schemas.auth import generate_keyrings, write_keyrings
 
@@ -614,6 +620,9 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=None, help="length of the end-to-end run [s]")
     ap.add_argument("--no-auth", dest="no_auth", action="store_true",
                     help="part 3 with message authentication off (bus auth = false), for the ratio without it")
+    ap.add_argument("--tls", action="store_true",
+                    help="part 3 twice per repetition, over tcp/ and over tls/ with mutual certificates "
+                         "(gridmpc launch --tls), interleaved: the control loops side by side")
     ap.add_argument("--repeat", type=int, default=1,
                     help="end-to-end comparisons to run (the summary is of the last; the ratios of all)")
     args = ap.parse_args()
@@ -632,7 +641,7 @@ def main() -> None:
         auth = bench_auth(n_codec)
         print_auth(auth, n_codec)
 
-    ratios = []
+    ratios, tls_ratios = [], []
     for i in range(args.repeat):
         if args.repeat > 1:
             print(f"\n   (end-to-end comparison {i + 1} of {args.repeat})")
@@ -643,11 +652,23 @@ def main() -> None:
         print_end_to_end(inp, dist, duration)
         if dist["rc"] == 0 and dist["loop_s"] is not None:
             ratios.append(dist["loop_s"] / inp["loop_s"])
+        if args.tls:
+            with tempfile.TemporaryDirectory(prefix="bus_speed_") as tmp:
+                dtls = run_distributed(duration, Path(tmp) / "launch", auth=not args.no_auth, tls=True)
+            print("   the same over TLS (mutual certificates):")
+            print_end_to_end(inp, dtls, duration)
+            if dtls["rc"] == 0 and dtls["loop_s"] is not None and dist["loop_s"] is not None:
+                tls_ratios.append(dtls["loop_s"] / dist["loop_s"])
+                print(f"   control loop tls / tcp: {dtls['loop_s']:.2f} / {dist['loop_s']:.2f} s = {tls_ratios[-1]:.2f}; "
+                      f"CPU in the loop, all processes: {sum(dtls.get('cpu_loop_s', {}).values()):.2f} / "
+                      f"{sum(dist.get('cpu_loop_s', {}).values()):.2f} s")
 
     print_summary(codec, rt, inp, dist)
     if len(ratios) > 1:
         print(f"   ratio distributed / in-process, loop, {len(ratios)} runs: median {np.median(ratios):.2f}, "
               f"min {min(ratios):.2f}, max {max(ratios):.2f}  ({', '.join(f'{r:.2f}' for r in ratios)})")
+    if tls_ratios:
+        print(f"   control loop tls / tcp, {len(tls_ratios)} runs: {', '.join(f'{r:.2f}' for r in tls_ratios)}")
 
 
 if __name__ == "__main__":

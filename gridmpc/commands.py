@@ -324,6 +324,8 @@ def cmd_launch(args) -> int:
         w.c37118_idcodes = parse_idcodes(args.c37118_idcodes)
     if args.pmu_rate is not None:
         w.pmu_rate = args.pmu_rate
+    if args.tls or args.tls_dir:
+        cfg.bus.tls, cfg.bus.tls_dir = True, args.tls_dir or ""
     cfg.mpc.update(_mpc_kw(args))
     cfg.validate()
     if args.dashboard is not None:
@@ -483,6 +485,21 @@ def cmd_keys(args) -> int:
     from bus_schemas.auth import generate_keyrings, write_keyrings
     from plant.errors import SettingsError
 
+    names = _principals(args)
+    try:
+        paths = write_keyrings(generate_keyrings(names), args.out)
+    except OSError as exc:
+        raise SettingsError(f"cannot write the key files to {args.out}: {exc}") from None
+    print(f"wrote {len(paths)} key files to {args.out}: {', '.join(p.name for p in paths)} "
+          f"(a new key set: restart every process of the run with it)")
+    return 0
+
+
+def _principals(args) -> list[str]:
+    """--process names, else every process of --scheme on --areas (SettingsError for a bad name)."""
+    from bus_schemas import check_name
+    from plant.errors import SettingsError
+
     from .runtime.runconfig import RunConfig
 
     names = list(args.process or [])
@@ -493,19 +510,34 @@ def cmd_keys(args) -> int:
             names = cfg.principals()
         except (OSError, ValueError) as exc:
             raise SettingsError(f"cannot list the processes of scheme {args.scheme} on {args.areas}: {exc}") from None
-    from bus_schemas import check_name
-
     for n in names:
         try:
             check_name("process", n)
         except ValueError as exc:
             raise SettingsError(str(exc)) from None
+    return names
+
+
+def cmd_certs(args) -> int:
+    """Write a run's TLS material (gridmpc/runtime/tls.py): ca.pem and <process>.pem/.key (0600)."""
+    import re
+
+    from plant.errors import SettingsError
+
+    from .runtime.tls import make_certs
+
+    names = _principals(args)
+    if not 1 <= args.days <= 3650:
+        raise SettingsError(f"--days must be 1 to 3650, got {args.days}")
+    for h in args.host:
+        if not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?", h):
+            raise SettingsError(f"--host {h!r} is not a DNS name")
     try:
-        paths = write_keyrings(generate_keyrings(names), args.out)
+        make_certs(args.out, names, hosts=args.host, days=args.days)
     except OSError as exc:
-        raise SettingsError(f"cannot write the key files to {args.out}: {exc}") from None
-    print(f"wrote {len(paths)} key files to {args.out}: {', '.join(p.name for p in paths)} "
-          f"(a new key set: restart every process of the run with it)")
+        raise SettingsError(f"cannot write the certificates to {args.out}: {exc}") from None
+    print(f"wrote ca.pem and the certificates of {', '.join(names)} to {args.out} (a new CA: restart every "
+          f"process of the run with it)")
     return 0
 
 
@@ -549,6 +581,16 @@ def register_processes(sub) -> None:
     k.add_argument("--process", action="append", help="a process to make keys for (repeat; default: every "
                    "process of the scheme, the launcher, the injector and the dashboard)")
     k.set_defaults(func=cmd_keys)
+    ce = sub.add_parser("certs", help="make a run's TLS certificates: a CA and one certificate per process")
+    ce.add_argument("--out", required=True, help="folder for ca.pem and <process>.pem/.key (e.g. docker/tls)")
+    ce.add_argument("--scheme", default="coord2", choices=SCHEMES, help="scheme whose processes get certificates")
+    ce.add_argument("--areas", default="paper70-2areas", help="area configuration (its areas' controllers get one)")
+    ce.add_argument("--process", action="append", help="a process to make a certificate for (repeat; default: "
+                    "every process of the scheme, the launcher, the injector and the dashboard)")
+    ce.add_argument("--host", action="append", default=[], help="an extra DNS name the certificates are valid "
+                    "for (repeat; e.g. router, the compose router's service name)")
+    ce.add_argument("--days", type=int, default=30, help="validity [days] (default 30)")
+    ce.set_defaults(func=cmd_certs)
     for name in ("plant", "wams", "recorder"):
         p = sub.add_parser(name, help=f"internal: the {name} process of a distributed run (started by launch)")
         p.add_argument("--config", help="run configuration (default: $GRIDMPC_CONFIG)")
@@ -600,6 +642,12 @@ def register_processes(sub) -> None:
     la.add_argument("--dashboard", type=int, default=None, metavar="PORT",
                     help="also serve the live operator view (gridmpc dashboard) on http://127.0.0.1:PORT/ "
                          "(default: none)")
+    la.add_argument("--tls", action="store_true",
+                    help="every Zenoh link over TLS with mutual certificates: a fresh CA and one certificate per "
+                         "process in OUT/tls (needs the openssl command)")
+    la.add_argument("--tls-dir", dest="tls_dir", default=None, metavar="DIR",
+                    help="with TLS, take the certificates from DIR (ca.pem, <process>.pem, <process>.key: "
+                         "gridmpc certs) instead of making them")
     la.set_defaults(func=cmd_launch)
     db = sub.add_parser("dashboard", help="the live operator view of a running launch, a web page on 127.0.0.1",
                         description="Serve the live operator view of the run configured by DIR/run.toml: tie flows, "

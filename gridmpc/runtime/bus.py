@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 
 
 def zenoh_config(cfg, me: str) -> zenoh.Config:
-    """Session configuration for process ``me`` of run configuration ``cfg``."""
+    """Session configuration for process ``me`` of run configuration ``cfg`` (SettingsError if its
+    TLS certificates are missing)."""
     b = cfg.bus
     if b.mode == "client":
         conf = {"mode": "client", "connect": {"endpoints": list(b.connect)},
@@ -45,6 +46,14 @@ def zenoh_config(cfg, me: str) -> zenoh.Config:
         others = [ep for name, ep in b.endpoints.items() if name != me] + list(b.connect)
         conf = {"mode": "peer", "listen": {"endpoints": listen}, "connect": {"endpoints": others},
                 "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}
+    if b.tls:
+        # every link over TLS with the run's certificates, both sides checked (gridmpc/runtime/tls.py)
+        from .tls import tls_link_config
+
+        if not b.tls_dir:
+            raise SettingsError(f"bus tls is on but process {me} has no certificates: set bus.tls_dir "
+                                f"(GRIDMPC_BUS_TLS_DIR; `gridmpc certs` makes them, `gridmpc launch --tls` does it per run)")
+        conf.setdefault("transport", {})["link"] = {"tls": tls_link_config(b.tls_dir, me)}
     c = zenoh.Config.from_json5(json.dumps(conf))
     # a peer silent for 3 s is dropped (a killed process closes its sockets and is seen at once)
     c.insert_json5("transport/link/tx/lease", "3000")

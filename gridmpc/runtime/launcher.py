@@ -54,7 +54,8 @@ def prepare(cfg: RunConfig) -> Path:
         cfg.run.id = "r" + secrets.token_hex(4)
     names = cfg.processes() + ["launcher"]
     if cfg.bus.mode == "peer" and not cfg.bus.endpoints:
-        cfg.bus.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+        proto = "tls" if cfg.bus.tls else "tcp"
+        cfg.bus.endpoints = {n: f"{proto}/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
     from .c37118_io import prepare_config
 
     prepare_config(cfg)          # C37.118 streams: epoch and PMU IDCODEs into run.toml (refused before any write)
@@ -67,6 +68,11 @@ def prepare(cfg: RunConfig) -> Path:
         keys = out / "keys"
         write_keyrings(generate_keyrings(cfg.principals()), keys)
         cfg.bus.keys_dir = str(keys.resolve())
+    if cfg.bus.tls and not cfg.bus.tls_dir:
+        # a fresh CA and a certificate per process for every run (the CA's key is deleted once they are signed)
+        from .tls import make_certs
+
+        cfg.bus.tls_dir = str(make_certs(out / "tls", cfg.principals()).resolve())
     cfg.validate()
     path = out / "run.toml"
     cfg.write(path)

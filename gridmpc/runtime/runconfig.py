@@ -14,8 +14,9 @@ passes them; the launcher uses the file.
     [mpc]    MPCSettings fields (r_input, r_tie, feedback, ...)
     [bus]    mode ("peer" or "client"), endpoints (process -> listen endpoint), connect (extra),
              user, password_file (client mode: Zenoh user/password login at the router),
-             auth, keys_dir, key_file, auth_window_s, rate_limit, max_queue (message authentication
-             and receive limits: gridmpc/runtime/bus.py, bus_schemas/auth.py)
+             auth, keys_dir, key_file, auth_window_s, rate_limit, max_queue, presence_lease_s (message
+             authentication, receive limits, signed presence: gridmpc/runtime/bus.py, bus_schemas/auth.py),
+             tls, tls_dir (Zenoh TLS with mutual certificates: gridmpc/runtime/tls.py)
 """
 from __future__ import annotations
 
@@ -113,6 +114,9 @@ class BusSection:
     auth_window_s: float = 10.0    # a message signed more than this long ago (or ahead) is refused [wall s]
     rate_limit: float = 20000.0    # verified messages per second accepted from one sender (0 = no limit)
     max_queue: int = 20000         # messages of one sender waiting in a receiver's queue, at most
+    presence_lease_s: float = 10.0  # auth on: a process without a signed presence beat for this long is gone [wall s]
+    tls: bool = False              # Zenoh links over TLS, both sides' certificates checked (gridmpc/runtime/tls.py)
+    tls_dir: str = ""              # folder of ca.pem and <process>.pem/.key (gridmpc launch --tls: <out>/tls)
 
 
 @dataclass
@@ -222,6 +226,7 @@ class RunConfig:
             raise SettingsError(f"bus mode must be 'peer' or 'client', got {self.bus.mode!r}")
         self._validate_login()
         self._validate_auth()
+        self._validate_tls()
         self.mpc_settings()
         return self
 
@@ -294,6 +299,26 @@ class RunConfig:
             raise SettingsError("bus auth_window_s must be > 0 with auth on")
         if isinstance(b.max_queue, bool) or not isinstance(b.max_queue, int) or b.max_queue < 1:
             raise SettingsError(f"bus max_queue must be an integer >= 1, got {b.max_queue!r}")
+        v = b.presence_lease_s
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 1 <= v <= 3600):
+            raise SettingsError(f"bus presence_lease_s must be a number of seconds in [1, 3600], got {v!r}")
+
+    def _validate_tls(self) -> None:
+        b = self.bus
+        if not isinstance(b.tls, bool):
+            raise SettingsError(f"bus tls must be true or false, got {b.tls!r}")
+        if not isinstance(b.tls_dir, str):
+            raise SettingsError("bus tls_dir must be a string")
+        eps = [e for e in list(b.endpoints.values()) + list(b.connect) if isinstance(e, str)]
+        if b.tls:
+            plain = [e for e in eps if not e.startswith("tls/")]
+            if plain:
+                raise SettingsError(f"bus tls is on but endpoint(s) {', '.join(plain)} are not tls/ endpoints")
+        else:
+            enc = [e for e in eps if e.startswith("tls/")]
+            if enc:
+                raise SettingsError(f"tls/ endpoint(s) {', '.join(enc)} need bus tls = true and the run's "
+                                    f"certificates (bus tls_dir)")
 
     def principals(self) -> list[str]:
         """Every process that signs or verifies on this run's bus (one key file each); the
