@@ -201,7 +201,8 @@ def may_publish(kind: str, area: str | None, name: str | None, signer: str) -> b
     """Whether ``signer`` may publish on a key of this kind (the router's access-control table of
     docker/zenohd.json5, enforced by every receiver): the plant its measurements, snapshots, clock
     and rows, the WAMS what it forwards, a controller only its own area's commands, every process
-    only its own status, the injector and the launcher the faults."""
+    only its own status and presence, the injector and the launcher the faults, the operator its
+    commands."""
     if kind in ("pmu", "pmub", "state", "clock", "trace"):
         return signer == "plant"
     if kind in ("pdc", "dstate", "act", "tie"):
@@ -214,6 +215,8 @@ def may_publish(kind: str, area: str | None, name: str | None, signer: str) -> b
         return signer in ("injector", "launcher")
     if kind == "fault_ack":
         return signer in ("plant", "wams", "launcher")
+    if kind == "op":
+        return signer == "operator"
     return False
 
 

@@ -21,7 +21,9 @@ gridmpc/<run>/clock                       ClockTick       launcher -> all
 gridmpc/<run>/fault                       FaultCommand    injector -> plant, wams
 gridmpc/<run>/fault_ack                   FaultAck        plant, wams -> injector
 gridmpc/<run>/status/<process>            Status          every process -> launcher
-gridmpc/<run>/alive/<process>             (liveliness token, no payload)
+gridmpc/<run>/alive/<process>             Presence        every process (signed claim, next to its
+                                                          liveliness token of the same key)
+gridmpc/<run>/op                          OperatorCommand operator -> plant (guard re-arm)
 ========================================  =========================================
 """
 from __future__ import annotations
@@ -30,22 +32,23 @@ import re
 from typing import NamedTuple
 
 from .messages import (AreaState, ClockTick, ControlCommand, Delivery, FaultAck, FaultCommand,
-                       MeasurementSet, Message, PMUBatch, PMUFrame, Status, Trace)
+                       MeasurementSet, Message, OperatorCommand, PMUBatch, PMUFrame, Presence, Status, Trace)
 
 __all__ = ["Keys", "ParsedKey", "KEY_MESSAGES", "ROOT", "check_name"]
 
 ROOT = "gridmpc"
 _NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
-#: key kind -> message type published on it (None: liveliness token without payload)
+#: key kind -> message type published on it (on alive/<process> also the liveliness token, no payload)
 KEY_MESSAGES: dict[str, type[Message] | None] = {
     "pmu": PMUFrame, "pmub": PMUBatch, "pdc": MeasurementSet, "state": AreaState, "dstate": AreaState, "ctrl": ControlCommand,
     "act": Delivery, "tie": MeasurementSet, "clock": ClockTick, "fault": FaultCommand,
-    "fault_ack": FaultAck, "status": Status, "alive": None, "trace": Trace,
+    "fault_ack": FaultAck, "status": Status, "alive": Presence, "trace": Trace,
+    "op": OperatorCommand,
 }
 # kind -> number of name segments after it (pmu: area and pmu; clock: none)
 _ARITY = {"pmu": 2, "pmub": 1, "pdc": 1, "state": 1, "dstate": 1, "ctrl": 1, "act": 1, "tie": 1, "clock": 0, "fault": 0,
-          "fault_ack": 0, "status": 1, "alive": 1, "trace": 0}
+          "fault_ack": 0, "status": 1, "alive": 1, "trace": 0, "op": 0}
 _AREA_KINDS = {"pmu", "pmub", "pdc", "state", "dstate", "ctrl", "act", "tie"}
 
 
@@ -149,8 +152,12 @@ class Keys:
         return self._key("status", ("process", process))
 
     def alive(self, process: str) -> str:
-        """Liveliness token of one process: gridmpc/<run>/alive/<process>."""
+        """Liveliness token and signed Presence of one process: gridmpc/<run>/alive/<process>."""
         return self._key("alive", ("process", process))
+
+    def op(self) -> str:
+        """OperatorCommand to the plant (guard re-arm): gridmpc/<run>/op."""
+        return f"{self.prefix}/op"
 
     # ------------------------------------------------------------ wildcards
     def pdc_all(self) -> str:

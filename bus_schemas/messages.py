@@ -35,7 +35,8 @@ from .wire import MAX_MESSAGE_BYTES, decode_array, packb
 
 __all__ = [
     "Message", "PMUFrame", "PMUBatch", "MeasurementSet", "AreaState", "ControlCommand", "ClockTick",
-    "FaultCommand", "Status", "FaultAck", "Delivery", "Trace", "MESSAGE_TYPES", "layout_hash",
+    "FaultCommand", "Status", "FaultAck", "Delivery", "Trace", "Presence", "OperatorCommand", "MESSAGE_TYPES",
+    "layout_hash", "OPERATOR_ACTIONS",
     "FLAG_INVALID", "FLAG_STALE", "FLAG_UNLOCKED", "FLAG_MASK",
     "CONTROL_MODES", "CLOCK_PHASES", "PROCESS_STATES", "TIME_TOL",
 ]
@@ -47,6 +48,7 @@ FLAG_MASK = FLAG_INVALID | FLAG_STALE | FLAG_UNLOCKED   # other bits are rejecte
 
 CONTROL_MODES = ("mpc", "fallback", "predicting", "zero")
 CLOCK_PHASES = ("tick", "stop")
+OPERATOR_ACTIONS = ("rearm",)
 PROCESS_STATES = ("starting", "running", "degraded", "fallback", "stopping", "stopped")
 TIME_TOL = 1e-6     # tolerance of time comparisons between fields [s]
 BUS_MAX = 2**31 - 1
@@ -876,6 +878,46 @@ class Status(Message):
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class Presence(Message):
+    """A process's signed claim that it is on the bus (``up``), or that it leaves it, published on
+    ``alive/<process>`` next to its liveliness token and repeated every few wall seconds: a
+    liveliness token carries no signature, so a receiver with message authentication on counts a
+    process as present only while it also has fresh signed claims of it (gridmpc/runtime/bus.py)."""
+
+    TYPE: ClassVar[str] = "alive"
+    SCHEMA: ClassVar[int] = 1
+
+    process: str = _w("proc")           #: process id the claim is about (its publisher)
+    up: bool = _w("up", default=True)   #: False: a goodbye as it closes its session
+
+    def _validate(self) -> None:
+        self._norm("process", C.name)
+        self._norm("up", C.boolean)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class OperatorCommand(Message):
+    """An operator's command to the plant, on ``op``: ``rearm`` re-arms the do-no-harm guard of an
+    area (gridmpc/runtime/guard.py) before its quiet time has passed. The plant acts on it only with message
+    authentication on and signed by the run's ``operator`` key, and answers with a FaultAck of
+    ``command_id``."""
+
+    TYPE: ClassVar[str] = "op"
+    SCHEMA: ClassVar[int] = 1
+
+    command_id: str = _w("cid")        #: id the answer (FaultAck.fault_id) repeats
+    action: str = _w("act")            #: one of OPERATOR_ACTIONS
+    area: str = _w("area")             #: the area it is about
+    reason: str = _w("why", default="")  #: the operator's note (free text, may be empty)
+
+    def _validate(self) -> None:
+        self._norm("command_id", C.name)
+        self._norm("action", C.choice, OPERATOR_ACTIONS)
+        self._norm("area", C.name)
+        self._norm("reason", C.text)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class FaultAck(Message):
     """Acceptance or refusal of a FaultCommand; a refusal must give a reason."""
 
@@ -969,7 +1011,8 @@ class Trace(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (PMUFrame, MeasurementSet, AreaState, ControlCommand, ClockTick,
-                              FaultCommand, Status, FaultAck, Delivery, Trace, PMUBatch)
+                              FaultCommand, Status, FaultAck, Delivery, Trace, PMUBatch, Presence,
+                              OperatorCommand)
 }
 
 

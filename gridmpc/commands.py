@@ -479,6 +479,52 @@ def cmd_inject(args) -> int:
     return 0 if answers[0].accepted else 1
 
 
+def cmd_rearm(args) -> int:
+    """Re-arm the do-no-harm guard of an area of a running launch (an OperatorCommand signed with
+    the run's operator key); prints the plant's answer. Exit 0 re-armed, 1 refused, 3 no answer."""
+    import secrets
+
+    from bus_schemas import OperatorCommand, check_name
+    from plant.errors import SettingsError
+
+    from .bus import Bus
+
+    try:
+        check_name("area", args.area)
+    except ValueError as exc:
+        raise SettingsError(str(exc)) from None
+    if not 0 < args.timeout <= 3600:
+        raise SettingsError(f"--timeout must be in (0, 3600] s, got {args.timeout:g}")
+    cfg = _proc_config(args)
+    if not cfg.bus.auth:
+        raise SettingsError("the run has message authentication off (bus auth = false): the plant takes no "
+                            "operator command over the bus")
+    areas = [c for c in cfg.controllers() if c != "central"]
+    if args.area not in areas:
+        raise SettingsError(f"{args.area!r} is not an area of this run ({', '.join(areas) or 'none'})")
+    cid = "rearm-" + secrets.token_hex(4)
+    with Bus(cfg, "operator") as bus:
+        bus.subscribe(bus.keys.fault_ack())
+        bus.watch_alive()
+        if not bus.wait_for({"plant"}, args.timeout):
+            print(f"rearm: run {cfg.run.id} not reachable (no plant on the bus)", file=sys.stderr)
+            return 3
+        time.sleep(0.3)       # let the subscription reach the plant
+        bus.publish(bus.keys.op(), OperatorCommand(sender="operator", seq=bus.next_seq(), t_meas=0.0, t_send=time.time(),
+                                                   command_id=cid, action="rearm", area=args.area,
+                                                   reason=args.reason or ""))
+        end = time.monotonic() + args.timeout
+        while time.monotonic() < end:
+            got = bus.recv(timeout=0.1)
+            if got is not None and got[0] == "fault_ack" and got[2].fault_id == cid and got[2].sender == "plant":
+                a = got[2]
+                print(f"{cid}: {'accepted' if a.accepted else 'refused'} by the plant: {a.reason}",
+                      file=sys.stdout if a.accepted else sys.stderr)
+                return 0 if a.accepted else 1
+    print(f"rearm: the plant did not answer {cid} within {args.timeout:g} s", file=sys.stderr)
+    return 3
+
+
 def cmd_keys(args) -> int:
     """Write a fresh key set (one ``<process>.key`` per process, mode 0600, folder 0700) for a run
     configured without the launcher (docker-compose: mounted as secrets)."""
@@ -675,3 +721,12 @@ def register_processes(sub) -> None:
     inj.add_argument("--no-check", action="store_true",
                      help="send without checking locally (the owners still refuse bad commands)")
     inj.set_defaults(func=cmd_inject)
+    ra = sub.add_parser("rearm", help="re-arm the do-no-harm guard of an area of a running launch (operator command)",
+                        description="Sign an operator command with the run's operator key (DIR/keys/operator.key) "
+                                    "and send it to the plant, which re-arms the area's tripped inputs at once "
+                                    "(instead of after guard_quiet_s) and answers.")
+    ra.add_argument("--area", required=True, help="the area whose guard to re-arm (e.g. A1)")
+    ra.add_argument("--config", help="the run's run.toml (default: $GRIDMPC_CONFIG)")
+    ra.add_argument("--reason", default="", help="a note for the record (default: none)")
+    ra.add_argument("--timeout", type=float, default=10.0, help="wall seconds to wait for the answer")
+    ra.set_defaults(func=cmd_rearm)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
+import math
 import queue
 import threading
 import time
@@ -125,7 +126,14 @@ class Bus:
         self._parsed: dict[str, object] = {}   # key -> ParsedKey, for the keys of this run seen
         self._token = None
         self._alive_sub = None
-        self.alive: set[str] = set()
+        self._presence_sub = None
+        self._beating = threading.Event()         # set: the claims stop (close)
+        self._claim_now = threading.Event()       # set: claim at once (another process's token appeared)
+        self._beat_thread = None
+        self.lease = float(getattr(b, "presence_lease_s", 10.0))
+        self._tokens: set[str] = set()               # names whose liveliness token is there
+        self._beat: dict[str, float] = {}            # name -> monotonic time of its last verified presence claim
+        self._gone: dict[str, float] = {}            # name -> monotonic time it was last seen to go
         self.lost: list[tuple[float, str]] = []
         self.dropped = Counter()      # (kind, reason) -> count
         self.received = Counter()     # kind -> count
@@ -142,18 +150,29 @@ class Bus:
         self.close()
 
     def close(self) -> None:
+        if self._beat_thread is not None:
+            self._beating.set()
+            self._claim_now.set()
+            self._beat_thread.join(timeout=2.0)
+            self._beat_thread = None
+            try:
+                self._claim(up=False)       # a signed goodbye: receivers need not wait for the lease
+            except Exception:  # noqa: BLE001 - best effort on shutdown
+                pass
         for s in self._subs:
             try:
                 s.undeclare()
             except Exception:  # noqa: BLE001 - best effort on shutdown
                 pass
         self._subs.clear()
-        if self._alive_sub is not None:
-            try:
-                self._alive_sub.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
-            self._alive_sub = None
+        for attr in ("_alive_sub", "_presence_sub"):
+            sub = getattr(self, attr)
+            if sub is not None:
+                try:
+                    sub.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+                setattr(self, attr, None)
         if self._token is not None:
             try:
                 self._token.undeclare()
@@ -172,28 +191,135 @@ class Bus:
             pass
 
     # ------------------------------------------------------------------ liveliness
+    # A liveliness token carries no signature: anyone on the bus can declare alive/A1, and Zenoh
+    # counts tokens per key, so a stranger's copy also hides the real one's going (no DELETE until
+    # every copy is gone). With auth on, a process is therefore *present* only while its token is
+    # there and it has made a signed Presence claim since it was last seen to go, the newest no
+    # older than ``presence_lease_s``; it is gone at once when its token goes or it says goodbye
+    # (signed), and at the latest ``presence_lease_s`` after its last claim. Claims are repeated
+    # every lease / 5 by a thread of their own. A stranger can thus neither make a process present
+    # nor keep a gone one present beyond the lease, nor make a present one go (a token's DELETE
+    # comes only when its owner's copy goes too). Without auth: the tokens alone, as before.
     def declare_alive(self) -> None:
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.me))
+        if self.auth and self._beat_thread is None:
+            if self._alive_sub is None:
+                self.watch_alive()      # to see newcomers' tokens (and answer them with a claim)
+            self._claim(up=True)
+            self._beat_thread = threading.Thread(target=self._beats, name=f"presence-{self.me}", daemon=True)
+            self._beat_thread.start()
+
+    def _claim(self, up: bool) -> None:
+        from bus_schemas import Presence
+
+        # seq 0: the envelope's counter orders the claims (this runs on a thread of its own)
+        self.publish(self.keys.alive(self.me), Presence(sender=self.me, seq=0, t_meas=0.0,
+                                                        t_send=time.time(), process=self.me, up=up))
+
+    def _beats(self) -> None:
+        """Claims every lease / 5, and at most 0.2 s after another process's token appears (so a
+        process that just joined need not wait for the next round to see this one present)."""
+        next_t = time.monotonic() + self.lease / 5
+        while not self._beating.is_set():
+            self._claim_now.wait(max(0.0, next_t - time.monotonic()))
+            if self._beating.is_set():
+                return
+            self._claim_now.clear()
+            try:
+                self._claim(up=True)
+            except Exception as exc:  # noqa: BLE001 - a closing session; the lease then runs out
+                log.debug("%s: presence claim failed: %s", self.me, exc)
+            now = time.monotonic()
+            next_t = now + self.lease / 5
+            self._beating.wait(0.2)          # a stranger's token going up and down cannot make it spin
 
     def watch_alive(self) -> None:
-        """Track which processes are alive (their liveliness tokens)."""
+        """Track which processes are present (their liveliness tokens, and with auth on their
+        signed presence claims); once per session (a second call does nothing)."""
+        if self._alive_sub is not None:
+            return
+
         def cb(sample):
             name = self.keys.parse_alive(str(sample.key_expr))
             if name is None:
                 return
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(name)
-            else:
-                self.alive.discard(name)
-                self.lost.append((time.monotonic(), name))
+            with self._lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._tokens.add(name)
+                    if name != self.me:
+                        self._claim_now.set()
+                else:
+                    self._tokens.discard(name)
+                    self._went(name, time.monotonic())
+        if self.auth:
+            self._presence_sub = self.session.declare_subscriber(self.keys.alive_all(), self._on_claim)
         self._alive_sub = self.session.liveliness().declare_subscriber(self.keys.alive_all(), cb, history=True)
 
+    def _went(self, name: str, t: float) -> None:
+        """(under the lock) ``name`` was seen to go at monotonic time ``t``."""
+        if self._gone.get(name, -math.inf) < t:
+            self._gone[name] = t
+            self.lost.append((t, name))
+
+    def _on_claim(self, sample) -> None:
+        """A Presence on alive/<name> (a Zenoh thread): verified as every message, then recorded."""
+        from bus_schemas import Presence
+
+        key = str(sample.key_expr)
+        parsed = self._parse(key)
+        if parsed is None or parsed.kind != "alive":
+            self._count("alive", "key")
+            return
+        raw = sample.payload.to_bytes()
+        try:
+            o = self.verifier.check(key, "alive", None, parsed.name, raw, time.time())
+            msg = decode(o.msg, expected=Presence, known=self.registry)
+            if msg.sender != o.signer or msg.process != o.signer or o.inner is not None:
+                raise AuthError("a claim about another process", "not_allowed")
+            self.verifier.commit(key, o)
+        except AuthError as exc:
+            self._count("alive", f"auth_{exc.code}")
+            return
+        except SchemaError as exc:
+            self._count("alive", exc.code or "schema")
+            return
+        t = time.monotonic()
+        with self._lock:
+            self.received["alive"] += 1
+            if msg.up:
+                self._beat[parsed.name] = t
+            else:
+                self._beat.pop(parsed.name, None)
+                self._went(parsed.name, t)
+
+    def _present(self, name: str, now: float) -> bool:
+        if name not in self._tokens:
+            return False
+        if not self.auth:
+            return True
+        b = self._beat.get(name)
+        return b is not None and b > self._gone.get(name, -math.inf) and now - b <= self.lease
+
+    @property
+    def alive(self) -> set[str]:
+        """The processes present now (a fresh set)."""
+        now = time.monotonic()
+        with self._lock:
+            names = self._tokens | set(self._beat)
+            return {n for n in names if self._present(n, now)}
+
     def gone_for(self, name: str) -> float:
-        """Seconds since process ``name`` lost its liveliness token (0 if it is alive or was never seen)."""
-        if name in self.alive:
-            return 0.0
-        t = [tl for tl, n in self.lost if n == name]
-        return time.monotonic() - t[-1] if t else 0.0
+        """Seconds since process ``name`` stopped being present (0 if it is present or was never seen)."""
+        now = time.monotonic()
+        with self._lock:
+            if self._present(name, now):
+                return 0.0
+            t = [self._gone.get(name, -math.inf)]
+            b = self._beat.get(name)
+            if self.auth and b is not None and name in self._tokens:
+                t.append(b + self.lease)          # its claims ran out while a token is still there
+            t = max(t)
+        return now - t if t > -math.inf else 0.0
 
     def wait_for(self, names, timeout: float) -> bool:
         """Wait until every process in ``names`` is alive; False on timeout."""

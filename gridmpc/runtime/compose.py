@@ -68,7 +68,7 @@ def router_json(controllers: list[str]) -> dict:
     alive = [p for p in procs if p != "injector"]
     for p in alive:
         rules.append({"id": f"alive-{user_of(p)}", "permission": "allow", "flows": ["ingress"],
-                      "messages": ["liveliness_token"], "key_exprs": [f"gridmpc/*/alive/{p}"]})
+                      "messages": ["liveliness_token", "put"], "key_exprs": [f"gridmpc/*/alive/{p}"]})
     users = [user_of(p) for p in procs]
     subjects = [{"id": "everybody", "usernames": users}] + [{"id": u, "usernames": [u]} for u in users]
     policies = [{"id": "everybody", "subjects": ["everybody"], "rules": ["read", "deliver"]}]
@@ -98,7 +98,8 @@ def router_text(controllers: list[str], origin: str) -> str:
     for p in list(FIXED) + [c for c in controllers if c != "central"] + list(EXTRA_USERS):
         lines.append(f"//   {user_of(p):9s} " + ", ".join(put_keys(p)))
     lines += [
-        "// and may declare the liveliness token alive/<its process> only. Anything else (a put on another",
+        "// and may declare the liveliness token alive/<its process> (and put its signed presence claims",
+        "// there) only. Anything else (a put on another",
         "// process's key, a wildcard put, queries, queryables) is dropped by the router without an error",
         "// to the sender. tests/runtime/test_acl.py runs such a file in a Zenoh router and checks it.",
         "// The credentials (docker/auth/) are DEMO credentials: replace them in production.",

@@ -34,7 +34,7 @@ class RunContext:
     def registry(self) -> Registry:
         pmus = {c.pmu_id for s in self.specs for c in s.pmus} | {"STATE"}
         return Registry(areas=set(self.areas) or None, pmus=pmus or None,
-                        senders=set(self.cfg.processes()) | {"launcher", "injector"},
+                        senders=set(self.cfg.processes()) | {"launcher", "injector", "operator"},
                         inputs={s.name: tuple(s.input_names) for s in self.specs} or None)
 
 

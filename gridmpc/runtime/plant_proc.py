@@ -14,14 +14,15 @@ answering t_k has been delivered (or reported lost), at most ``timeout_s`` of wa
 ``realtime``: the plant is paced to the wall clock (times ``speed``) and applies each command when it
 arrives; commands applied after the next control instant are counted as late.
 
-Silent controllers: a controller is *silent* when its liveliness token is gone, or (lockstep) when
+Silent controllers: a controller is *silent* when it is no longer present on the bus (its liveliness
+token gone; with auth on also its signed presence claims, ``Bus.alive``), or (lockstep) when
 it missed the control deadline (``timeout_s`` of wall time). The plant stops waiting for a silent
 controller, holds its last command for ``hold_s`` of simulated time after the command's application,
 then ramps its inputs linearly to zero over ``ramp_s`` (the PSSs go on alone). In lockstep, while a
 controller is silent the run advances at most ``silent_speed`` simulated seconds per wall second, so
 that a hung or restarting controller has wall time to come back (and always at most ``max_speed``,
 if set). A silent controller rejoins when
-its liveliness token comes back or when it answers the current instant again (in lockstep any
+it is present again (token and a fresh signed claim) or when it answers the current instant again (in lockstep any
 command answering an instant since it went silent counts as catching up, late or not: the plant
 waits for it from then on, so a controller resumed behind a plant that ran on without it catches
 up). In
@@ -54,6 +55,8 @@ from ..faults import KINDS, FaultError, Targets, check_targets, grid_events, par
 from ..results import timeseries_table
 from ..stops import exit_code, stop_note
 
+
+PRESENT_AGAIN = "present again: liveliness token and a signed presence claim"
 
 
 def publish_frames(bus: Bus, readings, t_send: float) -> None:
@@ -207,7 +210,7 @@ class PlantProcess:
         self.pending_notes.append(text)
 
     def _rejoin(self, area: str, t: float, why: str) -> None:
-        if why != "liveliness token back":
+        if why != PRESENT_AGAIN:
             # it answers: wait for it again even if its token has not reached us (after a session
             # drop Zenoh may restore the links to the WAMS before the one to the plant)
             self.answering.add(area)
@@ -227,12 +230,12 @@ class PlantProcess:
     def watch_liveliness(self, bus: Bus, t: float) -> None:
         alive = {a for a in self.answered if a in bus.alive}
         for a in self.was_alive - alive:
-            self._silence(a, t, "liveliness token lost")
+            self._silence(a, t, "gone from the bus: liveliness token or signed presence lost")
         for a in alive - self.was_alive:
             # a (re)started controller may miss the instant it joins at: wait for it from the next one
             self.grace[a] = t + self.cfg.run.control_period
             if self.silent[a]:
-                self._rejoin(a, t, "liveliness token back")
+                self._rejoin(a, t, PRESENT_AGAIN)
         self.was_alive = alive
 
     def hold_and_ramp(self, t: float) -> None:
@@ -278,8 +281,34 @@ class PlantProcess:
         self.counters["faults_applied"] += 1
         self._fault_ack(bus, spec.fault_id, True, "; ".join(e.describe() for e in events) + late)
 
-    def _fault_ack(self, bus: Bus, fid: str, ok: bool, reason: str) -> None:
-        if not ok:
+    def on_operator(self, bus: Bus, cmd, signer: str | None) -> None:
+        """An OperatorCommand (``gridmpc rearm``): re-arm an area's guard now. Acted on only with
+        message authentication on and the operator's own signature (the bus has checked it; a
+        forger's is dropped there and counted); anything else is refused, with the reason, in a
+        FaultAck of its ``command_id`` (``rejected_operator``)."""
+        t = self.driver.sim.t
+        why = ""
+        if not self.auth:
+            why = "re-arming over the bus needs message authentication (bus auth = true)"
+        elif signer != "operator":
+            why = f"signed by {signer!r}, not by the operator"
+        elif cmd.area not in self.u_cmd:
+            why = f"{cmd.area!r} is not an area of this run ({', '.join(self.u_cmd)})"
+        elif not self.guard.rearm(cmd.area, None, t, why="operator command" + (f" ({cmd.reason})" if cmd.reason else "")):
+            why = f"the guard of {cmd.area} has nothing tripped" if self.guard.enabled else "the guard is off"
+        if why:
+            self.counters["rejected_operator"] += 1
+            self.log.warning("operator command %s refused: %s", cmd.command_id, why)
+            self._fault_ack(bus, cmd.command_id, False, why, count=False)
+            return
+        self.counters["operator_rearms"] += 1
+        a = cmd.area
+        self.driver.schedule(a, t, self.guard.apply(a, self.u_cmd[a] * self.ramp[a]))
+        self._guard_notes()
+        self._fault_ack(bus, cmd.command_id, True, f"{a} re-armed at t={t:.2f}", count=False)
+
+    def _fault_ack(self, bus: Bus, fid: str, ok: bool, reason: str, count: bool = True) -> None:
+        if not ok and count:
             self.counters["faults_refused"] += 1
             self.log.warning("fault %s refused: %s", fid, reason)
         bus.publish(bus.keys.fault_ack(), FaultAck(sender="plant", seq=bus.next_seq(), t_meas=self.driver.sim.t,
@@ -295,6 +324,8 @@ class PlantProcess:
                 self.on_delivery(msg, getattr(got, "inner", None))
             elif kind == "fault":
                 self.on_fault(bus, msg)
+            elif kind == "op":
+                self.on_operator(bus, msg, getattr(got, "signer", None))
             timeout = 0.0
 
     # ------------------------------------------------------------------ publishing
@@ -376,7 +407,8 @@ class PlantProcess:
                 deadline = time.monotonic() + cfg.run.timeout_s
                 while True:
                     self.watch_liveliness(bus, t)
-                    live = {a for a in expected if (a in bus.alive or a in self.answering) and not self.silent[a]
+                    present = bus.alive
+                    live = {a for a in expected if (a in present or a in self.answering) and not self.silent[a]
                             and t > self.grace[a] + TIME_TOL}
                     if all(self.answered[a] >= t - TIME_TOL for a in live):
                         break
@@ -488,6 +520,7 @@ def _main(proc: PlantProcess, ctx: RunContext, log) -> int:
     with Bus(cfg, "plant", ctx.registry()) as bus:
         bus.subscribe(bus.keys.act_all())
         bus.subscribe(bus.keys.fault())
+        bus.subscribe(bus.keys.op())
         bus.declare_alive()
         bus.watch_alive()
         others = set(cfg.processes()) - {"plant"}

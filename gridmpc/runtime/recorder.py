@@ -58,6 +58,7 @@ class RecorderProcess:
         self.counts = Counter()
         self.finished = False
         self.faults: dict[str, dict] = {}
+        self.ops: dict[str, dict] = {}        # operator commands (gridmpc rearm) and their answers
         self.events: list[dict] = []
         self.bus = None
         self.tick_wall: dict[float, float] = {}   # real time: control instant -> wall time of its ClockTick
@@ -203,8 +204,15 @@ class RecorderProcess:
         e.update({"kind": f.kind, "params": dict(f.params), "t_apply": f.t_apply, "sender": f.sender})
 
     def on_ack(self, a) -> None:
-        e = self.faults.setdefault(a.fault_id, {"id": a.fault_id, "acks": []})
+        e = self.ops.get(a.fault_id) or self.faults.setdefault(a.fault_id, {"id": a.fault_id, "acks": []})
         e["acks"].append({"by": a.sender, "accepted": a.accepted, "reason": a.reason, "t": a.t_meas})
+
+    def on_op(self, op) -> None:
+        """An operator command: listed in ``operator_commands`` with the plant's answer (not a fault)."""
+        early = self.faults.get(op.command_id)
+        acks = self.faults.pop(op.command_id)["acks"] if early is not None and "kind" not in early else []
+        self.ops.setdefault(op.command_id, {"id": op.command_id, "action": op.action, "area": op.area,
+                                            "reason": op.reason, "by": op.sender, "acks": acks})
 
     def on_status(self, msg) -> None:
         self.status[msg.process] = {"state": msg.state, **msg.counters}
@@ -295,6 +303,7 @@ class RecorderProcess:
         s["duration_requested_s"] = self.ctx.cfg.run.duration
         s["stopped"] = next((r for r in (parse_stop_note(e["note"]) for e in s["process_events"]
                                          if e["process"] == "plant") if r), None)
+        s["operator_commands"] = list(self.ops.values())
         # the do-no-harm guard's trips and re-arms (the plant's Status notes, gridmpc.runtime.guard)
         guard = [g for g in (parse_note(e["note"]) for e in s["process_events"] if e["process"] == "plant") if g]
         s["guard_trips"] = [{k: g[k] for k in ("t", "area", "input", "reason")} for g in guard if g["what"] == "tripped"]
@@ -335,6 +344,8 @@ class RecorderProcess:
                         self.on_fault(msg)
                     elif kind == "fault_ack":
                         self.on_ack(msg)
+                    elif kind == "op":
+                        self.on_op(msg)
                     elif kind == "clock" and msg.phase != "stop":
                         self.on_tick(msg)
                     elif kind == "clock" and msg.phase == "stop" and msg.sender == "plant":
@@ -387,6 +398,8 @@ class RecorderProcess:
                 self.on_fault(msg)
             elif kind == "fault_ack":
                 self.on_ack(msg)
+            elif kind == "op":
+                self.on_op(msg)
 
 
 def repair_csv(path: Path, header: bytes) -> float | None:
@@ -421,7 +434,7 @@ def main(ctx: RunContext, log) -> int:
     with Bus(ctx.cfg, "recorder", ctx.registry()) as bus:
         k = bus.keys
         # only what it records: decoding every PMU frame and PDC set as well would double its CPU
-        for key in (k.trace(), k.act_all(), k.status_all(), k.clock(), k.fault(), k.fault_ack()):
+        for key in (k.trace(), k.act_all(), k.status_all(), k.clock(), k.fault(), k.fault_ack(), k.op()):
             bus.subscribe(key)
         bus.declare_alive()
         return proc.run(bus)

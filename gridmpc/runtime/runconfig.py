@@ -322,8 +322,9 @@ class RunConfig:
 
     def principals(self) -> list[str]:
         """Every process that signs or verifies on this run's bus (one key file each); the
-        dashboard (the live view, a listener) has its key too, so it can verify what it shows."""
-        return self.processes() + ["launcher", "injector", "dashboard"]
+        dashboard (the live view, a listener) has its key too, so it can verify what it shows, and
+        the operator (``gridmpc rearm``) its own."""
+        return self.processes() + ["launcher", "injector", "dashboard", "operator"]
 
     def to_toml(self) -> str:
         """The configuration as TOML (None values left out: TOML has no null, and None is their default)."""

@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 
 from bus_schemas import (Delivery, Trace, AreaState, ClockTick, ControlCommand, FaultAck, FaultCommand,
-                         MeasurementSet, PMUBatch, PMUFrame, Status, layout_hash)
+                         MeasurementSet, OperatorCommand, PMUBatch, PMUFrame, Presence, Status, layout_hash)
 
 
 def pmu_frame(**kw) -> PMUFrame:
@@ -52,6 +52,9 @@ def make_samples() -> dict[str, object]:
                          counters={"solves": 300, "dropped": 0}, note="ok"),
         "ack": FaultAck(sender="plant", seq=2, t_meas=0.1, t_send=0.1, fault_id="f1", accepted=False,
                         reason="line 1-2 is already open"),
+        "alive": Presence(sender="A2", seq=0, t_meas=0.0, t_send=1.7e9, process="A2", up=False),
+        "op": OperatorCommand(sender="operator", seq=3, t_meas=0.0, t_send=1.7e9, command_id="rearm-A1-1",
+                              action="rearm", area="A1", reason="trip understood"),
     }
 
 

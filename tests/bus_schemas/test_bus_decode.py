@@ -310,7 +310,7 @@ def test_expected_checked_before_field_validation():
 
 # --------------------------------------------------------------- registry
 REG = Registry(areas={"A1", "A2"}, pmus={"B1", "G3", "B9"},
-               senders={"plant", "A1", "A2", "wams", "launcher", "injector", "central"},
+               senders={"plant", "A1", "A2", "wams", "launcher", "injector", "central", "operator"},
                inputs={"A1": ("exc_G10", "exc_G12", "tcsc_1", "exc_G13")})
 
 

@@ -82,6 +82,7 @@ def test_parse_round_trip():
         K.fault_ack(): ParsedKey("fault_ack"),
         K.status("wams"): ParsedKey("status", None, "wams"),
         K.alive("recorder"): ParsedKey("alive", None, "recorder"),
+        K.op(): ParsedKey("op"),
     }
     for key, parsed in cases.items():
         assert K.parse(key) == parsed, key
@@ -123,6 +124,8 @@ def test_key_message_types():
     assert KEY_MESSAGES["dstate"] is AreaState and KEY_MESSAGES["trace"] is Trace
     assert KEY_MESSAGES["clock"] is ClockTick and KEY_MESSAGES["fault"] is FaultCommand
     assert KEY_MESSAGES["fault_ack"] is FaultAck and KEY_MESSAGES["status"] is Status
-    assert KEY_MESSAGES["alive"] is None
+    from bus_schemas import OperatorCommand, Presence
+
+    assert KEY_MESSAGES["alive"] is Presence and KEY_MESSAGES["op"] is OperatorCommand
     with pytest.raises(KeyError):
         Keys.message_type("nope")

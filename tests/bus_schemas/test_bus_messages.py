@@ -35,7 +35,7 @@ def test_round_trip_every_field(name):
 
 def test_every_type_is_sampled_and_tagged():
     assert {type(m) for m in SAMPLES.values()} == set(MESSAGE_TYPES.values())
-    assert len(MESSAGE_TYPES) == 11
+    assert len(MESSAGE_TYPES) == 13
     for tag, cls in MESSAGE_TYPES.items():
         # version 2: the frames of sets and batches travel as columns; the state carries lines_out;
         # the frame carries the unit output (gen_p, gen_q) instead of rotor speed and angle (3 for sets)

@@ -1,5 +1,6 @@
 """Attacks on a running `gridmpc launch` (lockstep, zero latency, peer mode on loopback, message
-authentication on), by a process on the same host that joins the bus: every forgery of issue 11 is
+authentication on), by a process on the same host that joins the bus: every forgery of issue 11
+(and forged presence: goodbyes, replayed claims) is
 refused by the receiver it targets, counted there under its reason, and the run is exactly the
 undisturbed one (J_omega and every column of the time series equal the same launch without the
 attacker).
@@ -20,7 +21,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from bus_schemas import AreaState, ControlCommand, Delivery, Keys, MeasurementSet
+from bus_schemas import AreaState, ControlCommand, Delivery, Keys, MeasurementSet, Presence
 from bus_schemas.auth import KeyRing, seal
 from gridmpc.runtime.launcher import launch
 from gridmpc.results import read_csv
@@ -85,7 +86,7 @@ class Attacker:
         procs = ["plant", "wams", "recorder", "A1", "A2", "launcher", "injector"]
         junk = {r: bytes(32) for r in procs}
         self.forger = {who: KeyRing(me=who, epoch=epoch, send=junk, recv={}) for who in ("A1", "wams", "plant")}
-        self.captured: dict[str, list] = {"ctrl": [], "act": [], "state": []}
+        self.captured: dict[str, list] = {"ctrl": [], "act": [], "state": [], "alive": []}
         self.done: dict[str, float] = {}
         self.plant_t = 0.0
         self.capturing = True
@@ -96,7 +97,8 @@ class Attacker:
             alive = set()
             subs = [s.liveliness().declare_subscriber(
                 k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))), history=True)]
-            for kind, key in (("ctrl", k.ctrl("A1")), ("act", k.act("A1")), ("state", k.dstate("A1"))):
+            for kind, key in (("ctrl", k.ctrl("A1")), ("act", k.act("A1")), ("state", k.dstate("A1")),
+                              ("alive", k.alive("A1"))):
                 subs.append(s.declare_subscriber(key, lambda smp, kind=kind: self._capture(kind, smp)))
             subs.append(s.declare_subscriber(k.status("plant"), self._plant_status))
             try:
@@ -123,7 +125,7 @@ class Attacker:
         k = self.k
         for _ in range(1200):
             if {"plant", "wams", "A1", "A2", "recorder", "launcher"} <= alive and len(self.captured["ctrl"]) >= 2 \
-                    and len(self.captured["act"]) >= 2 and self.captured["state"]:
+                    and len(self.captured["act"]) >= 2 and self.captured["state"] and self.captured["alive"]:
                 break
             time.sleep(0.05)
         else:
@@ -156,6 +158,10 @@ class Attacker:
             s.put(k.dstate("A1"), seal(self.a2, k.dstate("A1"), _state(layout, n).pack(), c, now()))
             s.put(k.state("A1"), seal(self.forger["plant"], k.state("A1"),                     # state values
                                       _state(layout, n, sender="plant").pack(), c, now()))
+            bye = Presence(sender="A1", seq=0, t_meas=0.0, t_send=now(), process="A1", up=False).pack()
+            s.put(k.alive("A1"), seal(self.forger["A1"], k.alive("A1"), bye, c, now()))        # A1 leaving
+            s.put(k.alive("A1"), seal(self.a2, k.alive("A1"), bye, c, now()))                   # A2's key
+            s.put(k.alive("A1"), self.captured["alive"][-1][1])                                # replayed claim
             time.sleep(0.05)
         self.done["forgeries"] = self.plant_t
         # outside the time window: A1's genuine command, signed more than WINDOW s ago (the window
@@ -275,6 +281,18 @@ def test_forged_snapshots_and_sets_are_refused_by_the_controller(attacked):
     assert a1["drop_dstate_auth_not_allowed"] == N       # A2's key
     assert a1["drop_pdc_auth_bad_tag"] == FLOOD          # the flood of forged sets
     assert a1.get("stopped_gen_trip", 0) == 0 and a1["mode_mpc"] == a1["commands"]
+
+
+def test_forged_presence_moves_nobody(attacked):
+    """Forged goodbyes of A1 (no key; A2's key) and a replayed claim of A1's are refused by every
+    watcher of presence, and A1 was never taken for gone."""
+    for name in ("plant", "wams", "A2"):
+        p = attacked["summary"]["processes"][name]
+        assert p["drop_alive_auth_bad_tag"] == N and p["drop_alive_auth_not_allowed"] == N, (name, p)
+        # the claim replayed is A1's newest before the attack, signed up to 2 s (lease / 5) earlier:
+        # a replay of the counter, or (older than this run's 2 s window) outside the window
+        assert p.get("drop_alive_auth_replay", 0) + p.get("drop_alive_auth_window", 0) == N, (name, p)
+    assert attacked["summary"]["processes"]["plant"].get("silent", 0) == 0
 
 
 def test_memory_under_the_flood_stays_bounded(attacked):
