@@ -487,7 +487,7 @@ def cmd_rearm(args) -> int:
     from bus_schemas import OperatorCommand, check_name
     from plant.errors import SettingsError
 
-    from .bus import Bus
+    from .runtime.bus import Bus
 
     try:
         check_name("area", args.area)
