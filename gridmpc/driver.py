@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +23,8 @@ from plant.errors import SettingsError
 from plant.simulator import Simulator
 from plant.timing import TIME_TOL
 from plant.system import PowerSystem
-from wams.pmu import PMU, PMUConfig, PMUReading
+from wams.pmu import PMUConfig, PMUReading
+from wams.pmubank import BankReadings, PMUBank
 
 
 @dataclass
@@ -77,34 +79,31 @@ class PlantDriver:
         self.sim = Simulator(ps, scenario, step=step)
         self.specs = {s.name: s for s in specs}
         self.pmu_dt = 1.0 / pmu_rate
-        self.pmus: list[tuple[AreaSpec, PMU]] = []
-        for s in specs:
-            for k, c in enumerate(s.pmus):
-                self.pmus.append((s, PMU(c, f0=ps.case.freq_hz, noise_tve=pmu_noise, seed=seed * 1000 + k)))
+        cfgs = [c for s in specs for c in s.pmus]
+        # every PMU in one bank (wams.pmubank); the k-th PMU of an area is seeded seed * 1000 + k
+        self.bank = PMUBank(cfgs, f0=ps.case.freq_hz, noise_tve=pmu_noise,
+                            seeds=[seed * 1000 + k for s in specs for k in range(len(s.pmus))])
         net = ps.network
-        self._pmu_rows = []
-        for s, p in self.pmus:
-            rows, at_from = [], []
-            for a, b in p.config.lines:
+        rows, at_from = [], []
+        for c in cfgs:
+            for a, b in c.lines:
                 r = net.line_rows(a, b)
                 if not r:
-                    raise ValueError(f"PMU {p.config.pmu_id}: no line {a}-{b}")
+                    raise ValueError(f"PMU {c.pmu_id}: no line {a}-{b}")
                 rows.append(r[0])
                 at_from.append(net.lf[r[0]] == ps.bus_idx[a])
-            self._pmu_rows.append((np.array(rows, int), np.array(at_from, bool), ps.bus_idx[p.config.bus],
-                                   None if p.config.gen is None else ps.gen_idx[p.config.gen]))
-        # every PMU's lines measured in one gather: their rows concatenated, one slice per PMU
-        all_rows = [r for r, _, _, _ in self._pmu_rows]
-        self._flow_rows = np.concatenate(all_rows) if all_rows else np.zeros(0, int)
-        self._flow_from = (np.concatenate([f for _, f, _, _ in self._pmu_rows]) if all_rows
-                           else np.zeros(0, bool))
+        # every PMU's lines measured in one gather, PMU after PMU (the bank's order)
+        self._flow_rows = np.array(rows, int)
+        self._flow_from = np.array(at_from, bool)
+        self._pmu_bus = np.array([ps.bus_idx[c.bus] for c in cfgs], int)
+        self._pmu_gen = np.array([ps.gen_idx[c.gen] for c in cfgs if c.gen is not None], int)
         # flows on a TCSC branch include the TCSC's current jB (V_m - V_o): its row and measuring end
         tc = ps.case.tables["tcsc"]
         tkey = {(int(r[1]), int(r[2])): k for k, r in enumerate(tc)}
         tkey.update({(int(r[2]), int(r[1])): k for k, r in enumerate(tc)})
         tcsc_of, tcsc_m, tcsc_o = [], [], []
-        for _s, p in self.pmus:
-            for a, b in p.config.lines:
+        for c in cfgs:
+            for a, b in c.lines:
                 if (a, b) in tkey:
                     k = tkey[(a, b)]
                     tcsc_of.append(k)
@@ -118,13 +117,11 @@ class PlantDriver:
         self._tcsc_k = np.array(tcsc_of, int)[self._tcsc_pos]
         self._tcsc_m = np.array(tcsc_m, int)[self._tcsc_pos]
         self._tcsc_o = np.array(tcsc_o, int)[self._tcsc_pos]
-        ends = np.cumsum([r.size for r in all_rows]).tolist()
-        self._flow_slices = [slice(e - r.size, e) for e, r in zip(ends, all_rows)]
         self._flow_plans: dict[int, tuple] = {}
         self.pending: list[Pending] = []
         self._order = 0
         self.u = ps.u0.copy()
-        self.readings: dict[float, dict[str, PMUReading]] = {}   # t -> pmu id -> reading (last second)
+        self.readings: dict[float, Mapping[str, PMUReading]] = {}   # t -> pmu id -> reading (last second)
         self.truth: list[tuple[float, np.ndarray, np.ndarray]] = []   # (t, angles, speeds) at every reading
         self.applied = 0
         self.clipped = 0
@@ -154,15 +151,18 @@ class PlantDriver:
         return changed
 
     # ------------------------------------------------------------------ time
-    def advance(self, t_end: float) -> list[PMUReading]:
+    def advance(self, t_end: float, collect: bool = True) -> list[PMUReading]:
         """Integrate to t_end: inputs switch at their application times, PMUs read at every
-        reporting instant in (t, t_end]. Returns the readings taken."""
+        reporting instant in (t, t_end]. Returns the readings taken (none with ``collect`` False:
+        they are in ``readings`` all the same, built only when asked for)."""
         out = []
         self._apply_due()
         while True:
             t_pmu = self._next_pmu * self.pmu_dt
             if t_pmu <= self.sim.t + TIME_TOL and self._next_pmu * self.pmu_dt <= t_end + TIME_TOL:
-                out.extend(self.read())
+                frame = self.read()
+                if collect:
+                    out.extend(frame.values())
                 self._next_pmu += 1
                 continue
             if self.sim.t >= t_end - TIME_TOL:
@@ -178,8 +178,9 @@ class PlantDriver:
         """Time of the next PMU reading [s]."""
         return self._next_pmu * self.pmu_dt
 
-    def read(self) -> list[PMUReading]:
-        """PMU readings at the current instant (the network solution of the current state)."""
+    def read(self) -> BankReadings:
+        """PMU readings at the current instant (the network solution of the current state): every
+        PMU in one vectorized call (``wams.pmubank``), a mapping PMU id -> reading."""
         psi, Vn = self.sim.network_solution()
         V = self.sim.net.bus_voltages(psi, Vn)
         x = self.sim.x
@@ -195,24 +196,21 @@ class PlantDriver:
             B = np.minimum(np.maximum(ps.view(x, "tcsc")[0], tcsc.Bmin), tcsc.Bmax)[self._tcsc_k]
             Vm = V[self._tcsc_m]
             S_all[self._tcsc_pos] += Vm * np.conj(1j * B * (Vm - V[self._tcsc_o]))
-        S_gen = V[ps.mac.bus] * np.conj(net.gen_currents(psi, Vn))
-        out = {}
-        for (spec, pmu), (rows, at_from, bi, gi), sl in zip(self.pmus, self._pmu_rows, self._flow_slices):
-            r = pmu.measure(t, V[bi], S_all[sl], None if gi is None else S_gen[gi])
-            if r is not None:
-                out[pmu.config.pmu_id] = r
+        S_gen = (V[ps.mac.bus] * np.conj(net.gen_currents(psi, Vn)))[self._pmu_gen]
+        out = self.bank.measure(t, V[self._pmu_bus], S_all, S_gen)
         key = round(t, 9)
         self.readings[key] = out
         xm = ps.view(x, "mac")
         self.truth.append((t, xm[0].copy(), xm[1].copy()))
-        for old in [k for k in self.readings if k < t - 1.0]:
-            del self.readings[old]
-        return list(out.values())
+        if next(iter(self.readings)) < t - 1.0:
+            for old in [k for k in self.readings if k < t - 1.0]:
+                del self.readings[old]
+        return out
 
-    def readings_at(self, t: float) -> dict[str, PMUReading]:
+    def readings_at(self, t: float) -> Mapping[str, PMUReading]:
         return self.readings.get(round(t, 9), {})
 
-    def readings_since(self, t0: float | None, t1: float) -> list[tuple[float, dict[str, PMUReading]]]:
+    def readings_since(self, t0: float | None, t1: float) -> list[tuple[float, Mapping[str, PMUReading]]]:
         """(stamp, readings) of the reporting instants in (t0, t1] (all kept ones for t0 None), in order."""
         lo = -math.inf if t0 is None else round(t0, 9) + 1e-12
         return [(k, self.readings[k]) for k in sorted(self.readings) if lo < k <= round(t1, 9) + 1e-12]

@@ -44,6 +44,7 @@ class RunResult:
     bundles: list[ControllerBundle]
     wall_s: float
     summary: dict = field(default_factory=dict)
+    cpu_s: float = 0.0        # CPU time of this process in the loop (wall_s's span) [s]
     truth: list = field(default_factory=list)     # (t, angles, speeds) of every machine at each PMU reading
     stopped: RunStopped | None = None             # what ended the run before its end time (on_stop="record")
 
@@ -96,12 +97,12 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
     gen_trip_note(frozenset(), after_gen_trip)   # checks the policy
     stopped = None                             # why the controllers stopped (a generator trip)
     model_updates = []
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     stop = None
     try:
         for k in range(n):
             t = k * settings.dt
-            driver.advance(t)
+            driver.advance(t, collect=False)
             if tampering is not None:
                 tampering(driver)
             if bundles and not stopped:
@@ -134,7 +135,7 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                 driver.schedule(rt.name, t + delay, u)
             if progress is not None:
                 progress(k + 1, n)
-        driver.advance(T)
+        driver.advance(T, collect=False)
         sim.finish()
     except RunStopped as exc:
         if on_stop == "raise":
@@ -143,9 +144,9 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
         log.info("%s", exc)
         if progress is not None:
             progress(n, n)
-    wall = time.perf_counter() - w0
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     res = RunResult(scheme=scheme, ps=ps, sim=sim, rec=sim.rec, bundles=bundles, wall_s=wall, truth=driver.truth,
-                    stopped=stop)
+                    stopped=stop, cpu_s=cpu)
     res.summary = summarize(res, scenario, settings, areas)
     res.summary["duration_requested_s"] = T
     res.summary["stopped"] = stop_record(stop)

@@ -54,8 +54,6 @@ FLAG_TIME_UNLOCKED = 4
 FAULT_KINDS = ("dropout", "freeze", "noise", "bias", "nan", "timestamp")
 _VALUED = {"noise", "bias", "timestamp"}
 
-TWO_PI = 2.0 * math.pi
-_SQRT_HALF = math.sqrt(0.5)
 
 
 def line_id(a: int, b: int) -> str:
@@ -151,40 +149,31 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-_EMPTY = _readonly(np.zeros(0))          # p, q of a PMU without lines (shared, read-only)
 _NO_FAULTS: dict = {}
 
 
 class PMU:
-    """Stateful PMU: frequency estimation, noise and faults; see the module docstring."""
+    """Stateful PMU: frequency estimation, noise and faults; see the module docstring. The
+    measurement itself is :class:`wams.pmubank.PMUBank`'s, as a bank of one; the faults are
+    applied here."""
 
     def __init__(self, config: PMUConfig, f0: float = 60.0, noise_tve: float = 0.0, seed: int | None = None):
+        from .pmubank import PMUBank
+
         if not isinstance(config, PMUConfig):
             raise ValueError(f"config must be a PMUConfig, got {type(config).__name__}")
-        f0, noise_tve = float(f0), float(noise_tve)
-        if not (math.isfinite(f0) and f0 > 0):
-            raise ValueError(f"f0 must be finite and > 0, got {f0!r}")
-        if not (math.isfinite(noise_tve) and noise_tve >= 0):
-            raise ValueError(f"noise_tve must be finite and >= 0, got {noise_tve!r}")
+        self._bank = PMUBank([config], f0=f0, noise_tve=noise_tve, seeds=[seed])
         self.config = config
-        self.f0 = f0
-        self.noise_tve = noise_tve
-        self._rng = np.random.default_rng(seed)
+        self.f0 = self._bank.f0
+        self.noise_tve = self._bank.noise_tve
         self._n = len(config.lines)
         self._gen = config.gen is not None
-        self._line_ids = config.line_ids
         self._faults: dict[str, tuple[float, float, float | None]] = {}  # kind -> (start, until, value)
         self._last_good: PMUReading | None = None
-        self.reset()
 
     def reset(self) -> None:
         """Forget the estimation history (the next reading is a first reading); faults are kept."""
-        self._t_prev: float | None = None
-        self._va_prev = 0.0
-        self._dt_prev = 0.0
-        self._f_est: float | None = None  # last angle-based estimate
-        self._freq = self.f0
-        self._rocof = 0.0
+        self._bank.reset()
 
     # ---- faults --------------------------------------------------------------------------------
     def set_fault(self, kind: str, until: float, value: float | None = None, *, start: float = -math.inf) -> None:
@@ -223,21 +212,6 @@ class PMU:
         return out
 
     # ---- measurement ---------------------------------------------------------------------------
-    def _estimate(self, t: float, va: float) -> tuple[float, float]:
-        if self._t_prev is None:
-            self._t_prev, self._va_prev = t, va
-            self._freq, self._rocof = self.f0, 0.0
-            return self._freq, self._rocof
-        dt = t - self._t_prev
-        if dt <= 0:
-            return self._freq, self._rocof
-        d = (va - self._va_prev + math.pi) % TWO_PI - math.pi
-        f = self.f0 + d / (TWO_PI * dt)
-        rocof = 0.0 if self._f_est is None else (f - self._f_est) / (0.5 * (dt + self._dt_prev))
-        self._t_prev, self._va_prev, self._dt_prev, self._f_est = t, va, dt, f
-        self._freq, self._rocof = f, rocof
-        return f, rocof
-
     def measure(self, t: float, V: complex, S_lines: Any = (), S_gen: complex | None = None) -> PMUReading | None:
         """Frame at true time ``t`` [s] from the bus voltage phasor ``V`` [pu], the complex flows
         ``S_lines`` [pu] of the configured lines (in config order) and, on a generator PMU, the unit's
@@ -246,83 +220,51 @@ class PMU:
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t!r}")
         n = self._n
-        if n:
-            S = np.asarray(S_lines, dtype=complex).reshape(-1)
-            size = S.size
-        else:
-            S, size = None, len(S_lines)
+        S = np.asarray(S_lines, dtype=complex).reshape(-1) if n else None
+        size = S.size if n else len(S_lines)
         if size != n:
             raise ValueError(f"PMU {self.config.pmu_id!r}: expected {n} line flows, got {size}")
-        if self._gen:
-            if S_gen is None:
-                raise ValueError(f"PMU {self.config.pmu_id!r}: a generator PMU needs the unit's output S_gen")
-            Sg = complex(S_gen)
+        if self._gen and S_gen is None:
+            raise ValueError(f"PMU {self.config.pmu_id!r}: a generator PMU needs the unit's output S_gen")
         faults = self.active_faults(t) if self._faults else _NO_FAULTS
-
-        z = self._rng.standard_normal(2 + 2 * n + 2 * self._gen)  # always drawn: stream independent of faults
-        sigma = math.hypot(self.noise_tve, faults.get("noise") or 0.0) if faults else self.noise_tve
-        V = complex(V)
-        if sigma > 0:
-            s = sigma * _SQRT_HALF
-            V *= complex(1.0 + s * z[0], s * z[1])
-            if n:
-                S = S * (1.0 + s * (z[2:2 + 2 * n:2] + 1j * z[3:3 + 2 * n:2]))
-            if self._gen:
-                Sg *= complex(1.0 + s * z[-2], s * z[-1])
-        vm, va = abs(V), math.atan2(V.imag, V.real)
-        if math.isfinite(V.real) and math.isfinite(V.imag):
-            freq, rocof = self._estimate(t, va)
-        else:
-            vm = va = freq = rocof = math.nan
-        if n:
-            p, q = S.real.copy(), S.imag.copy()
-        else:
-            p = q = _EMPTY
-        gp, gq = (Sg.real, Sg.imag) if self._gen else (None, None)
-
+        sigma = [math.hypot(self.noise_tve, faults.get("noise") or 0.0)] if faults else None
+        r = self._bank.measure(t, [complex(V)], S, [complex(S_gen)] if self._gen else None, sigma=sigma).reading(0)
+        if not faults:
+            if r.valid:
+                self._last_good = r
+            return r
+        vm, p, gp = r.vm, r.p, r.gen_p
         flags = 0
         t_out = t
-        if faults:
-            bias = faults.get("bias")
-            if bias is not None:
-                vm += bias
-                if n:
-                    p += bias
-                if self._gen:
-                    gp += bias
-            if "nan" in faults:
-                vm = math.nan
-            shift = faults.get("timestamp")
-            if shift is not None:
-                t_out = t + shift
-                flags |= FLAG_TIME_UNLOCKED
-            if "dropout" in faults:
+        bias = faults.get("bias")
+        if bias is not None:
+            vm += bias
+            if n:
+                p = _readonly(p + bias)
+            if self._gen:
+                gp += bias
+        if "nan" in faults:
+            vm = math.nan
+        shift = faults.get("timestamp")
+        if shift is not None:
+            t_out = t + shift
+            flags |= FLAG_TIME_UNLOCKED
+        if "dropout" in faults:
+            return None
+        if "freeze" in faults:
+            last = self._last_good
+            if last is None:
                 return None
-            if "freeze" in faults:
-                last = self._last_good
-                if last is None:
-                    return None
-                return replace(last, t=t_out, flags=last.flags & ~FLAG_TIME_UNLOCKED | FLAG_STALE | flags)
-
-        finite = math.isfinite(vm) and math.isfinite(freq) and math.isfinite(rocof)
-        if finite and n and not math.isfinite(float(np.add.reduce(p)) + float(np.add.reduce(q))):
-            finite = bool(np.isfinite(p).all() and np.isfinite(q).all())   # an overflowing sum is no proof
-        if finite and self._gen and not (math.isfinite(gp) and math.isfinite(gq)):
-            finite = False
+            return replace(last, t=t_out, flags=last.flags & ~FLAG_TIME_UNLOCKED | FLAG_STALE | flags)
+        finite = (math.isfinite(vm) and math.isfinite(r.freq) and math.isfinite(r.rocof)
+                  and bool(np.isfinite(p).all() and np.isfinite(r.q).all())
+                  and (not self._gen or (math.isfinite(gp) and math.isfinite(r.gen_q))))
         if not finite:
             flags |= FLAG_INVALID
-        if n:
-            p.setflags(write=False)
-            q.setflags(write=False)
-        cfg = self.config
-        # the frozen dataclass filled directly (its __init__ only assigns: 3x faster on this hot path)
-        reading = object.__new__(PMUReading)
-        reading.__dict__.update(pmu_id=cfg.pmu_id, area=cfg.area, bus=cfg.bus, t=t_out, vm=vm, va=va, freq=freq,
-                                rocof=rocof, line_ids=self._line_ids, p=p, q=q, gen_p=gp, gen_q=gq,
-                                flags=flags)
+        r = replace(r, t=t_out, vm=vm, p=p, gen_p=gp, flags=flags)
         if not flags & FLAG_INVALID:
-            self._last_good = reading
-        return reading
+            self._last_good = r
+        return r
 
 
 # ---- placement -----------------------------------------------------------------------------------
