@@ -284,7 +284,7 @@ def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[Controll
         return None, "fault on: models kept"
     ps_new = ps.after(topo)
     if ps_new is None:
-        return None, "no steady state for this topology (machines out, load steps or an island): models kept"
+        return None, NO_STEADY_STATE + " (machines out, load steps, an island, or no power flow): models kept"
     lines = ps_new.case.name.split(" without ")[-1] if ps_new is not ps else "none"
     try:
         new = build_controllers(ps_new, scheme, areas if isinstance(areas, str) or areas is None else areas.name,
@@ -307,6 +307,25 @@ def rebuild_for_topology(ps: PowerSystem, topo: Topology, bundles: list[Controll
 
 AFTER_GEN_TRIP = ("stop", "keep")
 
+#: how :func:`rebuild_for_topology`'s note starts when the new grid has no steady state to model
+NO_STEADY_STATE = "no steady state for this topology"
+
+
+def no_model_note(note: str, policy: str) -> str | None:
+    """What a controller does when a line switching left a grid its model cannot be rebuilt for
+    because it has no steady state (``note`` from :func:`rebuild_for_lines`: an island, or no power
+    flow at the nominal loads, as after 45-51 on paper70, where A5's export exceeds what the
+    remaining path carries). With ``policy`` "stop" (the default of ``--after-gen-trip``) it stops
+    as after a generator trip, PSSs only: its models of the intact grid no longer fit, and with
+    them coord2 made G1-G13 slip 0.7 s earlier than the PSSs alone on 45-51 (2.68 s against 3.35 s);
+    "keep" goes on with them. Returns the note of a stop, or None."""
+    if policy not in AFTER_GEN_TRIP:
+        raise ValueError(f"after_gen_trip must be one of {AFTER_GEN_TRIP}, got {policy!r}")
+    if policy == "keep" or not note.startswith(NO_STEADY_STATE):
+        return None
+    return ("the grid after this switching has no steady state (an island or no power flow at the nominal "
+            "loads): no model fits it; controller stopped, PSSs only")
+
 
 def gen_trip_note(gens_out: frozenset, policy: str) -> str | None:
     """What a controller does when the generators ``gens_out`` (numbers) are tripped: its model
@@ -321,4 +340,4 @@ def gen_trip_note(gens_out: frozenset, policy: str) -> str | None:
     if not gens_out or policy == "keep":
         return None
     names = ", ".join(f"G{g}" for g in sorted(gens_out))
-    return f"{names} tripped: the model no longer fits the grid; controller stopped, PSSs only"
+    return f"{names} tripped or islanded: the model no longer fits the grid; controller stopped, PSSs only"

@@ -226,8 +226,18 @@ class PlantDriver:
         return self._model_lines
 
     def gens_out(self) -> frozenset:
-        """Numbers of the generators tripped so far."""
-        return frozenset(int(self.ps.gen_numbers[g]) for g in self.sim.topo.gens_out)
+        """Numbers of the generators out of the controllers' grid: tripped so far, or on an island
+        apart from the main one (the largest, by buses), as a radial trip leaves a unit (52-68: G16
+        alone on bus 68, without load). Neither is in the models (they hold the intact grid and
+        :meth:`PowerSystem.after` builds none for an islanded topology), and a model that still
+        ties an islanded unit to the grid made coord2 lose G2-G9 at 2.05 s on 52-68, where the
+        PSSs alone hold to 7.3 s. Held at the last fault-free topology while a fault is on, as
+        :meth:`model_lines_out` is."""
+        topo = self.sim.topo
+        if not (topo.faults or topo.stub_faults):
+            apart = [g for _buses, gens in self.sim.net.islands[1:] for g in gens.tolist()]
+            self._gens_out = frozenset(int(self.ps.gen_numbers[g]) for g in (*topo.gens_out, *apart))
+        return getattr(self, "_gens_out", frozenset())
 
     @staticmethod
     def gen_ids(numbers) -> tuple[str, ...]:

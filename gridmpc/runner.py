@@ -23,7 +23,8 @@ from plant.scenario import Scenario
 from plant.simulator import Recorder, Simulator
 from plant.system import PowerSystem
 
-from .control import PMU_RATE, ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
+from .control import (PMU_RATE, ControllerRuntime, MissingMeasurement, gen_trip_note, no_model_note,
+                      rebuild_for_lines)
 from .driver import AreaSpec, PlantDriver
 
 from .measured_modes import measured_modes
@@ -119,6 +120,11 @@ def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: 
                 if new is not None:
                     bundles = new
                     runtimes = [ControllerRuntime(b, tau=tau) for b in bundles]
+                elif not stopped:
+                    stopped = no_model_note(note, after_gen_trip)
+                    if stopped:
+                        model_updates.append({"t": t, "note": stopped, "rebuilt": False})
+                        log.warning("t=%.2f: %s", t, stopped)
             for rt in runtimes:
                 x, y = driver.area_state(rt.name)
                 now = driver.readings_at(t) if rt.needs_frames else None

@@ -27,7 +27,7 @@ from plant.timing import TIME_TOL, is_instant
 from .bus import Bus
 from .status import publish_status
 from .context import RunContext
-from ..control import ControllerRuntime, MissingMeasurement, gen_trip_note, rebuild_for_lines
+from ..control import ControllerRuntime, MissingMeasurement, gen_trip_note, no_model_note, rebuild_for_lines
 from ..driver import PlantDriver
 
 PLANT_GONE_S = 5.0   # wall s without the plant's liveliness token before a controller stops
@@ -105,6 +105,11 @@ class AreaProcess:
             self._realtime_deadline(self.bundle)
             self.rt = ControllerRuntime(self.bundle, tau=1.0 / self.cfg.wams.pmu_rate)
         self.status(bus, "running" if self.mode == "mpc" else "degraded", note=f"t={t:.2f}: {note}")
+        if new is None and not self.stopped:
+            self.stopped = no_model_note(note, r.after_gen_trip)
+            if self.stopped:
+                self.counters["stopped_no_model"] += 1
+                self.log.warning("t=%.2f: %s", t, self.stopped)
 
     def is_instant(self, t: float) -> bool:
         return is_instant(t, self.dt)

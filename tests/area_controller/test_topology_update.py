@@ -99,7 +99,7 @@ def test_a_generator_trip_stops_the_controllers_unless_told_to_keep_going(ps70):
 
     none = run_closed_loop(ps70, trip(12), "none", 6.0).summary
     s = run_closed_loop(ps70, trip(12), "coord2", 6.0).summary
-    assert s["model_updates"][0]["note"].startswith("G12 tripped: the model no longer fits the grid")
+    assert s["model_updates"][0]["note"].startswith("G12 tripped or islanded: the model no longer fits the grid")
     assert s["J_omega"] == pytest.approx(none["J_omega"], rel=0.05)     # only 0.1 s of MPC before the trip
     with pytest.raises(SimulationError):
         run_closed_loop(ps70, trip(12), "coord2", 6.0, after_gen_trip="keep")
