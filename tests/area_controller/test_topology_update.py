@@ -119,3 +119,28 @@ def test_a_fault_cleared_by_a_line_trip_rebuilds_once_the_line_is_out(ps70):
     assert [(round(u["t"], 2), u["note"]) for u in s["model_updates"]] == [(0.2, "models rebuilt for lines out: 1-69")]
     assert s["J_omega"] < 0.6 * run_closed_loop(ps70, sc, "none", 10.0).summary["J_omega"]
 
+
+
+@pytest.mark.slow
+def test_controllers_stop_where_no_model_fits_the_grid(ps70):
+    """A switching that islands a unit (52-68: G16 alone on bus 68) or leaves a grid without a steady
+    state (45-51: no power flow at the nominal loads) stops the controllers, PSSs only, as a generator
+    trip does: their models hold the intact grid and cannot be rebuilt. On 45-51 coord2 then ends as
+    the PSSs alone do (G1-G13 slip at the same instant), where with the intact models kept
+    (--after-gen-trip keep) it made them slip 0.7 s earlier."""
+    from plant.scenario import line_fault_scenario
+
+    res = run_closed_loop(ps70, line_fault_scenario(ps70.network, 52, 68), "coord2", 0.5)
+    assert res.summary["model_updates"][0]["t"] == pytest.approx(0.2)
+    assert res.summary["model_updates"][0]["note"].startswith("G16 tripped or islanded: the model no longer fits")
+    sc = line_fault_scenario(ps70.network, 45, 51, duration=4.0)
+    ends = {}
+    for scheme, keep in (("none", "stop"), ("coord2", "stop"), ("coord2", "keep")):
+        r = run_closed_loop(ps70, sc, scheme, 4.0, after_gen_trip=keep, on_stop="record")
+        assert r.stopped is not None and r.stopped.kind == "loss_of_synchronism"
+        ends[scheme, keep] = r.stopped.t
+        if scheme == "coord2" and keep == "stop":
+            notes = [u["note"] for u in r.summary["model_updates"]]
+            assert any(n.startswith("the grid after this switching has no steady state") for n in notes)
+    assert ends["coord2", "stop"] == pytest.approx(ends["none", "stop"], abs=0.02)
+    assert ends["coord2", "keep"] < ends["none", "stop"] - 0.3
