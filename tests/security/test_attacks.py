@@ -1,5 +1,7 @@
-"""Attacks on a running `gridmpc launch` (lockstep, zero latency, peer mode on loopback, message
-authentication on), by a process on the same host that joins the bus: every forgery of issue 11
+"""Attacks on a running `gridmpc launch` (lockstep, zero latency, message authentication on), in
+peer mode on loopback and again through a Zenoh router the test starts (every process and the
+attacker its clients; no access control there, so every forgery reaches its receivers), by a
+process on the same host that joins the bus: every forgery of issue 11
 (and forged presence: goodbyes, replayed claims) is
 refused by the receiver it targets, counted there under its reason, and the run is exactly the
 undisturbed one (J_omega and every column of the time series equal the same launch without the
@@ -11,6 +13,7 @@ process (A2's keys, the WAMS's keys), as an attacker who took over that process 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import threading
@@ -93,7 +96,12 @@ class Attacker:
 
     def run(self) -> None:
         zenoh, k = self.zenoh, self.k
-        with zenoh.open(observer_config(self.cfg)) as s:
+        if self.cfg.bus.mode == "client":      # through the router, as its client
+            conf = zenoh.Config.from_json5(json.dumps({"mode": "client", "connect": {"endpoints": self.cfg.bus.connect},
+                                                       "scouting": {"multicast": {"enabled": False}}}))
+        else:
+            conf = observer_config(self.cfg)
+        with zenoh.open(conf) as s:
             alive = set()
             subs = [s.liveliness().declare_subscriber(
                 k.alive_all(), lambda smp: alive.add(k.parse_alive(str(smp.key_expr))), history=True)]
@@ -194,39 +202,66 @@ class Attacker:
 
 
 @pytest.fixture(scope="module")
-def attacked(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("attacked")
+def quiet(tmp_path_factory):
+    """The undisturbed run: the same launch without the attacker (peer mode; lockstep with zero
+    latency does not depend on the transport)."""
+    tmp = tmp_path_factory.mktemp("quiet")
+    q = RunConfig()
+    q.run.out = str(tmp / "quiet")
+    q.run.duration = DURATION
+    assert launch(q.validate(), progress=False) == 0
+    return {"summary": json.loads((tmp / "quiet" / "summary.json").read_text()),
+            "ts": read_csv(tmp / "quiet" / "timeseries.csv")}
+
+
+@contextlib.contextmanager
+def transport(kind: str, cfg: RunConfig):
+    """``peer``: the launch's own full mesh. ``router``: a Zenoh router this test starts (Python
+    Zenoh in router mode, the same release as the zenohd image; pip's eclipse-zenoh ships no
+    zenohd binary), no access control, every process and the attacker its clients."""
+    if kind == "peer":
+        yield
+        return
+    import zenoh
+
+    from gridmpc.runtime.launcher import free_ports
+
+    ep = f"tcp/127.0.0.1:{free_ports(1)[0]}"
+    conf = {"mode": "router", "listen": {"endpoints": [ep]},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))):
+        cfg.bus.mode, cfg.bus.connect = "client", [ep]
+        yield
+
+
+@pytest.fixture(scope="module", params=["peer", "router"])
+def attacked(request, tmp_path_factory, quiet):
+    tmp = tmp_path_factory.mktemp(f"attacked-{request.param}")
     cfg = RunConfig()
     cfg.run.out = str(tmp / "run")
     cfg.run.duration = DURATION
     cfg.run.max_speed = 2.0
     cfg.bus.auth_window_s = WINDOW
     res: dict = {}
-    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
-    th.start()
-    run_toml = tmp / "run" / "run.toml"
-    for _ in range(600):
-        if run_toml.exists():
-            break
-        time.sleep(0.05)
-    att = Attacker(run_toml)
     err: list = []
-    at = threading.Thread(target=lambda: _catch(att.run, err))
-    at.start()
-    at.join(timeout=300)
-    th.join(timeout=300)
+    with transport(request.param, cfg):
+        th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
+        th.start()
+        run_toml = tmp / "run" / "run.toml"
+        for _ in range(600):
+            if run_toml.exists():
+                break
+            time.sleep(0.05)
+        att = Attacker(run_toml)
+        at = threading.Thread(target=lambda: _catch(att.run, err))
+        at.start()
+        at.join(timeout=300)
+        th.join(timeout=300)
     assert not err, err
-    # the undisturbed run: the same launch without the attacker
-    quiet = RunConfig()
-    quiet.run.out = str(tmp / "quiet")
-    quiet.run.duration = DURATION
-    assert launch(quiet.validate(), progress=False) == 0
-    out = {"rc": res.get("rc"), "attacker": att,
-           "quiet": json.loads((tmp / "quiet" / "summary.json").read_text()),
-           "quiet_ts": read_csv(tmp / "quiet" / "timeseries.csv"),
-           "summary": json.loads((tmp / "run" / "summary.json").read_text()),
-           "ts": read_csv(tmp / "run" / "timeseries.csv")}
-    return out
+    return {"rc": res.get("rc"), "attacker": att, "transport": request.param,
+            "quiet": quiet["summary"], "quiet_ts": quiet["ts"],
+            "summary": json.loads((tmp / "run" / "summary.json").read_text()),
+            "ts": read_csv(tmp / "run" / "timeseries.csv")}
 
 
 def _catch(fn, err):

@@ -187,3 +187,49 @@ def test_strangers_cannot_join_a_tls_run(tmp_path):
     assert not any(k.startswith("drop_ctrl") for k in procs["wams"]), procs["wams"]
     assert procs["plant"].get("rejected_auth", 0) == 0 and procs["wams"].get("rejected_auth", 0) == 0
     assert procs["plant"].get("silent", 0) == 0
+
+
+@needs_openssl
+@pytest.mark.bus
+@pytest.mark.slow
+def test_a_tls_launch_through_a_tls_router(tmp_path):
+    """Client mode: every process a client of a Zenoh router (Python Zenoh in router mode) that
+    listens on tls/ only and requires the run's certificates; the run completes through it, and a
+    client with a certificate of another CA, or over plain TCP, cannot open a session there."""
+    import threading
+
+    import zenoh
+
+    from gridmpc.runtime.launcher import free_ports, launch
+    from gridmpc.runtime.tls import make_certs, tls_link_config
+
+    cfg = RunConfig()
+    cfg.run.out = str(tmp_path / "run")
+    cfg.run.duration = 2.0
+    tls = make_certs(tmp_path / "tls", cfg.principals() + ["router"])
+    rogue = make_certs(tmp_path / "rogue", ["A1"])
+    ep = f"tls/127.0.0.1:{free_ports(1)[0]}"
+    rconf = {"mode": "router", "listen": {"endpoints": [ep]},
+             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+             "transport": {"link": {"tls": tls_link_config(tls, "router")}}}
+    cfg.bus.mode, cfg.bus.connect, cfg.bus.tls, cfg.bus.tls_dir = "client", [ep], True, str(tls)
+    sconf = {"mode": "client", "connect": {"endpoints": [ep]}, "scouting": {"multicast": {"enabled": False}},
+             "transport": {"link": {"tls": dict(tls_link_config(rogue, "A1"), root_ca_certificate=str(tls / "ca.pem"))}}}
+    plain = {"mode": "client", "connect": {"endpoints": [ep.replace("tls/", "tcp/")]},
+             "scouting": {"multicast": {"enabled": False}}}
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(rconf))):
+        res: dict = {}
+        th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
+        th.start()
+        try:
+            # a client must connect to open its session: the router refuses both handshakes
+            for conf in (sconf, plain):
+                with pytest.raises(zenoh.ZError, match="Unable to connect"):
+                    zenoh.open(zenoh.Config.from_json5(json.dumps(conf))).close()
+            # while one with a certificate of the run can (the injector's)
+            own = dict(sconf, transport={"link": {"tls": tls_link_config(tls, "injector")}})
+            zenoh.open(zenoh.Config.from_json5(json.dumps(own))).close()
+        finally:
+            th.join(timeout=600)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert res.get("rc") == 0 and summary["complete"] and summary["J_omega"] > 0
