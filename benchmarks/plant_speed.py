@@ -11,6 +11,11 @@ their own disturbance and step schedule (sw_con), 10 s: d2a_sub (4 machines), da
 datanp48 (48 machines, 140 buses; PST in Octave: 7.6 s for these 10 s on this kind of machine). Its
 last columns, wall microseconds per Heun stage and per stage and machine, show how the cost of a
 step grows with the machine count.
+
+A third table (``--devices-only`` for it alone) times the archive files with network devices (SVCs,
+load modulation, induction motors and generators, a motor start) on their own disturbance and
+schedule, compiled step against the numpy path: what covering those devices in the compiled step
+bought. A file whose run stops (d19jlm loses synchronism under its fault) is timed up to the stop.
 """
 from __future__ import annotations
 
@@ -38,10 +43,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--duration", type=float, default=20.0)
-    ap.add_argument("--archive-only", action="store_true", help="only the PST archive table")
+    ap.add_argument("--archive-only", action="store_true", help="only the PST archive tables")
+    ap.add_argument("--devices-only", action="store_true", help="only the network-device table")
     args = ap.parse_args()
+    if args.devices_only:
+        devices(args.repeat)
+        return
     if args.archive_only:
         archive(args.repeat)
+        devices(args.repeat)
         return
     sc = load_scenario("fault-bus1")
     print(f"{'case':10s} {'schedule':12s} {'steps':>6s} {'states':>6s} {'wall [s]':>9s} {'s/sim-s':>9s} "
@@ -76,6 +86,7 @@ def main():
         print("numba is not installed (or GRIDMPC_JIT=0): both columns are the numpy path")
     print("(best of", args.repeat, "runs; PST in Octave: 0.47 s per simulated second, ANDES 0.12-0.32)")
     archive(args.repeat)
+    devices(args.repeat)
 
 
 PST_OCTAVE_S = {"datanp48": 7.6}   # PST 3 in GNU Octave, 10 s of the file's own run, this kind of machine
@@ -111,6 +122,42 @@ def archive(repeat: int, duration: float = 10.0) -> None:
         print(f"{name:12s} {ps.mac.n:8d} {ps.case.n('bus'):6d} {steps:6d} {b:9.3f} {best[False]:10.3f} "
               f"{100 * share:8.1f}% {us:9.1f} {us / ps.mac.n:13.2f} "
               f"{'' if pst is None else f'{pst / b:7.0f}x':>8s}")
+
+
+DEVICE_FILES = {"d2a_dce": "SVC", "d2a_dcem": "SVC", "datasmib_svc": "SVC, ST3", "d19jlm": "load modulation",
+                "d2aload": "motor", "data3m9b": "2 motors", "da3m9bst": "motor start", "data3mIg": "induction gen."}
+
+
+def devices(repeat: int, duration: float = 10.0) -> None:
+    from plant.errors import RunStopped
+
+    if not ARCHIVE.is_dir():
+        print(f"\n{ARCHIVE} not available: network-device cases skipped")
+        return
+    print(f"\nPST files with network devices, their own sw_con disturbance and schedule (at most {duration:g} s):")
+    print(f"{'file':12s} {'devices':16s} {'sim [s]':>7s} {'steps':>6s} {'compiled [s]':>12s} {'numpy [s]':>10s} "
+          f"{'compiled':>9s} {'speed-up':>9s}")
+    for name, what in DEVICE_FILES.items():
+        path = ARCHIVE / f"{name}.m"
+        ps = PowerSystem(load_case(path))
+        sc = read_pst_scenario(path)
+        best, share, t_end = {}, 0.0, 0.0
+        for use in (True, False):
+            for _ in range(repeat):
+                sim = Simulator(ps, sc, jit=use, pst_steps=True)
+                t0 = time.perf_counter()
+                try:
+                    sim.run(min(duration, sc.duration))
+                except RunStopped:
+                    pass
+                w = time.perf_counter() - t0
+                best[use] = min(w, best.get(use, w))
+                steps, t_end = sim.n_steps, sim.t
+                if use and sim.kernel is not None:
+                    share = sim.kernel.steps / steps
+        b = best[True]
+        print(f"{name:12s} {what:16s} {t_end:7.2f} {steps:6d} {b:12.3f} {best[False]:10.3f} {100 * share:8.1f}% "
+              f"{best[False] / b:9.1f}")
 
 
 if __name__ == "__main__":

@@ -57,11 +57,12 @@ else:  # pragma: no cover
 
 
 @njit
-def _mismatch(V, cp, Y22, B, tf, tt, mSI, mSP, has_P, SP, SI, Ylv, F, lv):
-    """F = c + (Y22 + TCSC) V - I_nc(V) per retained node; lv = |V| <= 0.5; returns (any lv, max|F|)."""
+def _mismatch(V, cp, Y22, ysh, B, tf, tt, mSI, mSP, has_P, SP, SI, Ylv, F, lv):
+    """F = c + (Y22 + shunts + TCSC) V - I_nc(V) per retained node; lv = |V| <= 0.5; returns
+    (any lv, max|F|)."""
     n = V.shape[0]
     for i in range(n):
-        acc = cp[i]
+        acc = cp[i] + ysh[i] * V[i]
         for j in range(n):
             acc += Y22[i, j] * V[j]
         F[i] = acc
@@ -110,16 +111,17 @@ def _apply_jinv(Jinv, d, out, sign):
 
 
 @njit
-def _solve(psi, B, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter, V, c, perr, F, lv, d):
-    """The network solve of ReducedNetwork.solve (same start, same chord iterations); V, c = Y21 psi
-    and perr (the prediction's error) are written. Returns (status, iterations, prediction made)."""
+def _solve(psi, B, ysh, inj, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter, V, c, perr, F, lv, d):
+    """The network solve of ReducedNetwork.solve (same start, same chord iterations) with the
+    devices' shunt admittances ysh and injections inj at the nodes; V, c = Y21 psi - inj and perr
+    (the prediction's error) are written. Returns (status, iterations, prediction made)."""
     (Y21, Y22, Y11, Y12, R1, R2, SP, SI, Ylv, mSI, mSP, has_P, tf, tt,
-     Jinv, has_J, J_lv, J_lv_any, J_B, chord_rate) = N
+     Jinv, has_J, J_lv, J_lv_any, J_B, chord_rate) = N[:20]
     n = Y22.shape[0]
     ng = psi.shape[0]
     rot = math.cos(ref) - 1j * math.sin(ref)
     for i in range(n):
-        acc = 0j
+        acc = -inj[i]
         for g in range(ng):
             acc += Y21[i, g] * psi[g]
         c[i] = acc
@@ -139,7 +141,7 @@ def _solve(psi, B, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter
     for i in range(n):
         d[i] = c[i] * rot                        # the rotated c, for the mismatch
     cp = d.copy()
-    any_lv, err = _mismatch(V, cp, Y22, B, tf, tt, mSI, mSP, has_P, SP, SI, Ylv, F, lv)
+    any_lv, err = _mismatch(V, cp, Y22, ysh, B, tf, tt, mSI, mSP, has_P, SP, SI, Ylv, F, lv)
     if not np.isfinite(err):
         return NONFINITE, 0, pred
     it = 0
@@ -160,7 +162,7 @@ def _solve(psi, B, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter
                     return LV_PATTERN, it, pred
         _apply_jinv(Jinv, F, V, -1.0)
         it += 1
-        any_lv, new_err = _mismatch(V, cp, Y22, B, tf, tt, mSI, mSP, has_P, SP, SI, Ylv, F, lv)
+        any_lv, new_err = _mismatch(V, cp, Y22, ysh, B, tf, tt, mSI, mSP, has_P, SP, SI, Ylv, F, lv)
         if not np.isfinite(new_err):
             return NONFINITE, it, pred
         if new_err > chord_rate * err:
@@ -210,6 +212,67 @@ def _rotor(x, k_dq, psid, psiq, e, psi):
 
 
 @njit
+def _device_shunts(x, D, N, ysh, inj):
+    """The network devices' admittances ysh and injections inj at the retained nodes (as
+    PowerSystem._shunts): SVC susceptances, modulated conductances, each motor's 1/z and v'/z."""
+    svc_xB, lm_x, mo_x0, mo_y = D[0], D[11], D[17], D[18]
+    svc_Bmin, svc_Bmax, lm_Gmin, lm_Gmax = D[9], D[10], D[15], D[16]
+    svc_node, lm_node, mo_node = N[20], N[21], N[22]
+    for i in range(ysh.shape[0]):
+        ysh[i] = 0j
+        inj[i] = 0j
+    for k in range(svc_xB.shape[0]):
+        ysh[svc_node[k]] += 1j * min(max(x[svc_xB[k]], svc_Bmin[k]), svc_Bmax[k])
+    for k in range(lm_x.shape[0]):
+        ysh[lm_node[k]] += min(max(x[lm_x[k]], lm_Gmin[k]), lm_Gmax[k])
+    nm = mo_y.shape[0]
+    for k in range(nm):
+        j = mo_node[k]
+        ysh[j] += mo_y[k]
+        inj[j] += mo_y[k] * (x[mo_x0 + k] + 1j * x[mo_x0 + nm + k])
+
+
+@njit
+def _signed_power(b, e):
+    """b**e as the motor load torque takes it (plant.models.induction._power)."""
+    r = abs(b) ** e
+    k = round(e)
+    if b < 0 and e == k and abs(k) % 2 == 1:
+        return -r
+    return r
+
+
+@njit
+def _device_rhs(x, u, V, D, N, dx):
+    """The network devices' derivatives (svc_step, lmod_step, motor_step inside their limits)."""
+    (svc_xB, svc_xC, svc_u, svc_hasll, svc_ll, svc_Tb, svc_K, svc_T, svc_vref, _bmin, _bmax,
+     lm_x, lm_u, lm_K, lm_T, _gmin, _gmax, mo_x0, mo_y, mo_z, mo_dX, mo_iT0, mo_H, mo_f1, mo_f2, mo_i1,
+     mo_i2, omega_b) = D
+    svc_node, mo_node = N[20], N[22]
+    for k in range(svc_xB.shape[0]):
+        err = svc_vref[k] + u[svc_u[k]] - abs(V[svc_node[k]])
+        bc = 0.0
+        if svc_hasll[k]:
+            bc = x[svc_xC[k]]
+            dx[svc_xC[k]] = (-bc + (1.0 - svc_ll[k]) * err) / svc_Tb[k]
+        else:
+            dx[svc_xC[k]] = 0.0
+        dx[svc_xB[k]] = (-x[svc_xB[k]] + svc_K[k] * (err * svc_ll[k] + bc)) / svc_T[k]
+    for k in range(lm_x.shape[0]):
+        dx[lm_x[k]] = (-x[lm_x[k]] + lm_K[k] * u[lm_u[k]]) / lm_T[k]
+    nm = mo_y.shape[0]
+    for k in range(nm):
+        a, b, c = mo_x0 + k, mo_x0 + nm + k, mo_x0 + 2 * nm + k
+        vdp, vqp, s = x[a], x[b], x[c]
+        i = (V[mo_node[k]] - (vdp + 1j * vqp)) / mo_z[k]
+        ws = s * omega_b
+        dx[a] = -(i.imag * mo_dX[k] + vdp) * mo_iT0[k] + vqp * ws
+        dx[b] = (i.real * mo_dX[k] - vqp) * mo_iT0[k] - vdp * ws
+        tl = mo_f1[k] * _signed_power(s, mo_i1[k]) + mo_f2[k] * _signed_power(1.0 - s, mo_i2[k])
+        dx[c] = (tl - (vdp * i.real + vqp * i.imag)) / (2.0 * mo_H[k])
+
+
+@njit
 def _machines_and_tcsc(x, k_dq, tcsc_x, psi):
     """What a network solve needs from the state: the rotor phasors (psi written; psi''d, psi''q,
     e^{j delta} returned), the mean rotor angle and the TCSC susceptances."""
@@ -225,7 +288,7 @@ def _machines_and_tcsc(x, k_dq, tcsc_x, psi):
 
 
 @njit
-def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c, info):
+def solve_now(x, M, Fz, N, Fl, D, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c, info):
     """The network solution at state x alone (Simulator.evaluate_now without the derivatives): psi
     and V written, info = [status, iterations]."""
     lim_i, lim_lo, lim_hi = Fl[0], Fl[1], Fl[2]
@@ -235,7 +298,10 @@ def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c,
     n = V.shape[0]
     psid, psiq, e, ref, B = _machines_and_tcsc(x, M[0], Fz[17], psi)
     z = np.zeros(n, np.complex128)
-    st, it, pred = _solve(psi, B, V0, has_anchor, ca, Va, z, False, ref, N, tol, max_iter, V, c,
+    ysh = np.empty(n, np.complex128)
+    inj = np.empty(n, np.complex128)
+    _device_shunts(x, D, N, ysh, inj)
+    st, it, pred = _solve(psi, B, ysh, inj, V0, has_anchor, ca, Va, z, False, ref, N, tol, max_iter, V, c,
                           np.empty(n, np.complex128), np.empty(n, np.complex128), np.empty(n, np.bool_),
                           np.empty(n, np.complex128))
     info[0] = st
@@ -243,8 +309,8 @@ def solve_now(x, M, Fz, N, Fl, V0, has_anchor, ca, Va, tol, max_iter, psi, V, c,
 
 
 @njit
-def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr, tol, max_iter,
-           dx, V, c, perr, psi, W, vex, pe, qe, work_F, work_lv, work_d):
+def _stage(x, u, pf, pf_given, M, Fz, N, D, has_anchor, ca, Va, V0, corr, has_corr, tol, max_iter,
+           dx, V, c, perr, psi, W, vex, pe, qe, work_F, work_lv, work_d, ysh, inj):
     """One evaluation: dx, the solution V (and c, perr), psi, the stage's W signal buffer (y1 inside),
     vex, P_e, Q_e. Returns (status, iterations, prediction made)."""
     k_dq, s, mra, xqpp, xdpp, sat, sat_on, sat_any = M
@@ -256,7 +322,8 @@ def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr,
     Y11, Y12 = N[2], N[3]
     n = V.shape[0]
     psid, psiq, e, ref, B = _machines_and_tcsc(x, k_dq, tcsc_x, psi)
-    st, it, pred = _solve(psi, B, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter,
+    _device_shunts(x, D, N, ysh, inj)
+    st, it, pred = _solve(psi, B, ysh, inj, V0, has_anchor, ca, Va, corr, has_corr, ref, N, tol, max_iter,
                           V, c, perr, work_F, work_lv, work_d)
     if st != OK:
         return st, it, pred
@@ -313,6 +380,7 @@ def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr,
     for r in range(nf):
         v = _gather(C2, I2, W, nz + r)
         W[o_f + r] = min(max(v, lo_f[r]), hi_f[r])
+    _device_rhs(x, u, V, D, N, dx)
     # stage 3: the machines
     for r in range(6 * ng):
         dx[r] = _gather(C3, I3, W, r)
@@ -324,7 +392,7 @@ def _stage(x, u, pf, pf_given, M, Fz, N, has_anchor, ca, Va, V0, corr, has_corr,
 
 @njit
 def heun_step(x0, u, h, compat, pss_prev, has_anchor, ca, Va, V0, corr0, has0, corr1, has1,
-              M, Fz, N, Fl, R, row, tol, max_iter, out_x, out_V, out_c, out_pss, perr0, perr1, info):
+              M, Fz, N, Fl, D, R, row, tol, max_iter, out_x, out_V, out_c, out_pss, perr0, perr1, info):
     """One Heun step of length h from x0 with inputs u. On success writes the new state, the
     corrector's network solution (V, c), its PSS outputs, both prediction errors and the sample of
     the step start into the recorder rows R[...][row] (when row >= 0); info = [status, iterations,
@@ -349,9 +417,11 @@ def heun_step(x0, u, h, compat, pss_prev, has_anchor, ca, Va, V0, corr0, has0, c
     wF = np.empty(n, np.complex128)
     wlv = np.empty(n, np.bool_)
     wd = np.empty(n, np.complex128)
+    ysh = np.empty(n, np.complex128)
+    inj = np.empty(n, np.complex128)
     zero = np.zeros(npss)
-    st, it0, p0 = _stage(x0, u, pss_prev, compat, M, Fz, N, has_anchor, ca, Va, V0, corr0, has0, tol,
-                         max_iter, f0, V1, c1, perr0, psi, W, vex, pe, qe, wF, wlv, wd)
+    st, it0, p0 = _stage(x0, u, pss_prev, compat, M, Fz, N, D, has_anchor, ca, Va, V0, corr0, has0, tol,
+                         max_iter, f0, V1, c1, perr0, psi, W, vex, pe, qe, wF, wlv, wd, ysh, inj)
     if st != OK:
         info[0] = st
         return
@@ -390,8 +460,8 @@ def heun_step(x0, u, h, compat, pss_prev, has_anchor, ca, Va, V0, corr0, has0, c
             rlines[row, :nl] = S
     f1 = np.empty(nx)
     anchored = nx >= 0           # True, typed as a runtime bool (a literal would compile _stage twice)
-    st, it1, p1 = _stage(x1, u, zero, compat, M, Fz, N, anchored, c1, V1, V1, corr1, has1, tol, max_iter,
-                         f1, out_V, out_c, perr1, psi, W, vex, pe, qe, wF, wlv, wd)
+    st, it1, p1 = _stage(x1, u, zero, compat, M, Fz, N, D, anchored, c1, V1, V1, corr1, has1, tol, max_iter,
+                         f1, out_V, out_c, perr1, psi, W, vex, pe, qe, wF, wlv, wd, ysh, inj)
     if st != OK:
         info[0] = st
         return
@@ -439,6 +509,7 @@ class StepKernel:
                    a(np.broadcast_to(fd.sat_B, fd.sat_x.shape), float),
                    a(np.broadcast_to(fd.sat_iTE, fd.sat_x.shape), float), tcsc_x, dims)
         self.lims = (ints(fd.lim_i), a(fd.lim_lo, float), a(fd.lim_hi, float))
+        self.D = self._devices(ps)
         self._nets: dict[int, tuple] = {}
         self._R = None
         self._R_cap = -1
@@ -456,7 +527,10 @@ class StepKernel:
         nothing the simulator keeps."""
         sim = self.sim
         t0 = time.perf_counter()
-        N, Fl = self._net(sim.net, sim._flow_plan(sim.net), sim._mon_sum)
+        packed = self._net(sim.net, sim._flow_plan(sim.net), sim._mon_sum)
+        if packed is None:
+            raise RuntimeError("a network device is on a de-energised bus at the start")
+        N, Fl = packed
         saved = sim.rec
         sim.rec = None
         try:
@@ -472,10 +546,10 @@ class StepKernel:
         notice.start()
         try:
             heun_step(sim.x.copy(), sim.u.copy(), 0.0, sim.pst_stages, sim.pss_prev.copy(), False, self._empty_c,
-                      self._empty_c, sim.Vn.copy(), z, False, z, False, self.M, self.Fz, N, Fl, R, -1, sim.tol, 40,
+                      self._empty_c, sim.Vn.copy(), z, False, z, False, self.M, self.Fz, N, Fl, self.D, R, -1, sim.tol, 40,
                       np.empty_like(sim.x), np.empty(n, complex), np.empty(n, complex), np.empty(self._npss),
                       np.empty(n, complex), np.empty(n, complex), np.zeros(4, np.int64))
-            solve_now(sim.x.copy(), self.M, self.Fz, N, Fl, sim.Vn.copy(), False, self._empty_c, self._empty_c,
+            solve_now(sim.x.copy(), self.M, self.Fz, N, Fl, self.D, sim.Vn.copy(), False, self._empty_c, self._empty_c,
                       sim.tol, 40, np.empty(sim.ps.mac.n, complex), np.empty(n, complex), np.empty(n, complex),
                       np.zeros(4, np.int64))
         finally:
@@ -485,12 +559,30 @@ class StepKernel:
             log.info("compiled the plant's step kernel in %.1f s (cached for later runs)", dt)
 
     @staticmethod
+    def _devices(ps) -> tuple:
+        """The network devices' data (SVCs, load modulation, motors): state and input positions and
+        parameters, as their modules take them."""
+        a = np.ascontiguousarray
+        f = lambda v: a(v, float)        # noqa: E731
+        i64 = lambda v: a(v, np.int64)   # noqa: E731
+        sv, lm, mo = ps.svc, ps.lmod, ps.mot
+        o_s, o_l = ps.slices["svc"].start, ps.slices["lmod"].start
+        svc = (i64(o_s + np.arange(sv.n)), i64(o_s + sv.n + np.arange(sv.n)), i64(ps._u_svc.start + np.arange(sv.n)),
+               a(sv.has_ll, np.bool_), f(sv.ll), f(sv.Tb), f(sv.K), f(sv.T), f(ps.vref_svc), f(sv.Bmin), f(sv.Bmax))
+        lmod = (i64(o_l + np.arange(lm.n)), i64(ps._u_lmod.start + np.arange(lm.n)), f(lm.K), f(lm.T), f(lm.Gmin),
+                f(lm.Gmax))
+        mot = (int(ps.slices["mot"].start), a(1.0 / mo.z_sys, complex), a(mo.rs + 1j * mo.Xsp, complex), f(mo.dX),
+               f(mo.iT0), f(mo.H), f(ps.mot_f1), f(ps.mot_f2), f(mo.i1), f(mo.i2), float(mo.omega_b))
+        return svc + lmod + mot
+
+    @staticmethod
     def usable(sim) -> bool:
         ps = sim.ps
         return enabled() and ps._fused is not None and ps.slices["mac"].start == 0
 
     def _net(self, net, plan, mon_sum):
-        """Packed network data, rebuilt when the chord Jacobian was replaced."""
+        """Packed network data, rebuilt when the chord Jacobian was replaced (None: a network device
+        is on a de-energised bus, the numpy path does such steps)."""
         entry = self._nets.get(id(net))
         if entry is not None and entry[0] is net and entry[1] is net._Jinv:
             return entry[2]
@@ -501,10 +593,15 @@ class StepKernel:
         J_lv = a(net._J_lv, bool) if net._J_lv is not None else np.zeros(n, bool)
         J_B = a(net._J_B, float) if net._J_B is not None else np.zeros(net.tcsc_f.size)
         cplx = lambda v: a(v, complex)   # noqa: E731
+        ps = self.sim.ps
+        nodes = [net.nodes_of(d.bus) for d in (ps.svc, ps.lmod, ps.mot)]
+        if any(np.any(k < 0) for k in nodes):   # a device on a de-energised bus: the numpy path
+            self._nets[id(net)] = (net, net._Jinv, None)
+            return None
         N = (cplx(net.Y21), cplx(net.Y22), cplx(net.Y11), cplx(net.Y12), cplx(net.R1), cplx(net.R2),
              cplx(net.SP), cplx(net.SI), cplx(net.Ylv), cplx(net._mSI), cplx(net._mSP), bool(net._has_P),
              a(net.tcsc_f, np.int64), a(net.tcsc_t, np.int64), Jinv, has_J, J_lv, bool(net._J_lv_any), J_B,
-             float(net.chord_rate))
+             float(net.chord_rate)) + tuple(a(k, np.int64) for k in nodes)
         P1, P2, y_self, y_mut, ok = plan
         Fl = self.lims + (cplx(P1), cplx(P2), cplx(y_self), cplx(y_mut), a(ok, float),
                           a(mon_sum, float) if mon_sum is not None else np.zeros((0, 0)), mon_sum is not None)
@@ -538,7 +635,10 @@ class StepKernel:
         net = sim.net
         if sim.frozen is not None or net.ref_w is not None:   # tripped units, several islands
             return False
-        N, Fl = self._net(net, sim._flow_plan(net), sim._mon_sum)
+        packed = self._net(net, sim._flow_plan(net), sim._mon_sum)
+        if packed is None:
+            return False
+        N, Fl = packed
         R, row = self._recorder_rows(net)
         n = net.n
         anc = sim._anchor
@@ -558,7 +658,7 @@ class StepKernel:
         info = self._info
         heun_step(sim.x, sim.u, h, sim.pst_stages, sim.pss_prev, has_anchor, ca, Va, sim.Vn,
                   zc if c0 is None else c0, c0 is not None, zc if c1 is None else c1, c1 is not None,
-                  self.M, self.Fz, N, Fl, R, row, sim.tol, 40, out_x, out_V, out_c, out_pss,
+                  self.M, self.Fz, N, Fl, self.D, R, row, sim.tol, 40, out_x, out_V, out_c, out_pss,
                   perr0, perr1, info)
         if info[0] != OK:
             self.handed_back += 1
@@ -614,7 +714,10 @@ def solution_now(kernel: "StepKernel"):
     net = sim.net
     if sim.frozen is not None or net.ref_w is not None:
         return None
-    N, Fl = kernel._net(net, sim._flow_plan(net), sim._mon_sum)
+    packed = kernel._net(net, sim._flow_plan(net), sim._mon_sum)
+    if packed is None:
+        return None
+    N, Fl = packed
     n = net.n
     anc = sim._anchor
     has_anchor = anc is not None and anc.Vn.shape[0] == n
@@ -623,7 +726,7 @@ def solution_now(kernel: "StepKernel"):
     V = np.empty(n, complex)
     c = np.empty(n, complex)
     info = kernel._info
-    solve_now(sim.x, kernel.M, kernel.Fz, N, Fl, sim.Vn, has_anchor, ca, Va, sim.tol, 40, psi, V, c, info)
+    solve_now(sim.x, kernel.M, kernel.Fz, N, Fl, kernel.D, sim.Vn, has_anchor, ca, Va, sim.tol, 40, psi, V, c, info)
     if info[0] != OK:
         return None
     net.stats["solves"] += 1

@@ -1,5 +1,6 @@
 """The differential equations of a case (machines, exciters, PSSs, governors, TCSCs) evaluated
-together, fast.
+together, fast (the network devices, SVCs, load modulation and motors, have empty rows here: their
+modules fill them after the network solve).
 
 The device modules (:mod:`.machine`, :mod:`.exciter`, :mod:`.pss`, :mod:`.governor`, :mod:`.tcsc`)
 define the equations. Given the machines' algebraic quantities (currents, electrical torque, the
@@ -157,6 +158,14 @@ class FusedDynamics:
             pm_of[int(gv.gen[i])] = x3 + gv.a4[i] * (x2 + gv.a3[i] * x1)
         for i in range(tc.n):
             put("tcsc", 0, i, (1.0 / tc.T[i]) * (tc.K[i] * U(ps._u_tcsc.start + i) - X("tcsc", 0, i)))
+        # the network devices (SVCs, load modulation, motors) depend on the network solution: their
+        # rows are left empty here and written by their modules (PowerSystem._shunt_rhs) or by the
+        # compiled step's device code after the network solve
+        for key in ("svc", "lmod", "mot"):
+            ns, nn = ps.shapes[key]
+            for s_ in range(ns):
+                for i in range(nn):
+                    put(key, s_, i, _Lin())
         first = ps.slices["mac"].stop
         self.z = slice(first, nx)
         if sorted(rows) != list(range(first, nx)):
@@ -219,6 +228,14 @@ class FusedDynamics:
             lim_i.append(ps.slices["tcsc"].start + i)
             lim_lo.append(tc.Bmin[i])
             lim_hi.append(tc.Bmax[i])
+        for i in range(ps.svc.n):
+            lim_i.append(ps.slices["svc"].start + i)
+            lim_lo.append(ps.svc.Bmin[i])
+            lim_hi.append(ps.svc.Bmax[i])
+        for i in range(ps.lmod.n):
+            lim_i.append(ps.slices["lmod"].start + i)
+            lim_lo.append(ps.lmod.Gmin[i])
+            lim_hi.append(ps.lmod.Gmax[i])
         self.lim_i = np.array(lim_i, int)
         self.lim_lo, self.lim_hi = np.array(lim_lo, float), np.array(lim_hi, float)
         self.zero_pf = np.zeros(npss)
