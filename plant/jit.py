@@ -273,6 +273,53 @@ def _device_rhs(x, u, V, D, N, dx):
 
 
 @njit
+def _rectifier_regulation(IN):
+    """F_EX(I_N) of the ST3 rectifier (exciter_st3.rectifier_regulation)."""
+    if IN < 0.433:
+        return 1.0 - 0.5771 * IN
+    if IN < 0.75:
+        return math.sqrt(max(0.75 - IN * IN, 0.0))
+    return max(1.732 * (1.0 - IN), 0.0)
+
+
+@njit
+def _st3(x, u, W, vt, S, o_y1, o_id, o_sat, o_st3, dx):
+    """The ST3 exciters (st3_step inside their V_R limits): derivatives into dx, field voltages into
+    W[o_st3 + k]; vt: the machines' terminal voltages (rotor frame, machine base)."""
+    (gen, x0, u_i, pss_i, has_TR, has_TB, TR, TB, pot, KJ, KA, TA, VImax, VImin, KP, KI, XL, KC, Efd_max,
+     KG, VGmax, vref, k6, k7, ng) = S
+    n = gen.shape[0]
+    for k in range(n):
+        g = gen[k]
+        a, b, c = x0 + k, x0 + n + k, x0 + 2 * n + k
+        et = abs(vt[g])
+        if has_TR[k]:
+            vtr = x[a]
+            dx[a] = (et - x[a]) / TR[k]
+        else:
+            vtr = et
+            dx[a] = 0.0
+        ps_ = W[o_y1 + pss_i[k]] if pss_i[k] >= 0 else 0.0
+        vi = min(max(vref[k] + u[u_i[k]] + ps_ - vtr, VImin[k]), VImax[k])
+        kv = KJ[k] * vi
+        if has_TB[k]:
+            dx[b] = (kv - x[b]) / TB[k]
+            va = pot[k] * kv + (1.0 - pot[k]) * x[b]
+        else:
+            dx[b] = 0.0
+            va = kv
+        idg = W[o_id + g]
+        iqg = W[o_id + ng + g]
+        It = iqg - 1j * idg
+        VE = abs(KP[k] * vt[g] + 1j * (KI[k] + KP[k] * XL[k]) * It)
+        ifd = W[o_sat + g] + k6[g] * (x[2 * ng + g] - x[3 * ng + g]) + k7[g] * idg   # machine.field_current
+        IN = KC[k] * ifd / max(VE, 1e-6) if VE > 1e-6 else 2.0
+        efd = min(x[c] * VE * _rectifier_regulation(IN), Efd_max[k])
+        dx[c] = (KA[k] * (va - min(VGmax[k], KG[k] * efd)) - x[c]) / TA[k]
+        W[o_st3 + k] = efd
+
+
+@njit
 def _machines_and_tcsc(x, k_dq, tcsc_x, psi):
     """What a network solve needs from the state: the rotor phasors (psi written; psi''d, psi''q,
     e^{j delta} returned), the mean rotor angle and the TCSC susceptances."""
@@ -309,8 +356,8 @@ def solve_now(x, M, Fz, N, Fl, D, V0, has_anchor, ca, Va, tol, max_iter, psi, V,
 
 
 @njit
-def _stage(x, u, pf, pf_given, M, Fz, N, D, has_anchor, ca, Va, V0, corr, has_corr, tol, max_iter,
-           dx, V, c, perr, psi, W, vex, pe, qe, work_F, work_lv, work_d, ysh, inj):
+def _stage(x, u, pf, pf_given, M, Fz, N, D, S, has_anchor, ca, Va, V0, corr, has_corr, tol, max_iter,
+           dx, V, c, perr, psi, W, vex, pe, qe, work_F, work_lv, work_d, ysh, inj, vt_g):
     """One evaluation: dx, the solution V (and c, perr), psi, the stage's W signal buffer (y1 inside),
     vex, P_e, Q_e. Returns (status, iterations, prediction made)."""
     k_dq, s, mra, xqpp, xdpp, sat, sat_on, sat_any = M
@@ -342,9 +389,10 @@ def _stage(x, u, pf, pf_given, M, Fz, N, D, has_anchor, ca, Va, V0, corr, has_co
         ed = mra[g] * idg - (psiq[g] - xqpp[g] * iqg)
         eq = mra[g] * iqg + (psid[g] - xdpp[g] * idg)
         vt = eq - 1j * ed
-        S = vt * np.conj(im_)
-        pe[g] = S.real
-        qe[g] = S.imag
+        vt_g[g] = vt
+        Sg = vt * np.conj(im_)
+        pe[g] = Sg.real
+        qe[g] = Sg.imag
         W[nx + g] = x[ng + g]
         W[nx + ng + g] = abs(vt)
         W[o_te + g] = psid[g] * iqg - psiq[g] * idg
@@ -381,18 +429,27 @@ def _stage(x, u, pf, pf_given, M, Fz, N, D, has_anchor, ca, Va, V0, corr, has_co
         v = _gather(C2, I2, W, nz + r)
         W[o_f + r] = min(max(v, lo_f[r]), hi_f[r])
     _device_rhs(x, u, V, D, N, dx)
+    o_st3 = o_te + 4 * ng
+    _st3(x, u, W, vt_g, S, n_sig, o_te + ng, o_te + 3 * ng, o_st3, dx)
     # stage 3: the machines
     for r in range(6 * ng):
         dx[r] = _gather(C3, I3, W, r)
     for g in range(ng):
         k = Ivex[g]
-        vex[g] = x[k] if k < nx else (W[o_f + k - nx] if k < nx + nf else vex0[k - nx - nf])
+        if k < nx:
+            vex[g] = x[k]
+        elif k < nx + nf:
+            vex[g] = W[o_f + k - nx]
+        elif k < nx + nf + ng:
+            vex[g] = vex0[k - nx - nf]
+        else:
+            vex[g] = W[o_st3 + k - nx - nf - ng]
     return OK, it, pred
 
 
 @njit
 def heun_step(x0, u, h, compat, pss_prev, has_anchor, ca, Va, V0, corr0, has0, corr1, has1,
-              M, Fz, N, Fl, D, R, row, tol, max_iter, out_x, out_V, out_c, out_pss, perr0, perr1, info):
+              M, Fz, N, Fl, D, S, R, row, tol, max_iter, out_x, out_V, out_c, out_pss, perr0, perr1, info):
     """One Heun step of length h from x0 with inputs u. On success writes the new state, the
     corrector's network solution (V, c), its PSS outputs, both prediction errors and the sample of
     the step start into the recorder rows R[...][row] (when row >= 0); info = [status, iterations,
@@ -419,9 +476,10 @@ def heun_step(x0, u, h, compat, pss_prev, has_anchor, ca, Va, V0, corr0, has0, c
     wd = np.empty(n, np.complex128)
     ysh = np.empty(n, np.complex128)
     inj = np.empty(n, np.complex128)
+    vt_g = np.empty(ng, np.complex128)
     zero = np.zeros(npss)
-    st, it0, p0 = _stage(x0, u, pss_prev, compat, M, Fz, N, D, has_anchor, ca, Va, V0, corr0, has0, tol,
-                         max_iter, f0, V1, c1, perr0, psi, W, vex, pe, qe, wF, wlv, wd, ysh, inj)
+    st, it0, p0 = _stage(x0, u, pss_prev, compat, M, Fz, N, D, S, has_anchor, ca, Va, V0, corr0, has0, tol,
+                         max_iter, f0, V1, c1, perr0, psi, W, vex, pe, qe, wF, wlv, wd, ysh, inj, vt_g)
     if st != OK:
         info[0] = st
         return
@@ -446,22 +504,22 @@ def heun_step(x0, u, h, compat, pss_prev, has_anchor, ca, Va, V0, corr0, has0, c
             for j in range(n):
                 acc += P2[b, j] * V1[j]
             Vmo[b] = acc
-        S = np.empty(nl, np.complex128)
+        Sl = np.empty(nl, np.complex128)
         for k in range(nl):
             vm = Vmo[k]
-            S[k] = vm * np.conj(y_self[k] * vm + y_mut[k] * Vmo[nl + k]) * ok[k]
+            Sl[k] = vm * np.conj(y_self[k] * vm + y_mut[k] * Vmo[nl + k]) * ok[k]
         if has_sum:
             for q in range(mon_sum.shape[0]):
                 acc = 0j
                 for k in range(nl):
-                    acc += mon_sum[q, k] * S[k]
+                    acc += mon_sum[q, k] * Sl[k]
                 rlines[row, q] = acc
         else:
-            rlines[row, :nl] = S
+            rlines[row, :nl] = Sl
     f1 = np.empty(nx)
     anchored = nx >= 0           # True, typed as a runtime bool (a literal would compile _stage twice)
-    st, it1, p1 = _stage(x1, u, zero, compat, M, Fz, N, D, anchored, c1, V1, V1, corr1, has1, tol, max_iter,
-                         f1, out_V, out_c, perr1, psi, W, vex, pe, qe, wF, wlv, wd, ysh, inj)
+    st, it1, p1 = _stage(x1, u, zero, compat, M, Fz, N, D, S, anchored, c1, V1, V1, corr1, has1, tol, max_iter,
+                         f1, out_V, out_c, perr1, psi, W, vex, pe, qe, wF, wlv, wd, ysh, inj, vt_g)
     if st != OK:
         info[0] = st
         return
@@ -498,7 +556,7 @@ class StepKernel:
         npss = ps.pss.n
         n_sig = fd.n_sig
         pf0 = nx + 2 * ng + nu
-        n_w = n_sig + fd.n_y1 + fd.n_f + 4 * ng
+        n_w = n_sig + fd.n_y1 + fd.n_f + 4 * ng + ps.st3.n
         dims = np.array([nx, ng, nu, npss, fd.n_y1, fd.n_z, fd.n_f, fd.z.start, pf0,
                          int(fd.pf_slice is not None), n_sig, int(fd.sat), n_w], np.int64)
         ints = lambda v: a(v, np.int64)   # noqa: E731
@@ -510,6 +568,7 @@ class StepKernel:
                    a(np.broadcast_to(fd.sat_iTE, fd.sat_x.shape), float), tcsc_x, dims)
         self.lims = (ints(fd.lim_i), a(fd.lim_lo, float), a(fd.lim_hi, float))
         self.D = self._devices(ps)
+        self.S = self._st3(ps)
         self._nets: dict[int, tuple] = {}
         self._R = None
         self._R_cap = -1
@@ -546,7 +605,7 @@ class StepKernel:
         notice.start()
         try:
             heun_step(sim.x.copy(), sim.u.copy(), 0.0, sim.pst_stages, sim.pss_prev.copy(), False, self._empty_c,
-                      self._empty_c, sim.Vn.copy(), z, False, z, False, self.M, self.Fz, N, Fl, self.D, R, -1, sim.tol, 40,
+                      self._empty_c, sim.Vn.copy(), z, False, z, False, self.M, self.Fz, N, Fl, self.D, self.S, R, -1, sim.tol, 40,
                       np.empty_like(sim.x), np.empty(n, complex), np.empty(n, complex), np.empty(self._npss),
                       np.empty(n, complex), np.empty(n, complex), np.zeros(4, np.int64))
             solve_now(sim.x.copy(), self.M, self.Fz, N, Fl, self.D, sim.Vn.copy(), False, self._empty_c, self._empty_c,
@@ -574,6 +633,19 @@ class StepKernel:
         mot = (int(ps.slices["mot"].start), a(1.0 / mo.z_sys, complex), a(mo.rs + 1j * mo.Xsp, complex), f(mo.dX),
                f(mo.iT0), f(mo.H), f(ps.mot_f1), f(ps.mot_f2), f(mo.i1), f(mo.i2), float(mo.omega_b))
         return svc + lmod + mot
+
+    @staticmethod
+    def _st3(ps) -> tuple:
+        """The ST3 exciters' data, as exciter_st3.st3_step takes it (and the machines' field-current
+        coefficients)."""
+        a = np.ascontiguousarray
+        f = lambda v: a(v, float)        # noqa: E731
+        e, m = ps.st3, ps.mac
+        pss = np.where(ps._st3_pss < ps.pss.n, ps._st3_pss, -1)
+        return (a(e.gen, np.int64), int(ps.slices["st3"].start), a(ps._st3_u, np.int64), a(pss, np.int64),
+                a(e.has_TR, np.bool_), a(e.has_TB, np.bool_), f(e.TR), f(e.TB), f(e.pot), f(e.KJ), f(e.KA), f(e.TA),
+                f(e.VImax), f(e.VImin), a(e.KP, complex), f(e.KI), f(e.XL), f(e.KC), f(e.Efd_max), f(e.KG),
+                f(e.VGmax), f(ps.vref_st3), f(m.k6), f(m.k7), int(m.n))
 
     @staticmethod
     def usable(sim) -> bool:
@@ -658,7 +730,7 @@ class StepKernel:
         info = self._info
         heun_step(sim.x, sim.u, h, sim.pst_stages, sim.pss_prev, has_anchor, ca, Va, sim.Vn,
                   zc if c0 is None else c0, c0 is not None, zc if c1 is None else c1, c1 is not None,
-                  self.M, self.Fz, N, Fl, self.D, R, row, sim.tol, 40, out_x, out_V, out_c, out_pss,
+                  self.M, self.Fz, N, Fl, self.D, self.S, R, row, sim.tol, 40, out_x, out_V, out_c, out_pss,
                   perr0, perr1, info)
         if info[0] != OK:
             self.handed_back += 1

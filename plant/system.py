@@ -103,9 +103,8 @@ class PowerSystem:
         self._pss_ext = np.zeros(1)
         self._initialise()
         self._has_shunts = bool(self.svc.n or self.lmod.n or self.mot.n)
-        # None: the device modules one at a time (also with ST3 exciters, which it lacks)
-        fused = None if self.st3.n else FusedDynamics(self)
-        self._fused = fused if fused is not None and fused.ok else None
+        fused = FusedDynamics(self)          # not ok: the device modules one at a time
+        self._fused = fused if fused.ok else None
         S_mot = None
         if self.mot.n:
             S_mot = np.zeros(case.n("bus"), complex)

@@ -27,7 +27,8 @@ from collections import defaultdict
 
 import numpy as np
 
-from .machine import _esat
+from . import exciter_st3 as st3m
+from .machine import _esat, field_current
 
 _any = np.logical_or.reduce
 
@@ -140,6 +141,11 @@ class FusedDynamics:
             put("dexc", 3, i, iv["iTE"][i] * (X("dexc", 2, i) - dc.KE[i] * X("dexc", 3, i)))
             put("dexc", 4, i, iv["iTF"][i] * (X("dexc", 3, i) - X("dexc", 4, i)))
             field_src[int(g)] = ("x", next(iter(X("dexc", 3, i).t)))
+        st3 = ps.st3
+        for i in range(st3.n):   # ST3 exciters: nonlinear (rectifier supply and regulation), rows by st3_step
+            for s_ in range(3):
+                put("st3", s_, i, _Lin())
+            field_src[int(st3.gen[i])] = ("s", i)
         for i in range(npss):
             v1 = W(pss.gen[i]) - X("pss", 0, i)
             put("pss", 0, i, (1.0 / pss.Tw[i]) * v1)
@@ -181,12 +187,13 @@ class FusedDynamics:
         # stage 3 signals: stage 2's, the limited algebraic fields, then T_e, i_d, i_q, Sat(E'q)
         o_f = o_y1 + self.n_y1
         o_te, o_id, o_iq, o_sat = o_f + self.n_f, o_f + self.n_f + ng, o_f + self.n_f + 2 * ng, o_f + self.n_f + 3 * ng
+        o_st3 = o_sat + ng                      # then the ST3 field voltages
         mac_rows = [None] * (6 * ng)
         for g in range(ng):
             Xm = lambda s_: X("mac", s_, g)                              # noqa: E731
             kind, k = field_src.get(g, ("c", 0))
             vex = (_Lin({k: 1.0}) if kind == "x" else _Lin({o_f + k: 1.0}) if kind == "f"
-                   else one * ps.vex0[g])
+                   else _Lin({o_st3 + k: 1.0}) if kind == "s" else one * ps.vex0[g])
             pm = pm_of.get(g, one * ps.pm0[g])
             Te, idg, iqg, esat = (_Lin({o + g: 1.0}) for o in (o_te, o_id, o_iq, o_sat))
             dw = Xm(1) - one
@@ -206,7 +213,8 @@ class FusedDynamics:
         src_v = []
         for g in range(ng):
             kind, k = field_src.get(g, ("c", g))
-            src_v.append(k if kind == "x" else (nx + k if kind == "f" else nx + self.n_f + k))
+            src_v.append(k if kind == "x" else nx + k if kind == "f" else nx + self.n_f + ng + k if kind == "s"
+                         else nx + self.n_f + k)
         self.Ivex = np.array(src_v, int)
         self.vex0, self.pm0 = ps.vex0, ps.pm0
         self.gov_gen, self.gov_all = gv.gen, ps._gov_all
@@ -228,6 +236,10 @@ class FusedDynamics:
             lim_i.append(ps.slices["tcsc"].start + i)
             lim_lo.append(tc.Bmin[i])
             lim_hi.append(tc.Bmax[i])
+        for i in range(st3.n):
+            lim_i.append(ps.slices["st3"].start + 2 * st3.n + i)
+            lim_lo.append(st3.VRmin[i])
+            lim_hi.append(st3.VRmax[i])
         for i in range(ps.svc.n):
             lim_i.append(ps.slices["svc"].start + i)
             lim_lo.append(ps.svc.Bmin[i])
@@ -242,6 +254,16 @@ class FusedDynamics:
         # without a separate field PSS signal the field sees this stage's PSS outputs
         self.pf_slice = slice(o_pf, o_pf + npss) if (ps.pst_compat and self.n_f) else None
         self._tail = np.array([1.0, 0.0])
+        self._zero1, self._no_st3 = np.zeros(1), np.zeros(0)
+
+    def _st3(self, x, alg, u, y1, sat_on, dx):
+        """The ST3 exciters (st3_step, inside their V_R limits): derivatives into dx, field voltages."""
+        ps = self.ps
+        g = ps.st3.gen
+        ifd = field_current(ps.mac, ps.view(x, "mac"), alg.idg, sat_on)[g]
+        pss_ext = np.concatenate((y1[: self.npss], self._zero1))
+        return st3m.st3_step(ps.st3, ps.view(x, "st3"), ps.vref_st3, u[ps._st3_u], pss_ext[ps._st3_pss],
+                             alg.eq[g] - 1j * alg.ed[g], alg.iqg[g] - 1j * alg.idg[g], ifd, ps.view(dx, "st3"))
 
     @staticmethod
     def _pack(lins, zero_index):
@@ -286,9 +308,10 @@ class FusedDynamics:
         fields = np.minimum(np.maximum(out[nz:nz + nf], self.lo_f), self.hi_f)
         eqp = x[self.mac_z][2 * ps.mac.n: 3 * ps.mac.n]
         esat = _esat(ps.mac, eqp, sat_on) if self.sat_any else eqp
-        w3 = np.concatenate((w, fields, alg.Te, alg.idg, alg.iqg, esat))
+        efd3 = self._st3(x, alg, u, y1, sat_on, dx) if ps.st3.n else self._no_st3
+        w3 = np.concatenate((w, fields, alg.Te, alg.idg, alg.iqg, esat, efd3))
         dx[self.mac_z] = np.add.reduce(self.C3 * w3[self.I3], axis=1)
-        vex = np.concatenate((x, fields, self.vex0))[self.Ivex]
+        vex = np.concatenate((x, fields, self.vex0, efd3))[self.Ivex]
         if not self.gov_gen.size:
             pm = self.pm0
         else:

@@ -65,3 +65,29 @@ def test_a_state_beyond_its_limits_takes_the_device_modules(ps70):
     x1 = x.copy()
     dx, ev = ps70.evaluate(x1, u, net, ps70.Vn0)
     assert x1[i] == ps70.sexc.Efd_max[list(ps70.sexc.gen).index(9)] and dx[i] == 0.0
+
+
+def test_fused_with_st3_and_network_devices_equals_the_device_modules(tmp_path):
+    """An ST3 exciter (its field voltage a signal of the machines' stage), an SVC, load modulation
+    and motors (their rows left to their modules): the fused evaluation equals the modules'."""
+    from plant.case import load_case
+    from plant.system import PowerSystem
+    from tests.plant.test_jit import DEVICES
+
+    p = tmp_path / "devices.m"
+    p.write_text(DEVICES)
+    ps = PowerSystem(load_case(p))
+    assert ps._fused is not None and ps.st3.n == 1
+    net = ps.network.reduced(ps.topology0)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(8):
+        x = ps.x0 + rng.normal(0, 1e-3, ps.n_states) * ps.active
+        u = rng.normal(0, 0.01, ps.n_inputs)
+        if not ps._fused.within_limits(x):
+            continue
+        (d1, e1), (d2, e2) = _both(ps, x, u, net, ps.Vn0)
+        np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-11 * (1.0 + np.abs(d2).max()))
+        np.testing.assert_allclose(e1.vex, e2.vex, rtol=0, atol=1e-11)
+        checked += 1
+    assert checked >= 6

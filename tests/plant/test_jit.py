@@ -179,9 +179,11 @@ def test_case_without_nonconforming_loads(tmp_path):
 
 
 # NO_NC with the network devices: an SVC at bus 6 (a PV bus without a machine), load modulation and
-# a running motor at bus 2 (with a non-conforming share of its load), and a motor at bus 6 that
-# starts from standstill at t = 0
-DEVICES = NO_NC.replace("""       5 1.0  0 0.6 0 0   0   0 0 2];
+# a running motor at bus 2 (with a non-conforming share of its load), a motor at bus 6 that starts
+# from standstill at t = 0, and an ST3 exciter on machine 2 (datasmib's)
+DEVICES = NO_NC.replace("exc_con = [0 1 0.01 50 0 0 0 5 -5];",
+                        """exc_con = [0 1 0.01 50 0 0 0 5 -5 0 0 0 0 0 0 0 0 0 0 0;
+           3 2 0 7.04 0.4 6.67 1.0 7.57 0 0.2 -0.2 200 4.365 20 4.83 0.091 1.096 6.53 1 6.53];""").replace("""       5 1.0  0 0.6 0 0   0   0 0 2];
 line = [1 2 0.01 0.1 0.02; 3 2 0.01 0.08 0.0; 4 2 0.0 0.05 0.0; 5 2 0.0 0.06 0.0];""",
                         """       5 1.0  0 0.6 0 0   0   0 0 2;
        6 1.0  0 0   0 0   0   0 0 2];
@@ -196,17 +198,20 @@ mld_con = [1 2 .1 1 .7 2; 2 6 .1 1 .7 2];
 
 
 def test_network_devices_svc_load_modulation_and_motors(tmp_path):
-    """SVC, load modulation, a running motor and a motor starting from standstill, a fault and
-    both devices' inputs: the compiled step covers them and agrees with the numpy path to 1e-9."""
+    """SVC, load modulation, a running motor, a motor starting from standstill and an ST3 exciter, a
+    fault and the devices' inputs: the compiled step covers them and agrees with the numpy path to
+    1e-9."""
     p = tmp_path / "devices.m"
     p.write_text(DEVICES)
     ps = PowerSystem(load_case(p))
-    assert (ps.svc.n, ps.lmod.n, ps.mot.n, ps.starting_motors) == (1, 1, 2, ["MOT2"])
+    assert (ps.svc.n, ps.lmod.n, ps.mot.n, ps.st3.n, ps.starting_motors) == (1, 1, 2, 1, ["MOT2"])
     sc = Scenario(name="lg", events=[make_event({"t": 0.3, "kind": "fault", "bus": 2, "x": 0.05}),
                                      make_event({"t": 0.35, "kind": "clear_fault", "bus": 2})])
-    (sa, ra), (sb, rb) = _pair(ps, sc, 1.5, inputs=[(0.6, {"svc_1": 0.02}), (0.8, {"svc_1": 0.02, "lmod_1": 0.005})],
+    (sa, ra), (sb, rb) = _pair(ps, sc, 1.5, inputs=[(0.6, {"svc_1": 0.02}), (0.8, {"svc_1": 0.02, "lmod_1": 0.005}),
+                                                    (1.0, {"svc_1": 0.02, "lmod_1": 0.005, "exc_G2": 0.01})],
                                step=0.0025, monitor=["1-2", "6-2"])
     _agree(ra, rb)
     assert sb.kernel.steps >= 0.9 * sb.n_steps, sb.kernel.reasons   # the rest: the SVC on a limit (the fault)
-    for name, moved in (("SVC1.B_cv", 1e-3), ("LMOD1.G", 1e-3), ("MOT2.slip", 0.5), ("MOT1.slip", 1e-3)):
+    for name, moved in (("SVC1.B_cv", 1e-3), ("LMOD1.G", 1e-3), ("MOT2.slip", 0.5), ("MOT1.slip", 1e-3),
+                        ("EXC_G2.vr", 1e-3)):
         assert np.ptp(rb.state(name)) > moved, name
