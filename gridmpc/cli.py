@@ -204,6 +204,41 @@ def cmd_modes(args) -> int:
     return 0
 
 
+def cmd_powerflow(args) -> int:
+    """The case's load flow as PST's loadflow solves it (also for a case without machines, such as
+    PST's d2a_vs): buses.csv, lines.csv, summary.json."""
+    from plant.case import col_index, load_case
+    from plant.powerflow import line_flows, solve_power_flow
+
+    from .results import write_csv, write_json
+
+    case = load_case(args.case, machines=False)
+    pf = solve_power_flow(case)
+    Sf, St = line_flows(case, pf)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bus = case.tables["bus"]
+    write_csv(out / "buses.csv", ["bus", "type", "V_pu", "angle_deg", "Pg_pu", "Qg_pu", "Pl_pu", "Ql_pu"],
+              np.column_stack([bus[:, 0], bus[:, col_index("bus", "type")], pf.Vm, pf.theta_deg, pf.Pg, pf.Qg,
+                               pf.Pl, pf.Ql]))
+    line = case.tables["line"]
+    taps = line[:, col_index("line", "tap")] if pf.taps is None else pf.taps
+    write_csv(out / "lines.csv", ["from", "to", "P_from_pu", "Q_from_pu", "P_to_pu", "Q_to_pu", "tap"],
+              np.column_stack([line[:, 0], line[:, 1], Sf.real, Sf.imag, St.real, St.imag, taps]))
+    loss = complex(np.sum(Sf + St))
+    at_lim = [] if pf.at_q_limit is None else [int(b) for b in case.bus_numbers[pf.at_q_limit]]
+    write_json(out / "summary.json", {"case": case.name, "buses": int(bus.shape[0]), "lines": int(line.shape[0]),
+                                      "machines": int(case.n("machine")), "iterations": pf.iterations,
+                                      "mismatch_pu": pf.mismatch, "losses_P_pu": loss.real, "losses_Q_pu": loss.imag,
+                                      "generation_P_pu": float(pf.Pg.sum()), "load_P_pu": float(pf.Pl.sum()),
+                                      "at_reactive_limit": at_lim})
+    print(f"power flow of {case.name} ({bus.shape[0]} buses, {line.shape[0]} lines): {pf.iterations} "
+          f"iterations, mismatch {pf.mismatch:.2g} pu, losses {loss.real:.4g} pu"
+          + (f", generators at a reactive limit at buses {', '.join(map(str, at_lim))}" if at_lim else "")
+          + f"; results in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .commands import register
 
@@ -246,6 +281,11 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", required=True, help="output directory (modes.csv)")
     compat_flags(m)
     m.set_defaults(func=cmd_modes)
+
+    pfp = sub.add_parser("powerflow", help="the load flow of a case, as PST's loadflow (machines optional)")
+    pfp.add_argument("--case", default="data16m", help="case name (data16m, paper70) or .toml/.m path")
+    pfp.add_argument("--out", required=True, help="output directory (buses.csv, lines.csv, summary.json)")
+    pfp.set_defaults(func=cmd_powerflow)
 
     register(sub)
     return p

@@ -355,14 +355,19 @@ def _check_options(case: Case, org: str) -> None:
             raise CaseError(f"{org}: [options] max_step must be a number of seconds in (0, 0.05], got {h!r}")
 
 
-def validate(case: Case) -> Case:
-    """Check every table against its schema and the cross-references between tables.
+def validate(case: Case, machines: bool = True) -> Case:
+    """Check every table against its schema and the cross-references between tables
+    (``machines=False``: a load-flow case, the machine table may be empty).
 
     Raises CaseError naming table, row (1-based) and column (1-based) of the first problem.
     """
     org = case.origin or case.name
     _check_options(case, org)
+    if not machines and case.tables.get("machine") is not None and case.tables["machine"].size == 0:
+        case.tables["machine"] = np.zeros((0, len(SCHEMAS["machine"])))
     for t in REQUIRED_TABLES:
+        if t == "machine" and not machines:
+            continue
         if t not in case.tables or case.tables[t].shape[0] == 0:
             raise CaseError(f"{org}: required table '{t}' is missing or empty")
     for t in TABLE_ORDER:
@@ -541,14 +546,15 @@ def resolve_case_path(name_or_path: str | Path) -> Path:
     return resolve_named(name_or_path, CASES_DIR, "case", CaseError, (".toml", ".m"))
 
 
-def load_case(name_or_path: str | Path) -> Case:
-    """Load and validate a case by name (``data16m``, ``paper70``) or path (``.toml`` or PST ``.m``)."""
+def load_case(name_or_path: str | Path, machines: bool = True) -> Case:
+    """Load and validate a case by name (``data16m``, ``paper70``) or path (``.toml`` or PST ``.m``).
+    ``machines=False`` also takes a case without machines (a load-flow case: PST's d2a_vs)."""
     path = resolve_case_path(name_or_path)
     if path.suffix == ".m":
         from .pst_reader import read_pst_case
 
-        return validate(read_pst_case(path))
-    return validate(_load_toml(path, seen=()))
+        return validate(read_pst_case(path, machines=machines), machines=machines)
+    return validate(_load_toml(path, seen=()), machines=machines)
 
 
 def _load_toml(path: Path, seen: tuple) -> Case:

@@ -261,3 +261,15 @@ def _dS_dV(Y: np.ndarray, V: np.ndarray):
     dS_dVm = V[:, None] * np.conj(Y * Vn[None, :])
     dS_dVm[np.diag_indices_from(dS_dVm)] += np.conj(I) * Vn
     return dS_dVa, dS_dVm
+
+
+def line_flows(case: Case, pf: PowerFlowResult) -> tuple[np.ndarray, np.ndarray]:
+    """Complex power [pu] entering each line row at its from and at its to bus, at the solution
+    ``pf`` (with its solved taps)."""
+    line = case.tables["line"]
+    if pf.taps is not None:
+        line = line.copy()
+        line[:, col_index("line", "tap")] = pf.taps
+    f, t, yff, yft, ytf, ytt = branch_admittances(line, bus_index_map(case))
+    V = pf.V
+    return V[f] * np.conj(yff * V[f] + yft * V[t]), V[t] * np.conj(ytf * V[f] + ytt * V[t])

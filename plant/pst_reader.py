@@ -958,13 +958,20 @@ def _check_unsupported(f: _PstFile) -> None:
                             f"ignoring it would change the dynamics. Remove it or set it to []")
 
 
-def read_pst_case(path: str | Path) -> Case:
+def read_pst_case(path: str | Path, machines: bool = True) -> Case:
     """Read a PST data file into a :class:`~plant.case.Case` (not validated: ``load_case`` does).
 
-    PST files carry no base or frequency: 100 MVA and 60 Hz, as s_simu's defaults.
+    PST files carry no base or frequency: 100 MVA and 60 Hz, as s_simu's defaults. A file without
+    mac_con is a load-flow case (PST's loadflow and vsdemo take it, its s_simu refuses it): read only
+    with ``machines=False``.
     """
     p, f = _parse_path(path)
     for name in REQUIRED:
+        if name == "mac_con" and (name not in f.mats or not f.mats[name].rows):
+            if not machines:
+                continue
+            raise CaseError(f"{f.origin}: no machines (mac_con): a load-flow case, which PST's s_simu refuses "
+                            f"too ('the selected file is not a valid data file'); its load flow: gridmpc powerflow")
         if name not in f.mats:
             raise CaseError(f"{f.origin}: required table '{name}' is missing (PST needs bus, line and mac_con)")
         if not f.mats[name].rows:
@@ -976,7 +983,7 @@ def read_pst_case(path: str | Path) -> Case:
     tables = {
         "bus": _bus(f),
         "line": _lines(f),
-        "machine": _machines(f),
+        "machine": _machines(f) if "mac_con" in f.mats and f.mats["mac_con"].rows else np.zeros((0, 0)),
         "exciter_static": static,
         "exciter_dc": dc,
         "exciter_st3": st3,

@@ -17,7 +17,7 @@ FILES = sorted(p.name for p in ARCHIVE.glob("*.m")) if ARCHIVE.is_dir() else []
 
 # the files refused, and what the message must name
 REFUSED = {
-    "d2a_vs.m": r"required table 'mac_con' is missing",                       # a load-flow case only
+    "d2a_vs.m": r"no machines \(mac_con\): a load-flow case, which PST's s_simu refuses too",  # as PST
     "datane.m": r"exciter of G2 \(IEEE DC1\): initial V_R = 5\.\d+ pu exceeds its upper limit",  # as PST
     "d_testdc.m": r"dcsp_con \(HVDC converters\) is not supported",
 }
@@ -136,3 +136,23 @@ def test_motor_start_as_pst():
     assert ref["slip_m1"][0] == 1.0 and ref["slip_m1"][-1] < 0.02      # it did start
     with pytest.raises(CaseError, match="MOT1 starts from standstill .*no linear model"):
         linearize(ps)
+
+
+def test_load_flow_case_as_pst(tmp_path):
+    """d2a_vs.m (no machines, a voltage-stability load-flow case: PST's s_simu refuses it, its
+    loadflow and vsdemo read it): `gridmpc powerflow` solves it as PST 3.0's loadflow does in Octave
+    (tests/data), bus voltages, angles, generation and both ends' line flows to 1e-9."""
+    if not (ARCHIVE / "d2a_vs.m").is_file():
+        pytest.skip(f"{ARCHIVE / 'd2a_vs.m'} not available (the PST 3.0 archive of the shared folder)")
+    from gridmpc.cli import main
+    from tests.conftest import read_table
+
+    assert main(["powerflow", "--case", str(ARCHIVE / "d2a_vs.m"), "--out", str(tmp_path)]) == 0
+    got = {n: np.genfromtxt(tmp_path / f"{n}.csv", delimiter=",", names=True) for n in ("buses", "lines")}
+    ref_b, ref_l = read_table("pst_lf_d2a_vs_bus.csv"), read_table("pst_lf_d2a_vs_lines.csv")
+    assert np.array_equal(got["buses"]["bus"], ref_b["bus"])
+    for a, b in (("V_pu", "V_pu"), ("Pg_pu", "Pg_pu"), ("Qg_pu", "Qg_pu")):
+        assert np.max(np.abs(got["buses"][a] - ref_b[b])) < 1e-9, a
+    assert np.max(np.abs(got["buses"]["angle_deg"] - ref_b["angle_deg"])) < 1e-8
+    for c in ("P_from_pu", "Q_from_pu", "P_to_pu", "Q_to_pu"):
+        assert np.max(np.abs(got["lines"][c] - ref_l[c])) < 1e-9, c

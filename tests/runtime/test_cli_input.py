@@ -12,6 +12,7 @@ from gridmpc.cli import INTERNAL, build_parser, main
 COMMANDS = {   # the smallest valid invocation of each command, --out last
     "simulate": ["simulate", "--case", "paper70", "--no-plot"],
     "modes": ["modes", "--case", "paper70"],
+    "powerflow": ["powerflow", "--case", "paper70"],
     "run": ["run", "--scheme", "none"],
     "compare": ["compare"],
     "launch": ["launch", "-q"],
