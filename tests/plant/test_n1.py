@@ -222,21 +222,85 @@ def test_simulate_command_writes_the_run_up_to_its_stop(tmp_path, capsys):
                  "--out", str(tmp_path / "c")]) == 2
 
 
-def test_paper70_g9_lead_lag_pss_survives_what_data16m_survives(ps70, ps16c):
-    """28-29 is data16m's own sw_con disturbance; on it (and on 52-68, G16's step-up) paper70's G9
-    (residue-tuned PSS, K = 14 with a lag) swings at about 1 Hz between its field limits with growing
-    amplitude and slips a pole; data16m survives both. With data16m's lead-lag on G9 (half its gain)
-    paper70 stays in step too (plant/cases/paper70.md, "N-1 robustness": not adopted yet)."""
+def _with_g9_pss(row):
+    """paper70 with G9's PSS row (K, Tw, T1, T2, T3, T4, Vmax, Vmin) replaced."""
+    c = load_case("paper70")
+    t = c.tables["pss"]
+    t[[i for i in range(len(t)) if int(t[i, 1]) == 9][0], 2:] = row
+    return PowerSystem(c)
+
+
+#: G9's PSS row (K, Tw, T1, T2, T3, T4, Vmax, Vmin): data16m's lead-lag and limits at 7 % of its gain
+G9_LEAD_LAG_K7 = [7, 10, 0.2, 0.1, 0.2, 0.1, 0.2, -0.05]
+
+
+@pytest.mark.slow
+def test_paper70_g9_loses_step_on_28_29_as_the_plant_does(ps70, ps16c):
+    """28-29 is data16m's own sw_con disturbance, 52-68 G16's step-up transformer: data16m survives
+    both. paper70 as shipped (G9's residue-tuned PSS, K = 14 with a lag) loses G9 on 28-29 with PSSs
+    alone, so the stop is right: its post-trip equilibrium is small-signal stable (every oscillatory
+    mode damped by 2 % or more), the slip is large-signal, G9's field banging between its +-5 pu
+    ceilings most of the time. With data16m's lead-lag shape and limits at 7 % of its gain G9 stays
+    in step on both, as in data16m (plant/cases/paper70.md, "N-1 robustness": ready, not adopted)."""
+    from plant.case import col_index
+    from plant.linearize import linearize
+
     sim = Simulator(ps70, line_fault_scenario(ps70.network, 28, 29), pst_steps=True)
     with pytest.raises(RunStopped) as ei:
         sim.run(10.0)
-    assert ei.value.kind == "loss_of_synchronism" and ei.value.info["machines"] == ["G9"]
-    c = load_case("paper70")
-    t = c.tables["pss"]
-    t[[i for i in range(len(t)) if int(t[i, 1]) == 9][0], 2:] = [50, 10, 0.2, 0.1, 0.2, 0.1, 0.2, -0.05]
-    ps = PowerSystem(c)
+    assert ei.value.kind == "loss_of_synchronism" and ei.value.info["machines"] == ["G9"] and 4.0 < ei.value.t < 4.6
+    efd = sim.rec.vex[sim.rec.t > 0.2, 8]
+    assert np.mean(np.abs(efd) >= 4.99) > 0.9          # at a ceiling 95 % of the time (the lead-lag: 20 %)
+    c = ps70.case.copy()
+    c.tables["line"][line_rows_for_corridor(c, 28, 29), col_index("line", "status")] = 0.0
+    lam = np.linalg.eigvals(linearize(PowerSystem(c)).A)
+    osc = lam[lam.imag > 0.5]
+    assert lam.real.max() < 1e-6 and (-osc.real / np.abs(osc)).min() > 0.02
+    ps = _with_g9_pss(G9_LEAD_LAG_K7)
     for corridor in ((28, 29), (52, 68)):
         for p in (ps16c, ps):
             sim = Simulator(p, line_fault_scenario(p.network, *corridor), pst_steps=True)
             sim.run(10.0)
             assert sim.stopped is None and not [r for r in sim.reports if r["kind"] == "loss_of_synchronism"]
+
+
+def line_rows_for_corridor(case, a, b):
+    line = case.tables["line"]
+    return [i for i in range(len(line)) if {int(line[i, 0]), int(line[i, 1])} == {a, b}][:1]
+
+
+@pytest.mark.slow
+def test_45_51_is_a_transfer_limit_of_the_operating_point(ps70):
+    """45-51 carries 6.9 pu of A5's 40 pu export toward NYPS. Once it is out the grid has no steady
+    state at the nominal loads (the power flow has no solution), until 3 pu of A5's output (7.5 %)
+    is taken up in NYPS (by the swing bus, G13); the plant with PSSs alone loses NETS + NYPS
+    (G1-G13) against the external areas (the stop is right). data16m survives it only under PST's
+    semantics (an algebraic exciter's field unclipped, an open line's charging kept): with the
+    exciter limits acting on the machines and the open line dead, as in paper70, it loses G1-G13 too."""
+    from plant.case import col_index
+    from plant.errors import ConvergenceError
+    from plant.powerflow import solve_power_flow
+
+    c = load_case("paper70")
+    c.tables["line"][line_rows_for_corridor(c, 45, 51), col_index("line", "status")] = 0.0
+    bus = c.tables["bus"]
+    k68 = int(np.flatnonzero(bus[:, 0] == 68)[0])
+    assert bus[k68, col_index("bus", "Pg")] == pytest.approx(40.0)
+    with pytest.raises(ConvergenceError):
+        solve_power_flow(c)
+    c.tables["bus"][k68, col_index("bus", "Pg")] = 0.925 * 40.0
+    assert solve_power_flow(c).mismatch < 1e-8
+    sim = Simulator(ps70, line_fault_scenario(ps70.network, 45, 51), pst_steps=True)
+    with pytest.raises(RunStopped) as ei:
+        sim.run(10.0)
+    assert ei.value.info["machines"] == [f"G{g}" for g in range(1, 14)] and 3.0 < ei.value.t < 3.7
+    for compat, survives in ((True, True), (False, False)):
+        ps = PowerSystem(load_case("data16m"), lv_load="continuous", pst_compat=compat)
+        sim = Simulator(ps, line_fault_scenario(ps.network, 45, 51), pst_steps=True)
+        if survives:
+            sim.run(10.0)
+            assert np.abs(sim.rec.vex[:, 8]).max() > 7.0       # G9's field beyond its 5 pu ceiling
+        else:
+            with pytest.raises(RunStopped) as ei:
+                sim.run(10.0)
+            assert ei.value.info["machines"] == [f"G{g}" for g in range(1, 14)]
