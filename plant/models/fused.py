@@ -1,6 +1,6 @@
 """The differential equations of a case (machines, exciters, PSSs, governors, TCSCs) evaluated
-together, fast (the network devices, SVCs, load modulation and motors, have empty rows here: their
-modules fill them after the network solve).
+together, fast (the network devices, SVCs, load modulation and motors, and the ST3 exciters have
+empty rows here: their modules fill them, and the ST3's field voltage is a signal of stage 3).
 
 The device modules (:mod:`.machine`, :mod:`.exciter`, :mod:`.pss`, :mod:`.governor`, :mod:`.tcsc`)
 define the equations. Given the machines' algebraic quantities (currents, electrical torque, the
@@ -19,7 +19,8 @@ PSS outputs fed to the field in PST's compat stage ordering, 1 and 0; stage 2 ad
 stage-1 outputs. When a limited state (E_fd of a static exciter with TA, V_R of a DC exciter, a TCSC
 susceptance) is outside its limits the device modules are used instead, so the anti-windup and
 PST's ordering quirks have one definition; so they are for configurations this form does not
-cover (power-input PSSs, DC2 exciters, DC exciters without TA or TE), see :attr:`FusedDynamics.ok`.
+cover (power-input PSSs, DC2 exciters, DC exciters without TA or TE), see :attr:`FusedDynamics.ok`;
+an ST3 exciter's V_R is among the limited states.
 """
 from __future__ import annotations
 
