@@ -124,15 +124,17 @@ def resample(t: np.ndarray, Y: np.ndarray, fs: float, t_start: float | None = No
     dt_data = float(np.median(np.diff(t))) if t.size > 1 else 1.0 / fs
     fs_data = min(1.0 / max(dt_data, 1e-6), 20 * fs)
     if fs_data > 1.25 * fs:
-        # filter on a uniform grid at the data's rate over a margin around the window
-        pad = 3.0 / fs
+        # filter on a uniform grid at (about) the data's rate over a margin around the window; the
+        # grid runs from exactly a to exactly b, so the window's ends are inside it (an arange can
+        # drop its last point to rounding, and the interpolation then held the last value flat)
+        pad = 10.0 / fs
         a, b = max(t[0], lo - pad), min(t[-1], hi + pad)
-        tu = np.arange(a, b + 0.5 / fs_data, 1.0 / fs_data)
-        tu = tu[tu <= t[-1]]
+        n = max(1, int(round((b - a) * fs_data)))
+        tu = np.linspace(a, b, n + 1)
         Yu = np.column_stack([np.interp(tu, t, Y[:, c]) for c in range(Y.shape[1])])
-        if tu.size > 30:
-            sos = butter(4, 0.4 * fs, fs=fs_data, output="sos")
-            Yu = sosfiltfilt(sos, Yu, axis=0, padlen=min(3 * 9, tu.size - 1))
+        if tu.size > 30:      # odd extension over the filter's settling time (10 / fs) at the ends
+            sos = butter(4, 0.4 * fs, fs=n / (b - a), output="sos")
+            Yu = sosfiltfilt(sos, Yu, axis=0, padlen=min(int(pad * n / (b - a)), tu.size - 1))
         t, Y = tu, Yu
     tt = np.arange(lo, hi + 0.5 / fs, 1.0 / fs)
     tt = tt[tt <= hi + 1e-9]
@@ -154,12 +156,10 @@ def _order(s: np.ndarray, max_order: int, tol: float) -> int:
     return int(min(max_order, max(1, np.sum(keep))))
 
 
-def matrix_pencil(Y: np.ndarray, dt: float, order: int | None = None, L: int | None = None,
-                  max_order: int = 40, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray, int]:
-    """Multi-channel matrix pencil: Y[k, c] ~ sum_i R[i, c] z_i^k.
-
-    Returns (lam = ln(z)/dt [1/s], residues R (modes x channels, complex), order). ``L``: pencil
-    parameter (default N/3); ``order``: number of poles (default from the singular values)."""
+def _pencil(Y: np.ndarray, dt: float, order: int | None = None, L: int | None = None,
+            max_order: int = 40, tol: float = 1e-4):
+    """The matrix pencil of :func:`matrix_pencil`: (lam, z, Rs, Z, k0, order), the residues Rs on
+    the referred Vandermonde matrix Z (see :func:`_vandermonde`)."""
     Y = np.asarray(Y, float)
     if Y.ndim == 1:
         Y = Y[:, None]
@@ -169,27 +169,56 @@ def matrix_pencil(Y: np.ndarray, dt: float, order: int | None = None, L: int | N
     H = _hankel_stack(Y, L)
     _, s, Vh = np.linalg.svd(H, full_matrices=False)
     if s[0] <= 0:
-        return np.zeros(0, complex), np.zeros((0, Y.shape[1]), complex), 0
+        e = np.zeros(0, complex)
+        return e, e, np.zeros((0, Y.shape[1]), complex), np.zeros((N, 0), complex), np.zeros(0, int), 0
     M = int(order) if order is not None else _order(s, max_order, tol)
     M = max(1, min(M, L - 1, s.size))
     V = Vh[:M].conj().T
     z = np.linalg.eigvals(np.linalg.pinv(V[:-1]) @ V[1:]).astype(complex)
     z = z[np.abs(z) > 1e-8]
-    return np.log(z) / dt, _residues(z, Y), M
+    Rs, Z, k0 = _fit_residues(z, Y)
+    return np.log(z) / dt, z, Rs, Z, k0, M
+
+
+def matrix_pencil(Y: np.ndarray, dt: float, order: int | None = None, L: int | None = None,
+                  max_order: int = 40, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray, int]:
+    """Multi-channel matrix pencil: Y[k, c] ~ sum_i R[i, c] z_i^k.
+
+    Returns (lam = ln(z)/dt [1/s], residues R (modes x channels, complex) at k = 0, order). ``L``:
+    pencil parameter (default N/3); ``order``: number of poles (default from the singular values)."""
+    lam, z, Rs, _Z, k0, M = _pencil(Y, dt, order, L, max_order, tol)
+    return lam, _at_start(Rs, z, k0), M
+
+
+def _vandermonde(z: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Z, k0): Z[k, i] = z_i^(k - k0_i), k = 0..N-1, with k0_i = N - 1 for a growing pole
+    (|z_i| > 1) and 0 otherwise. Every entry is at most 1 in magnitude: a growing pole's powers are
+    referred to the window's end, so they never overflow (a spurious fast-growing pole, |z|^N above
+    1e154, overflowed the columns' norms)."""
+    logz = np.log(np.asarray(z, complex))
+    k0 = np.where(logz.real > 0, N - 1, 0)
+    return np.exp((np.arange(N)[:, None] - k0[None, :]) * logz[None, :]), k0
+
+
+def _fit_residues(z: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Rs, Z, k0): residues Rs (poles x channels) of Y[k, c] ~ sum_i Rs[i, c] Z[k, i] on the
+    referred Vandermonde matrix Z of :func:`_vandermonde`, by least squares with its columns scaled
+    to unit norm (a fast-growing pole cannot swamp the others)."""
+    Z, k0 = _vandermonde(z, Y.shape[0])
+    cn = np.linalg.norm(Z, axis=0)
+    cn[~(cn > 0)] = np.inf
+    return np.linalg.lstsq(Z / cn, Y.astype(complex), rcond=None)[0] / cn[:, None], Z, k0
+
+
+def _at_start(Rs: np.ndarray, z: np.ndarray, k0: np.ndarray) -> np.ndarray:
+    """Residues at the window's start, R = Rs z^-k0 (a pole growing out of nothing: ~0)."""
+    return Rs * np.exp(-k0 * np.log(np.asarray(z, complex)))[:, None]
 
 
 def _residues(z: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """Residues R (poles x channels) of Y[k, c] ~ sum_i R[i, c] z_i^k by least squares on the
-    Vandermonde matrix with its columns scaled to unit norm, so that a spurious fast-growing pole
-    cannot swamp the others; a pole whose powers overflow over the window gets a zero residue."""
-    N = Y.shape[0]
-    with np.errstate(over="ignore", invalid="ignore"):
-        Z = np.power.outer(z, np.arange(N)).T        # N x M
-    bad = ~np.isfinite(Z).all(axis=0)
-    Z[:, bad] = 0.0
-    cn = np.linalg.norm(Z, axis=0)
-    cn[bad | (cn == 0)] = np.inf
-    return np.linalg.lstsq(Z / cn, Y.astype(complex), rcond=None)[0] / cn[:, None]
+    """Residues R (poles x channels) of Y[k, c] ~ sum_i R[i, c] z_i^k (k = 0 at the window start)."""
+    Rs, _Z, k0 = _fit_residues(z, Y)
+    return _at_start(Rs, z, k0)
 
 
 def _consistency(lam: complex, other: np.ndarray) -> float:
@@ -198,14 +227,14 @@ def _consistency(lam: complex, other: np.ndarray) -> float:
     return float(np.min(np.abs(other - lam)) / max(abs(lam), 1e-12))
 
 
-def _modes(lam: np.ndarray, R: np.ndarray, lam2: np.ndarray, scale: np.ndarray, Ys: np.ndarray, dt: float,
-           fmin: float, fmax: float, T: float, amplitude_of=None) -> tuple[list[Mode], float]:
-    """Modes in the band from a pencil's poles and residues (on the scaled channels Ys)."""
+def _modes(fit_: tuple, lam2: np.ndarray, scale: np.ndarray, Ys: np.ndarray,
+           fmin: float, fmax: float, T: float, live: np.ndarray | None = None) -> tuple[list[Mode], float]:
+    """Modes in the band from a pencil's result ``fit_`` (of :func:`_pencil`, on the scaled channels
+    Ys; ``scale``: the channels' RMS; ``live``: which of all channels those are)."""
+    lam, z, Rs, Z, k0, _M = fit_
+    R0 = _at_start(Rs, z, k0)
     N = Ys.shape[0]
-    with np.errstate(over="ignore", invalid="ignore"):
-        Z = np.power.outer(np.exp(lam * dt), np.arange(N)).T
-        Z[~np.isfinite(Z)] = 0.0      # a pole that overflows has a zero residue (see matrix_pencil)
-    fitted = (Z @ R).real
+    fitted = (Z @ Rs).real
     resid = Ys - fitted
     e_sig = float(np.sum(Ys ** 2))
     fit = 1.0 - float(np.sum(resid ** 2)) / e_sig if e_sig > 0 else float("nan")
@@ -215,14 +244,16 @@ def _modes(lam: np.ndarray, R: np.ndarray, lam2: np.ndarray, scale: np.ndarray, 
         f = l.imag / (2 * math.pi)
         if not (fmin <= f <= fmax):
             continue
-        zi = Z[:, i]
-        e_i = float(np.sum(np.abs(2 * zi[:, None] * R[i][None, :]).real ** 2)) / 2.0
+        e_i = float(np.sum(np.abs(2 * Z[:, i][:, None] * Rs[i][None, :]) ** 2)) / 2.0
         rms_i = math.sqrt(e_i / (N * Ys.shape[1]))
         snr = 20 * math.log10(max(rms_i, 1e-30) / noise_rms)
         cons = _consistency(l, lam2)
-        amp = 2 * np.abs(R[i]) * scale if amplitude_of is None else amplitude_of(i)
-        ref = int(np.argmax(np.abs(R[i]) * scale))
-        shape = (R[i] * scale) / (R[i][ref] * scale[ref]) if abs(R[i][ref]) > 0 else R[i] * 0
+        amp = 2 * np.abs(R0[i]) * scale
+        if live is not None:
+            amp = np.zeros(live.size)
+            amp[live] = 2 * np.abs(R0[i]) * scale
+        ref = int(np.argmax(np.abs(Rs[i]) * scale))
+        shape = (Rs[i] * scale) / (Rs[i][ref] * scale[ref]) if abs(Rs[i][ref]) > 0 else Rs[i] * 0
         # how long the envelope lasts: time to fall by e^-2 (inf if growing)
         t_env = 2.0 / -l.real if l.real < 0 else math.inf
         cyc = min(1.0, f * T / 2.0, f * t_env)
@@ -282,19 +313,14 @@ def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | N
     dt = 1.0 / fs
     N = Ys.shape[0]
     try:
-        lam, R, M = matrix_pencil(Ys, dt, order=order, max_order=max_order)
-        lam2, _, _ = matrix_pencil(Ys, dt, order=M, L=max(M + 2, int(N * 0.45)))
+        fit_ = _pencil(Ys, dt, order=order, max_order=max_order)
+        M = fit_[-1]
+        lam2 = _pencil(Ys, dt, order=M, L=max(M + 2, int(N * 0.45)))[0]
     except np.linalg.LinAlgError as e:      # an ill-posed window gives no estimate, never an error
         est.note = f"no fit: {e}"
         return est
     T = tt[-1] - tt[0]
-    full = np.zeros(len(channels))
-
-    def amp(i):
-        a = full.copy()
-        a[live] = 2 * np.abs(R[i]) * scale[live]
-        return a
-    modes, fit = _modes(lam, R, lam2, scale[live], Ys, dt, fmin, fmax, T, amplitude_of=amp)
+    modes, fit = _modes(fit_, lam2, scale[live], Ys, fmin, fmax, T, live)
     # shapes over every channel (0 for the ones left out)
     est.modes = [_widen(m, live) for m in modes]
     est.order, est.fit = M, fit
@@ -349,15 +375,14 @@ def ambient(t, Y, channels=None, t_start: float | None = None, t_end: float | No
     F = np.fft.rfft(Ys, nfft, axis=0)
     C = np.fft.irfft(F * np.conj(F[:, r])[:, None], nfft, axis=0)[:K + 1] / (n - np.arange(K + 1))[:, None]
     dt = 1.0 / fs
-    lam, R, M = matrix_pencil(C, dt, order=order, max_order=max_order)
-    lam2, _, _ = matrix_pencil(C, dt, order=M, L=max(M + 2, int((K + 1) * 0.45)))
-    full = np.zeros(len(channels))
-
-    def amp(i):
-        a = full.copy()
-        a[live] = 2 * np.abs(R[i]) * scale[live]
-        return a
-    modes, fit = _modes(lam, R, lam2, scale[live], C, dt, fmin, fmax, lags_s, amplitude_of=amp)
+    try:
+        fit_ = _pencil(C, dt, order=order, max_order=max_order)
+        M = fit_[-1]
+        lam2 = _pencil(C, dt, order=M, L=max(M + 2, int((K + 1) * 0.45)))[0]
+    except np.linalg.LinAlgError as e:      # an ill-posed window gives no estimate, never an error
+        est.note = f"no fit: {e}"
+        return est
+    modes, fit = _modes(fit_, lam2, scale[live], C, fmin, fmax, lags_s, live)
     est.modes = [_widen(m, live) for m in modes]
     est.order, est.fit = M, fit
     if not est.modes:

@@ -16,6 +16,9 @@ import pytest
 from bus_schemas import ControlCommand, FaultAck, FaultCommand, Status, Trace
 from gridmpc.runtime.dashboard import LiveView, _CleanView, make_app, plotly_js
 
+# an overflow or an invalid value in the view (its mode meter) is a defect, not noise in the log
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 GENS = list(range(1, 17))
 COLS = ["t"] + [f"omega_G{g}" for g in GENS] + [f"delta_G{g}" for g in GENS] + ["P_1_2", "Q_1_2", "P_9_8", "P_1_27"]
 

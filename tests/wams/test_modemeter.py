@@ -8,7 +8,10 @@ import pytest
 import scipy.linalg as sl
 from scipy.signal import lfilter
 
-from wams.modemeter import VALID, ambient, matrix_pencil, ringdown, sliding
+from wams.modemeter import VALID, ambient, matrix_pencil, resample, ringdown, sliding
+
+# an overflow or an invalid value inside the meter is a defect here, not noise in the log
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
 PMU_DT = 0.02     # 50 frames/s
 
@@ -182,3 +185,38 @@ def test_an_ill_posed_window_gives_a_note_not_an_exception(monkeypatch):
     monkeypatch.setattr(mm.np.linalg, "svd", fail)
     est = ringdown(t, Y, ["a", "b", "c"])
     assert est.modes == [] and est.note.startswith("no fit: SVD did not converge")
+
+
+@pytest.mark.parametrize("dt, t0", [(0.005, 0.005), (0.02, 0.005)])
+def test_resampling_keeps_both_ends_of_a_window_that_ends_at_the_newest_sample(dt, t0):
+    """The live view's case: the plant's rows (200/s) or the view's meter samples (50/s) stamped
+    by rounding, the window the last 10 s, ending at the last sample. The last resampled point
+    used to be the one before held flat (an arange dropped the filter grid's end to rounding): up
+    to 3 % of the amplitude off, and the pencil fitted it with a spurious pole growing 340-fold a
+    sample, whose powers overflowed."""
+    t = np.round(t0 + np.arange(int(round(12 / dt))) * dt, 6)
+    y = swing(t, 0.5, 0.02, 1.0)
+    lo, hi = t[-1] - 10.0, t[-1]
+    tt, Yr = resample(t, y[:, None], 10.0, lo, hi)
+    assert tt[0] == pytest.approx(lo) and tt[-1] == pytest.approx(hi) and tt.size == 101
+    assert np.abs(Yr[:, 0] - swing(tt, 0.5, 0.02, 1.0)).max() < 1e-3     # the filter at the ends: 4e-4
+    est = ringdown(t, y[:, None], t_start=lo, t_end=hi)
+    assert est.order == 3            # the swing (two poles) and the mean taken out (one)
+    m = est.dominant()
+    assert m.freq_hz == pytest.approx(0.5, rel=1e-5) and m.damping == pytest.approx(0.02, abs=1e-5)
+
+
+def test_a_growing_pole_whose_powers_square_past_the_float_range_is_fitted_without_overflow():
+    """|z| = 341 over 101 samples: z^100 ~ 1e253 is a float, its square is not (the columns' norm
+    overflowed). Referred to the window's end, its column is bounded; its residue at the start is ~0
+    and the others are exact."""
+    from wams.modemeter import _residues
+
+    k = np.arange(101)
+    z0 = 0.99 * np.exp(1j * 0.3)
+    spike = np.zeros(101)
+    spike[-1] = 0.03                      # what the pole fits: a step at the last sample
+    Y = np.column_stack([(2.0 * z0 ** k).real + spike, (0.5 * z0 ** k).real])
+    R = _residues(np.array([z0, np.conj(z0), 341.0 + 0j]), Y)
+    assert np.all(np.isfinite(R)) and abs(R[2, 0]) < 1e-200
+    assert np.allclose(np.abs(R[0]), [1.0, 0.25], rtol=1e-6)
