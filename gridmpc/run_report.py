@@ -282,7 +282,8 @@ def _stats_html(s: dict) -> str:
                                                   for n, v in ctrl.items()]))
     procs = s.get("processes") or {}
     if procs:
-        keys = ["state", "qp_us_median", "qp_us_p99", "mpc_failures", "fallback", "predicting", "dropped"]
+        keys = ["state", "last_reported_state", "qp_us_median", "qp_us_p99", "mpc_failures", "fallback", "predicting",
+                "dropped"]
         keys = [k for k in keys if any(k in v for v in procs.values())]
         out.append("<h4>Processes (last status)</h4>" + _table(["process"] + keys, [
             [html.escape(n)] + [_fmt(v.get(k)) for k in keys] for n, v in sorted(procs.items())]))

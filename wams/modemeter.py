@@ -22,7 +22,8 @@ the largest = 1 (the phase says which channels swing against which).
 
 Validity in [0, 1] of each mode: the product of (a) consistency -- the same pole found again by a
 second pencil of a different size (1 when within 1 % of |lambda|, falling to 0 at 10 %), (b) the
-signal-to-noise ratio of the mode against the fit's residual (0 at 0 dB, 1 at 20 dB and above) and
+signal-to-noise ratio of the mode against the fit's residual (ambient: or against the correlation
+estimate's standard error, when larger; 0 at 0 dB, 1 at 20 dB and above) and
 (c) cycles -- at least two periods in the window and an envelope that lasts at least one period.
 A mode with validity below 0.5 should not be reported as a measurement.
 """
@@ -228,9 +229,12 @@ def _consistency(lam: complex, other: np.ndarray) -> float:
 
 
 def _modes(fit_: tuple, lam2: np.ndarray, scale: np.ndarray, Ys: np.ndarray,
-           fmin: float, fmax: float, T: float, live: np.ndarray | None = None) -> tuple[list[Mode], float]:
+           fmin: float, fmax: float, T: float, live: np.ndarray | None = None,
+           floor: float = 0.0) -> tuple[list[Mode], float]:
     """Modes in the band from a pencil's result ``fit_`` (of :func:`_pencil`, on the scaled channels
-    Ys; ``scale``: the channels' RMS; ``live``: which of all channels those are)."""
+    Ys; ``scale``: the channels' RMS; ``live``: which of all channels those are). The noise of the
+    signal-to-noise ratio is the fit's residual RMS, or ``floor`` when that is larger (the
+    standard error of an estimated correlation function, which a fit of high order can follow)."""
     lam, z, Rs, Z, k0, _M = fit_
     R0 = _at_start(Rs, z, k0)
     N = Ys.shape[0]
@@ -238,7 +242,7 @@ def _modes(fit_: tuple, lam2: np.ndarray, scale: np.ndarray, Ys: np.ndarray,
     resid = Ys - fitted
     e_sig = float(np.sum(Ys ** 2))
     fit = 1.0 - float(np.sum(resid ** 2)) / e_sig if e_sig > 0 else float("nan")
-    noise_rms = math.sqrt(max(float(np.mean(resid ** 2)), 1e-30))
+    noise_rms = max(math.sqrt(max(float(np.mean(resid ** 2)), 1e-30)), floor)
     out = []
     for i, l in enumerate(lam):
         f = l.imag / (2 * math.pi)
@@ -382,7 +386,11 @@ def ambient(t, Y, channels=None, t_start: float | None = None, t_end: float | No
     except np.linalg.LinAlgError as e:      # an ill-posed window gives no estimate, never an error
         est.note = f"no fit: {e}"
         return est
-    modes, fit = _modes(fit_, lam2, scale[live], C, fmin, fmax, lags_s, live)
+    # Bartlett: the standard error of an estimated correlation (unit-RMS channels, n samples) is
+    # sqrt((1 + 2 sum_k rho_k^2) / n), rho the reference's normalized autocorrelation
+    rho = C[1:, r] / C[0, r] if C[0, r] > 0 else np.zeros(K)
+    floor = math.sqrt((1.0 + 2.0 * float(np.sum(rho ** 2))) / n)
+    modes, fit = _modes(fit_, lam2, scale[live], C, fmin, fmax, lags_s, live, floor=floor)
     est.modes = [_widen(m, live) for m in modes]
     est.order, est.fit = M, fit
     if not est.modes:

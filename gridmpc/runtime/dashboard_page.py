@@ -19,6 +19,8 @@ table{border-collapse:collapse;width:100%;font-size:13px;font-variant-numeric:ta
 td,th{border-bottom:1px solid #ddd;padding:3px 6px;text-align:left}th{color:#555;font-weight:600}
 .st-ok{color:#2e7d32;font-weight:600}.st-predicting{color:#ef6c00;font-weight:600}
 .st-fallback{color:#c62828;font-weight:600}.st-silent{color:#fff;background:#616161;font-weight:600}.st-stopped{color:#777}
+.st-lost{color:#fff;background:#b71c1c;font-weight:700}.why{font-size:11px;color:#777}
+#lost{padding:6px 12px;border-radius:4px;font-weight:600;background:#b71c1c;color:#fff}
 .low{color:#c62828;font-weight:700}.invalid{color:#999}
 #events{max-height:200px;overflow:auto;font-size:12px}
 #conn{font-size:12px;color:#cfd8dc}
@@ -27,6 +29,7 @@ td,th{border-bottom:1px solid #ddd;padding:3px 6px;text-align:left}th{color:#555
 <div>t = <span id="t-plant" class="big">–</span> s</div>
 <div id="run-state">waiting for data</div>
 <div id="alarm" class="alarm-off">no mode below threshold</div>
+<div id="lost" style="display:none"></div>
 <div id="conn">connecting</div></header>
 <main>
 <div>
@@ -39,7 +42,12 @@ td,th{border-bottom:1px solid #ddd;padding:3px 6px;text-align:left}th{color:#555
  <div class="card"><h2>Latest values</h2><table id="latest"><thead><tr><th>signal</th><th>value</th><th>at t [s]</th></tr></thead><tbody></tbody></table></div>
  <div class="card"><h2>Inter-area modes (0.1-1 Hz), threshold <span id="threshold"></span> %</h2>
   <table id="modes"><thead><tr><th>f [Hz]</th><th>damping [%]</th><th>largest on</th><th>validity</th></tr></thead><tbody></tbody></table>
-  <div id="mode-note" style="font-size:11px;color:#777"></div></div>
+  <div id="mode-note" style="font-size:11px;color:#777"></div>
+  <h2 style="margin-top:10px">Ambient estimate (correlations, last 300 s)</h2>
+  <table id="ambient"><thead><tr><th>f [Hz]</th><th>damping [%]</th><th>largest on</th><th>validity</th></tr></thead><tbody></tbody></table>
+  <div id="ambient-note" style="font-size:11px;color:#777"></div></div>
+ <div class="card"><h2>Mode shape over the bus frequencies (least-damped valid mode) [mHz, deg]</h2>
+  <div id="chart-shape" style="height:260px"></div><div id="shape-note" style="font-size:11px;color:#777"></div></div>
  <div class="card"><h2>Controllers</h2><table id="controllers"><thead><tr><th>area</th><th>state</th><th>mode</th><th>QP [ms]</th><th>data age [s]</th><th>estimator</th></tr></thead><tbody></tbody></table></div>
  <div class="card"><h2>Faults and events</h2><div id="chart-timeline" style="height:150px"></div><div id="events"></div></div>
 </div>
@@ -56,6 +64,10 @@ function fmt(v, d){return (v === null || v === undefined) ? "–" : Number(v).to
 function update(s){
   document.getElementById("t-plant").textContent = s.t.toFixed(2);
   document.getElementById("run-state").textContent = s.stopped ? "run finished" : "running";
+  const lost = s.controllers.filter(c => c.state === "lost").map(c => c.name);
+  const lb0 = document.getElementById("lost");
+  lb0.style.display = lost.length ? "" : "none";
+  lb0.textContent = lost.length ? "LOST: " + lost.join(", ") : "";
   document.getElementById("threshold").textContent = (100*s.threshold).toFixed(0);
   const al = document.getElementById("alarm");
   const low = s.modes.filter(m => m.alarm);
@@ -88,10 +100,30 @@ function update(s){
     `<td>${esc(m.signal)}</td><td>${m.validity.toFixed(2)}${m.valid ? "" : " (not valid)"}</td></tr>`).join("") ||
     `<tr><td colspan="4">no mode in the band</td></tr>`;
   document.getElementById("mode-note").textContent = "window " + s.mode_note;
+  const modeRows = (ms, none) => ms.map(m =>
+    `<tr class="${m.valid ? (m.alarm ? "low" : "") : "invalid"}"><td>${m.freq_hz.toFixed(3)}</td><td>${(100*m.damping).toFixed(1)}</td>` +
+    `<td>${esc(m.signal)}</td><td>${m.validity.toFixed(2)}${m.valid ? "" : " (not valid)"}</td></tr>`).join("") ||
+    `<tr><td colspan="4">${none}</td></tr>`;
+  document.querySelector("#ambient tbody").innerHTML = modeRows(s.ambient_modes, "no estimate yet");
+  document.getElementById("ambient-note").textContent = s.ambient_note;
+  const sh = s.mode_shape;
+  if (sh && sh.buses) {
+    const areas = [...new Set(sh.areas)];
+    Plotly.react("chart-shape", areas.map((a,i) => { const ix = sh.areas.map((x,j) => x === a ? j : -1).filter(j => j >= 0);
+      return {type:"scatterpolar", mode:"markers", name:a, r:ix.map(j => sh.amplitude_mhz[j]), theta:ix.map(j => sh.phase_deg[j]),
+              text:ix.map(j => "bus " + sh.buses[j]), hoverinfo:"text+r+theta", marker:{color:colours[i % colours.length], size:8}}; }),
+      {margin:{l:30,r:30,t:20,b:20}, legend:{orientation:"h"}, uirevision:"keep", polar:{radialaxis:{title:"mHz"}}}, cfg);
+    document.getElementById("shape-note").textContent = sh.freq_hz.toFixed(3) + " Hz at " + (100*sh.damping).toFixed(1) +
+      " %: buses in phase swing together, opposite ones against each other";
+  } else {
+    Plotly.react("chart-shape", [], {margin:{l:30,r:30,t:20,b:20}, uirevision:"keep", polar:{radialaxis:{title:"mHz"}}}, cfg);
+    document.getElementById("shape-note").textContent = "no valid mode with bus frequencies";
+  }
   // controllers
   document.querySelector("#controllers tbody").innerHTML = s.controllers.map(c => {
     const est = c.estimator ? Object.entries(c.estimator).map(([k,v]) => esc(k.replace("est_",""))+" "+esc(v)).join(", ") : "n/a";
-    return `<tr><td>${esc(c.name)}</td><td id="ctrl-${esc(c.name)}-state" class="st-${c.state}">${c.state}</td>` +
+    return `<tr><td>${esc(c.name)}</td><td><span id="ctrl-${esc(c.name)}-state" class="st-${c.state}">${c.state}</span>` +
+      (c.why ? `<div id="ctrl-${esc(c.name)}-why" class="why">${esc(c.why)}</div>` : "") + `</td>` +
       `<td id="ctrl-${esc(c.name)}-mode" data-t="${c.t_cmd}">${esc(c.mode ?? "–")}</td><td>${fmt(c.qp_ms, 2)}</td>` +
       `<td>${fmt(c.data_age_s, 2)}</td><td style="font-size:11px">${est}</td></tr>`; }).join("");
   // timeline

@@ -517,9 +517,15 @@ def _amend_summary(cfg: RunConfig, sup: Supervisor, sv, rc: int) -> None:
         if rc not in (2, 4, 130):
             print(f"launch: no summary.json: {why}", file=sys.stderr)
         return
+    died = [n for n, e in ends.items() if e["died"]]
     s.update({"rc": rc, "degraded": bool(lost), "controllers_lost": lost, "restarted": restarted,
-              "died": [n for n, e in ends.items() if e["died"]], "process_ends": ends,
-              "record_problems": problems})
+              "died": died, "process_ends": ends, "record_problems": problems})
+    # a process that died never said so: its last status ("running") is what it said before, not its state
+    for n in died:
+        p = s.setdefault("processes", {}).setdefault(n, {})
+        if "state" in p:
+            p["last_reported_state"] = p["state"]
+        p["state"] = "lost" if n in lost else "died"
     try:
         write_json(path, s)
     except OSError as exc:

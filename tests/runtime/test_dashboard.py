@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bus_schemas import ControlCommand, FaultAck, FaultCommand, Status, Trace
+from bus_schemas import FLAG_INVALID, ControlCommand, FaultAck, FaultCommand, MeasurementSet, PMUFrame, Status, Trace
+from gridmpc.runtime.dashboard import MODE_WINDOW as MODE_WINDOW_S
 from gridmpc.runtime.dashboard import LiveView, _CleanView, make_app, plotly_js
 
 # an overflow or an invalid value in the view (its mode meter) is a defect, not noise in the log
@@ -58,7 +59,8 @@ def view(ps70):
     from area_controller.areas import load_areas
     from plant.scenario import load_scenario
 
-    v = LiveView(ps70, load_areas("paper70-2areas", ps70), load_scenario("fault-bus1"), ["A1", "A2"])
+    v = LiveView(ps70, load_areas("paper70-2areas", ps70), load_scenario("fault-bus1"), ["A1", "A2"],
+                 clock=lambda: 0.0)      # wall time stands still: no heartbeat is old in wall time
     feed_trace(v, 0.0, 12.0)
     for k in range(120):
         t = round(k * 0.1, 6)
@@ -118,6 +120,182 @@ def test_a_predicting_controller_and_one_in_fallback():
     assert v.snapshot()["strip"]["speeds"].keys() == {"omega_coi_all"}
 
 
+# bus frequencies of a known mode: A2's buses swing against A1's (60 Hz + gain * dx/dt of the swing)
+FREQ_GAIN = {("A1", 1): -0.004, ("A1", 2): -0.002, ("A2", 30): 0.006, ("A2", 31): 0.003}
+
+
+def feed_pdc(view, t0, t1, x, invalid_bus=None, dt=1 / 60):
+    """MeasurementSets of both areas at 60 frames/s: bus frequency 60 + gain x(t) [Hz]."""
+    seq = 0
+    for t in np.round(np.arange(t0, t1 - 1e-9, dt) + dt, 6):
+        for area in ("A1", "A2"):
+            seq += 1
+            fr = tuple(PMUFrame(sender="plant", seq=seq, t_meas=float(t), t_send=float(t), pmu_id=f"B{b}", area=area,
+                                bus=b, vm=1.0, va=0.0, freq=float(60.0 + g * x(t)), rocof=0.0,
+                                flags=FLAG_INVALID if b == invalid_bus else 0)
+                       for (a, b), g in FREQ_GAIN.items() if a == area)
+            view.on_message("pdc", MeasurementSet(sender="wams", seq=seq, t_meas=float(t), t_send=float(t), area=area,
+                                                  complete=True, missing=(), frames=fr))
+
+
+def test_bus_frequencies_are_mode_meter_channels_with_the_mode_shape_across_the_buses():
+    """A 0.5 Hz swing at 2 % on the ties and on four buses' frequencies (A2's against A1's, gains
+    known): the meter takes the frequencies as channels, finds the mode, and its shape over the
+    buses has the gains' ratios and A2 in antiphase with A1; a bus whose frames are all invalid is
+    no channel."""
+    zeta, f = 0.02, 0.5
+    wn = 2 * np.pi * f / np.sqrt(1 - zeta ** 2)
+
+    def x(t):
+        return np.exp(-zeta * wn * t) * np.sin(2 * np.pi * f * t)
+    v = LiveView(None, None, None, ["A1"], clock=lambda: 0.0)
+    feed_trace(v, 0.0, 12.0)
+    feed_pdc(v, 0.0, 12.0, x, invalid_bus=2)
+    v.run_meter()
+    s = v.snapshot()
+    assert "3 bus frequencies" in s["mode_note"]
+    m = [x for x in s["modes"] if x["valid"]][0]
+    assert m["freq_hz"] == pytest.approx(0.5, rel=0.01) and m["damping"] == pytest.approx(0.02, abs=0.003)
+    sh = s["mode_shape"]
+    assert sh["buses"] == [1, 30, 31] and sh["areas"] == ["A1", "A2", "A2"]
+    amp = dict(zip(sh["buses"], sh["amplitude_mhz"]))
+    ph = dict(zip(sh["buses"], sh["phase_deg"]))
+    # the amplitude at the window start of 1e3 * gain * x's envelope there (the window: the last 10 s)
+    env = np.exp(-zeta * wn * (12.0 - MODE_WINDOW_S))
+    for b, g in ((1, -0.004), (30, 0.006), (31, 0.003)):
+        assert amp[b] == pytest.approx(1e3 * abs(g) * env, rel=0.02)
+    assert abs(ph[30]) < 1.0 and abs(ph[31]) < 1.0 and abs(abs(ph[1]) - 180.0) < 1.0
+    json.dumps(_CleanView(v).snapshot(), allow_nan=False)
+
+
+def ambient_swing(T, f=0.5, zeta=0.06, fs=50.0, seed=4):
+    """A second-order mode driven by white noise (exact discretization), at fs for T s."""
+    import scipy.linalg as sl
+    from scipy.signal import lfilter
+
+    wn = 2 * np.pi * f / np.sqrt(1 - zeta ** 2)
+    Ad = sl.expm(np.array([[0, 1], [-wn ** 2, -2 * zeta * wn]]) / fs)
+    den = np.poly(np.linalg.eigvals(Ad)).real
+    x = lfilter([0, 1], den, np.random.default_rng(seed).standard_normal(int(T * fs)))
+    return np.arange(1, x.size + 1) / fs, x / np.std(x)
+
+
+def test_the_ambient_estimate_finds_a_noise_driven_mode_in_the_live_data():
+    """Ambient data (no disturbance: a mode of 0.5 Hz at 6 % driven by white noise) on the tie and
+    the bus frequencies for 320 s: the ambient estimate over the last 300 s finds it (single seed;
+    the spread over seeds of a 300 s window: about 1 % and 1.3 points), and says before 200 s that
+    it needs more data."""
+    t, x = ambient_swing(320.0)
+    v = LiveView(None, None, None, ["A1"], clock=lambda: 0.0)
+
+    def feed(a, b):
+        k = (t > a) & (t <= b)
+        rows = np.zeros((k.sum(), len(COLS)))
+        rows[:, 0] = t[k]
+        rows[:, 1:17] = 1.0
+        rows[:, 33] = -1.0 + 0.05 * x[k]
+        rows[:, 36] = 0.05
+        for i in range(0, rows.shape[0], 10):
+            r = rows[i:i + 10]
+            v.on_message("trace", Trace(sender="plant", seq=i + 1, t_meas=float(r[-1, 0]), t_send=0.0,
+                                        columns=tuple(COLS), data=r.ravel()))
+        feed_pdc(v, a, b, lambda tt: np.interp(tt, t, x))
+    feed(0.0, 100.0)
+    v.run_ambient()
+    assert v.snapshot()["ambient_note"].startswith("needs 200 s of data (has 100 s)")
+    assert v.snapshot()["ambient_modes"] == []
+    feed(100.0, 320.0)
+    v.run_ambient()
+    s = v.snapshot()
+    valid = [m for m in s["ambient_modes"] if m["valid"]]
+    assert valid, s["ambient_modes"]
+    assert len(valid) == 1, s["ambient_modes"]        # the others are within the estimate's noise
+    m = valid[0]
+    assert m["freq_hz"] == pytest.approx(0.5, rel=0.03) and m["damping"] == pytest.approx(0.06, abs=0.03)
+    assert not m["alarm"] and not s["alarm"]
+    assert s["ambient_note"].startswith("20-320 s")
+
+
+class Clock:
+    """A wall clock the test moves."""
+
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def status(process, t, state="running"):
+    return Status(sender=process, seq=int(t * 10) + 1, t_meas=t, t_send=1.0, process=process, state=state,
+                  counters={}, note="")
+
+
+def states(v):
+    return {c["name"]: (c["state"], c["why"]) for c in v.snapshot()["controllers"]}
+
+
+def test_a_killed_controller_is_lost_and_stays_lost_after_the_run():
+    """Its liveliness token goes while the run is going, with no "stopped" status of its own: lost
+    (its last status still says "running"), also once the plant has stopped; the other one, which
+    stops cleanly, is "stopped"; a restarted one (token back, commands again) is ok again."""
+    clk = Clock()
+    v = LiveView(None, None, None, ["A1", "A2"], clock=clk)
+    v.set_alive({"plant", "A1", "A2"})
+    feed_trace(v, 0.0, 3.0)
+    for k in range(31):
+        v.on_message("ctrl", cmd("A1", k * 0.1, "mpc"))
+        v.on_message("ctrl", cmd("A2", k * 0.1, "mpc"))
+    v.on_message("status", status("A2", 2.9))
+    assert {n: s for n, (s, _w) in states(v).items()} == {"A1": "ok", "A2": "ok"}
+    v.set_alive({"plant", "A1"})                   # A2 killed
+    st = states(v)
+    assert st["A2"] == ("lost", "liveliness token gone at t=3.00 s") and st["A1"][0] == "ok"
+    assert v.status["A2"]["state"] == "running"    # what it said last
+    v.on_message("status", status("A1", 3.0, "stopped"))
+    v.on_message("status", status("plant", 3.0, "stopped"))
+    v.set_alive({"plant"})                         # A1 ends cleanly after the plant's stop
+    clk.now += 60.0
+    st = states(v)
+    assert st["A2"][0] == "lost" and st["A1"] == ("stopped", "")
+    # a restart: the token is back and it answers again
+    v2 = LiveView(None, None, None, ["A2"], clock=clk)
+    v2.set_alive({"A2"})
+    feed_trace(v2, 0.0, 2.0)
+    v2.on_message("ctrl", cmd("A2", 2.0, "mpc"))
+    v2.set_alive(set())
+    assert states(v2)["A2"][0] == "lost"
+    v2.set_alive({"A2"})
+    assert states(v2)["A2"][0] == "ok"
+
+
+def test_a_controller_nothing_is_heard_from_is_lost_only_when_old_in_sim_and_in_wall_time():
+    """No liveliness information (or a hung process whose token stays): lost when its last command
+    or status is more than LOST_SIM_S old in sim time and LOST_WALL_S in wall time; only one of the
+    two is a slow plant (sim time stands) or a fast one (wall time short): silent, not lost."""
+    from gridmpc.runtime.dashboard import LOST_SIM_S, LOST_WALL_S
+
+    clk = Clock()
+    v = LiveView(None, None, None, ["A1"], clock=clk)
+    feed_trace(v, 0.0, 2.0)
+    v.on_message("ctrl", cmd("A1", 2.0, "mpc"))
+    clk.now += LOST_WALL_S + 1.0                   # wall time passes, the plant stands still
+    assert states(v)["A1"][0] == "ok"
+    feed_trace(v, 2.0, 2.0 + LOST_SIM_S + 1.0)     # sim time passes too
+    assert states(v)["A1"] == ("lost", f"nothing heard for {LOST_WALL_S + 1:.1f} s ({LOST_SIM_S + 1:.1f} s of sim time)")
+    v.on_message("status", status("plant", v.t, "stopped"))
+    clk.now += 100.0
+    assert states(v)["A1"][0] == "lost"            # it stays lost after the run
+    w = LiveView(None, None, None, ["A1"], clock=clk)
+    feed_trace(w, 0.0, 2.0)
+    w.on_message("ctrl", cmd("A1", 2.0, "mpc"))
+    feed_trace(w, 2.0, 2.0 + LOST_SIM_S + 1.0)     # sim time runs, wall time does not
+    assert states(w)["A1"][0] == "silent"
+    w.on_message("status", status("A1", w.t))      # a heartbeat: heard again
+    clk.now += LOST_WALL_S + 1.0
+    assert states(w)["A1"][0] == "silent"
+
+
 def free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -170,7 +348,8 @@ def _chromium():
 def test_a_browser_shows_what_the_bus_carries(tmp_path):
     """During a short launch (held to real time) Chromium loads the page; once it shows live data,
     the tie flow it shows equals the Trace row of that time on the bus, and a controller's mode the
-    ControlCommand of that time; a screenshot is saved."""
+    ControlCommand of that time. Controller A2 is killed at 5 s (its last status says "running"):
+    the page shows it lost, with the reason, and a banner; a screenshot is saved."""
     chromium, driver = _chromium()
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
@@ -186,6 +365,10 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     cfg.run.duration = 14.0
     cfg.run.max_speed = 1.0
     cfg.run.startup_s = 120.0       # the processes start slowly on a busy machine
+    sc = tmp_path / "kill.toml"
+    sc.write_text('extends = "fault-bus1"\nname = "kill-a2"\nduration = 14.0\n'
+                  '[[inject]]\nat = 5.0\nkind = "proc_kill"\nprocess = "A2"\n')
+    cfg.run.scenario = str(sc)
     res = {}
     th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False, dashboard=port)))
     th.start()
@@ -243,6 +426,18 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
                 seen = (float(got[0]), float(got[1]), got[2], float(got[3]), got[4], got[5])
                 break
             time.sleep(0.3)
+        lost, after_end = None, 0
+        while seen is not None and time.monotonic() < end and after_end < 5:
+            after_end += not th.is_alive()      # the page keeps what it showed last
+            got = browser.execute_script("""
+                const st = document.getElementById("ctrl-A2-state"), why = document.getElementById("ctrl-A2-why"),
+                      b = document.getElementById("lost"), t = document.getElementById("t-plant");
+                if (!st || st.textContent !== "lost") return null;
+                return [st.textContent, why ? why.textContent : "", b.textContent, b.style.display, t.textContent];""")
+            if got:
+                lost = got
+                break
+            time.sleep(0.3)
         browser.save_screenshot(str(tmp_path / "dashboard.png"))
         if seen is None:
             log = (tmp_path / "run" / "logs" / "dashboard.log")
@@ -257,7 +452,16 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
         th.join(timeout=120)
         stop.set()
         lt.join(timeout=10)
-    assert res.get("rc") == 0
+    assert res.get("rc") == 5                # degraded: a controller was lost
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["controllers_lost"] == ["A2"]
+    assert summary["processes"]["A2"]["state"] == "lost"
+    assert summary["processes"]["A2"]["last_reported_state"] in ("running", "degraded", "fallback")
+    # the page said so while the run was going, and why
+    assert lost is not None, "the page never showed A2 lost"
+    state_text, why, banner, display, t_page = lost
+    assert why.startswith("liveliness token gone at t=") and float(why.split("t=")[1].split()[0]) >= 5.0 - 0.11
+    assert banner == "LOST: A2" and display != "none" and float(t_page) >= 5.0
     # what the page showed is what the bus carried at that time
     t_key = round(t_shown, 6)
     assert t_key in rows, f"t={t_shown} not among the Trace rows on the bus"

@@ -102,8 +102,13 @@ def test_ambient_estimates_a_noise_driven_mode():
     f, z = [], []
     for seed in range(6):
         t, Y = ambient_data(seed)
-        m = ambient(t, Y, ["x", "dx"], lags_s=3.0).dominant(fmin=0.3, fmax=0.7)
+        est = ambient(t, Y, ["x", "dx"], lags_s=3.0)
+        m = est.dominant(fmin=0.3, fmax=0.7)
         assert m is not None and abs(m.freq_hz - 0.5) < 0.01 and abs(m.damping - 0.06) < 0.02
+        # the mode is valid, and no other pole is: their share is below the correlation estimate's
+        # standard error (against the fit's residual alone, an order-7 fit made some look valid)
+        assert m.validity >= VALID
+        assert all(abs(x.freq_hz - 0.5) < 0.01 for x in est.modes if x.validity >= VALID and 0.1 <= x.freq_hz <= 2.0)
         f.append(m.freq_hz)
         z.append(m.damping)
     assert np.mean(f) == pytest.approx(0.5, rel=4e-3)
