@@ -315,6 +315,7 @@ class RecorderProcess:
         s["qp_ms_p99"] = float(max(p99)) / 1e3 if p99 else None
         s["qp_failures"] = int(sum(v.get("mpc_failures", 0) + v.get("mpc_late", 0) + v.get("mpc_nonfinite", 0)
                                    for v in ctrl.values()))
+        s["qp_solves"] = int(sum(v.get("mpc_solves", 0) for v in ctrl.values()))     # as in `gridmpc run`
         s["messages"] = dict(self.counts)
         s["command_latency_ms"] = {a: {"n": len(v), "median": float(np.median(v) * 1e3), "p99": float(np.percentile(v, 99) * 1e3),
                                        "max": float(np.max(v) * 1e3)} for a, v in self.latency.items() if v}

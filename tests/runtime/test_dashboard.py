@@ -456,6 +456,7 @@ def test_a_browser_shows_what_the_bus_carries(tmp_path):
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["controllers_lost"] == ["A2"]
     assert summary["processes"]["A2"]["state"] == "lost"
+    assert summary["qp_solves"] >= summary["processes"]["A1"]["mpc_solves"] > 0     # the report's "QP solves"
     assert summary["processes"]["A2"]["last_reported_state"] in ("running", "degraded", "fallback")
     # the page said so while the run was going, and why
     assert lost is not None, "the page never showed A2 lost"
