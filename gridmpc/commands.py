@@ -328,10 +328,17 @@ def cmd_launch(args) -> int:
         cfg.bus.tls, cfg.bus.tls_dir = True, args.tls_dir or ""
     cfg.mpc.update(_mpc_kw(args))
     cfg.validate()
+    if args.dashboard_wait is not None:
+        from plant.errors import GridMPCError
+
+        if not 0 <= args.dashboard_wait <= 3600:
+            raise GridMPCError(f"--dashboard-wait must be within 0..3600 s, got {args.dashboard_wait:g}")
+        if args.dashboard is None:
+            raise GridMPCError("--dashboard-wait needs --dashboard PORT")
     if args.dashboard is not None:
         check_port(args.dashboard)
         print(f"launch: dashboard on http://127.0.0.1:{args.dashboard}/", flush=True)
-    rc = launch(cfg, progress=not args.quiet, dashboard=args.dashboard)
+    rc = launch(cfg, progress=not args.quiet, dashboard=args.dashboard, dashboard_wait=args.dashboard_wait or 0.0)
     from .stops import STOP_CODES, stop_line
 
     if rc in STOP_CODES:
@@ -688,6 +695,9 @@ def register_processes(sub) -> None:
     la.add_argument("--dashboard", type=int, default=None, metavar="PORT",
                     help="also serve the live operator view (gridmpc dashboard) on http://127.0.0.1:PORT/ "
                          "(default: none)")
+    la.add_argument("--dashboard-wait", dest="dashboard_wait", type=float, default=None, metavar="S",
+                    help="with --dashboard: before the first step, wait up to S seconds for a browser to open "
+                         "the page, so that it sees the whole run (default 0: do not wait)")
     la.add_argument("--tls", action="store_true",
                     help="every Zenoh link over TLS with mutual certificates: a fresh CA and one certificate per "
                          "process in OUT/tls (needs the openssl command)")

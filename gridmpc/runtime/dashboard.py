@@ -100,6 +100,7 @@ class LiveView:
         self.ever_alive: set[str] = set()     # processes whose token has been seen
         self.gone: dict[str, tuple] = {}      # process -> (sim t, run stopped?) when its token went
         self.counts = {"trace": 0, "rows": 0, "ctrl": 0, "status": 0, "fault": 0, "pdc": 0}
+        self.viewers = 0                      # pages connected to the websocket now
         self._plan = None
 
     @staticmethod
@@ -110,6 +111,11 @@ class LiveView:
         """A command or a status of controller entry ``c`` at sim time ``t`` (under the lock)."""
         c["heard_t"] = t if c["heard_t"] is None else max(c["heard_t"], t)
         c["heard_wall"] = self.clock()
+
+    def viewer(self, delta: int) -> None:
+        """A page connected (+1) to the websocket or left it (-1)."""
+        with self.lock:
+            self.viewers += delta
 
     def set_alive(self, alive) -> None:
         """The processes holding a liveliness token now (from the bus)."""
@@ -451,7 +457,7 @@ class LiveView:
                 "alarm": any(m["alarm"] for m in self.modes),
                 "controllers": self.controller_rows(),
                 "timeline": self.timeline(),
-                "counts": dict(self.counts),
+                "counts": dict(self.counts), "viewers": self.viewers,
             }
         return snap
 
@@ -500,6 +506,7 @@ def make_app(view: LiveView, rate: float = 5.0, title: str = "gridmpc"):
     async def ws(websocket):
         await websocket.accept()
         period = 1.0 / rate
+        view.viewer(+1)
         try:
             while True:
                 t0 = time.monotonic()
@@ -507,6 +514,8 @@ def make_app(view: LiveView, rate: float = 5.0, title: str = "gridmpc"):
                 await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
         except (WebSocketDisconnect, RuntimeError, ConnectionError):
             return
+        finally:
+            view.viewer(-1)
 
     return Starlette(routes=[Route("/", index), Route("/plotly.min.js", plotly_file), Route("/api/state", state),
                              WebSocketRoute("/ws", ws)])
@@ -604,3 +613,6 @@ class _CleanView:
 
     def snapshot(self) -> dict:
         return _clean(self.view.snapshot())
+
+    def viewer(self, delta: int) -> None:
+        self.view.viewer(delta)

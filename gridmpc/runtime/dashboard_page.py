@@ -116,7 +116,7 @@ function update(s){
     document.getElementById("shape-note").textContent = sh.freq_hz.toFixed(3) + " Hz at " + (100*sh.damping).toFixed(1) +
       " %: buses in phase swing together, opposite ones against each other";
   } else {
-    Plotly.react("chart-shape", [], {margin:{l:30,r:30,t:20,b:20}, uirevision:"keep", polar:{radialaxis:{title:"mHz"}}}, cfg);
+    Plotly.react("chart-shape", [{type:"scatterpolar", r:[], theta:[]}], {showlegend:false, margin:{l:30,r:30,t:20,b:20}, uirevision:"keep", polar:{radialaxis:{title:"mHz"}}}, cfg);
     document.getElementById("shape-note").textContent = "no valid mode with bus frequencies";
   }
   // controllers
@@ -139,10 +139,19 @@ function update(s){
   document.getElementById("events").innerHTML = s.timeline.slice().reverse().map(e =>
     `<div><b>${e.t === null ? "?" : e.t.toFixed(2)}</b> ${esc(e.kind)}: ${esc(e.what)}${e.accepted === false ? " (refused)" : ""}</div>`).join("");
 }
+let latest = null, pending = false;
+function draw(){
+  pending = false;
+  const d = latest; latest = null;
+  if (d === null) return;
+  try { update(JSON.parse(d)); } catch (e) { document.getElementById("conn").textContent = "display error: " + e; }
+}
 function connect(){
   const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
   ws.onopen = () => { document.getElementById("conn").textContent = "live, " + RATE + " updates/s"; };
-  ws.onmessage = (ev) => { try { update(JSON.parse(ev.data)); } catch (e) { document.getElementById("conn").textContent = "display error: " + e; } };
+  // draw the newest snapshot only: on a busy machine a redraw can take longer than the update
+  // period, and drawing every one would queue them up (the page falls behind, the browser stalls)
+  ws.onmessage = (ev) => { latest = ev.data; if (!pending) { pending = true; setTimeout(draw, 0); } };
   ws.onclose = () => { document.getElementById("conn").textContent = "disconnected, retrying"; setTimeout(connect, 1000); };
 }
 connect();

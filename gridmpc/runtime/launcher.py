@@ -362,7 +362,7 @@ class Supervision:
 
 
 def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = None,
-           dashboard: int | None = None) -> int:
+           dashboard: int | None = None, dashboard_wait: float = 0.0) -> int:
     """Run the distributed system; returns 0 on success, 5 when the run completed degraded (a
     controller was lost: it died and was not running at the end), 6 when it completed but the record
     is incomplete (a write error: full disk, permissions), 3 on a timeout, 2 when the plant, WAMS or
@@ -370,7 +370,8 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
     the run before its end (a loss of synchronism or an island that cannot be simulated; a failed
     network solution: :mod:`gridmpc.stops`; the record up to the stop is complete). ``dashboard``: a port on
     127.0.0.1 to serve the live operator view on (:mod:`gridmpc.runtime.dashboard`, a child like the
-    others, stopped at the end)."""
+    others, stopped at the end); ``dashboard_wait``: seconds to wait before the first step for a
+    page to be connected to it (0: none)."""
     from plant.scenario import load_scenario
 
     from .context import check_run
@@ -399,7 +400,7 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
                 print(f"launch: fault schedule: {p}", file=sys.stderr)
             return 4
         if dashboard is not None:
-            _wait_for_dashboard(sup, int(dashboard), cfg.run.startup_s)
+            _wait_for_dashboard(sup, int(dashboard), cfg.run.startup_s, dashboard_wait)
         sv.start()
         limit = wall_limit or (cfg.run.startup_s + 60 + cfg.run.duration * (30.0 if cfg.run.clock == "lockstep"
                                                                             else 2.0 / cfg.run.speed))
@@ -469,20 +470,39 @@ def launch(cfg: RunConfig, progress: bool = True, wall_limit: float | None = Non
     return rc
 
 
-def _wait_for_dashboard(sup: Supervisor, port: int, timeout: float) -> None:
+def _wait_for_dashboard(sup: Supervisor, port: int, timeout: float, viewer_s: float = 0.0) -> None:
     """Before the first step, wait (at most ``timeout`` s) for the live view to serve, so that it
-    shows the run from its start; once the run goes, nothing waits for it."""
+    shows the run from its start, and then (at most ``viewer_s`` s) for a page to be connected to
+    it; once the run goes, nothing waits for it."""
+    import json
+    import urllib.request
+
     end = time.monotonic() + timeout
     p = sup.children.get("dashboard")
+    served = False
     while time.monotonic() < end and p is not None and p.poll() is None:
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
+                served = True
+                break
         except OSError:
             time.sleep(0.2)
-    why = f"exited with code {p.poll()}" if p is not None and p.poll() is not None else f"not serving after {timeout:g} s"
-    print(f"launch: dashboard {why}; the run goes on without it (log: {sup.cfg.run.out}/logs/dashboard.log)",
-          file=sys.stderr)
+    if not served:
+        why = f"exited with code {p.poll()}" if p is not None and p.poll() is not None else f"not serving after {timeout:g} s"
+        print(f"launch: dashboard {why}; the run goes on without it (log: {sup.cfg.run.out}/logs/dashboard.log)",
+              file=sys.stderr)
+        return
+    end = time.monotonic() + viewer_s
+    while time.monotonic() < end and p.poll() is None:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/state", timeout=2.0) as r:
+                if json.loads(r.read()).get("viewers", 0) > 0:
+                    return
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.2)
+    if viewer_s > 0:
+        print(f"launch: no page connected to the dashboard within {viewer_s:g} s; the run goes on", file=sys.stderr)
 
 
 def lost_and_restarted(cfg: RunConfig, sup: Supervisor) -> tuple[list[str], list[str], dict]:
