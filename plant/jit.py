@@ -247,7 +247,7 @@ def _device_rhs(x, u, V, D, N, dx):
     """The network devices' derivatives (svc_step, lmod_step, motor_step inside their limits)."""
     (svc_xB, svc_xC, svc_u, svc_hasll, svc_ll, svc_Tb, svc_K, svc_T, svc_vref, _bmin, _bmax,
      lm_x, lm_u, lm_K, lm_T, _gmin, _gmax, mo_x0, mo_y, mo_z, mo_dX, mo_iT0, mo_H, mo_f1, mo_f2, mo_i1,
-     mo_i2, omega_b) = D
+     mo_i2, omega_b) = D[:28]
     svc_node, mo_node = N[20], N[22]
     for k in range(svc_xB.shape[0]):
         err = svc_vref[k] + u[svc_u[k]] - abs(V[svc_node[k]])
@@ -403,6 +403,12 @@ def _stage(x, u, pf, pf_given, M, Fz, N, D, S, has_anchor, ca, Va, V0, corr, has
             W[o_te + 3 * ng + g] = (sat[0, g] * eqp + sat[1, g]) * eqp + sat[2, g]
         else:
             W[o_te + 3 * ng + g] = eqp
+    dc2_x, dc2_gen, dc2_lo, dc2_hi = D[28], D[29], D[30], D[31]
+    for k in range(dc2_x.shape[0]):       # a DC2's V_R limits scale with its terminal voltage
+        et = W[nx + ng + dc2_gen[k]]
+        v = x[dc2_x[k]]
+        if v > dc2_hi[k] * et or v < dc2_lo[k] * et:
+            return LIMITS, it, pred
     W[:nx] = x
     o_u = nx + 2 * ng
     W[o_u:o_u + nu] = u
@@ -620,7 +626,7 @@ class StepKernel:
     @staticmethod
     def _devices(ps) -> tuple:
         """The network devices' data (SVCs, load modulation, motors): state and input positions and
-        parameters, as their modules take them."""
+        parameters, as their modules take them; then the DC2 exciters' V_R limits (times V_t)."""
         a = np.ascontiguousarray
         f = lambda v: a(v, float)        # noqa: E731
         i64 = lambda v: a(v, np.int64)   # noqa: E731
@@ -632,7 +638,9 @@ class StepKernel:
                 f(lm.Gmax))
         mot = (int(ps.slices["mot"].start), a(1.0 / mo.z_sys, complex), a(mo.rs + 1j * mo.Xsp, complex), f(mo.dX),
                f(mo.iT0), f(mo.H), f(ps.mot_f1), f(ps.mot_f2), f(mo.i1), f(mo.i2), float(mo.omega_b))
-        return svc + lmod + mot
+        fd = ps._fused
+        dc2 = (i64(fd.dc2_x), i64(fd.dc2_gen), f(fd.dc2_lo), f(fd.dc2_hi))
+        return svc + lmod + mot + dc2
 
     @staticmethod
     def _st3(ps) -> tuple:

@@ -317,7 +317,7 @@ class PowerSystem:
         Ig = net.gen_currents(psi, Vn)
         alg = mac.machine_algebraic(m, psid, psiq, e, Ig)
         fc = self._fused
-        if fc is not None and fc.within_limits(x):
+        if fc is not None and fc.within_limits(x, alg.eterm):
             vex, pm, pss_out = fc.evaluate(x, alg, u, pss_field, self.sat_on, dx)
         else:
             vex, pm, pss_out = self._controls(x, u, xm, alg, pss_field, dx)

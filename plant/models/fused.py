@@ -19,8 +19,8 @@ PSS outputs fed to the field in PST's compat stage ordering, 1 and 0; stage 2 ad
 stage-1 outputs. When a limited state (E_fd of a static exciter with TA, V_R of a DC exciter, a TCSC
 susceptance) is outside its limits the device modules are used instead, so the anti-windup and
 PST's ordering quirks have one definition; so they are for configurations this form does not
-cover (power-input PSSs, DC2 exciters, DC exciters without TA or TE), see :attr:`FusedDynamics.ok`;
-an ST3 exciter's V_R is among the limited states.
+cover (power-input PSSs, DC exciters without TA or TE), see :attr:`FusedDynamics.ok`; an ST3
+exciter's V_R is among the limited states, a DC2's with its limits times the terminal voltage.
 """
 from __future__ import annotations
 
@@ -64,8 +64,7 @@ class FusedDynamics:
         self.ps = ps
         m, se, dc, pss, gv, tc = ps.mac, ps.sexc, ps.dexc, ps.pss, ps.gov, ps.tcsc
         ng, nx, nu, npss = m.n, ps.n_states, ps.n_inputs, pss.n
-        self.ok = not (np.any(pss.power_input) or np.any(dc.dc2) or not np.all(dc.has_TA)
-                       or not np.all(dc.has_TE))
+        self.ok = not (np.any(pss.power_input) or not np.all(dc.has_TA) or not np.all(dc.has_TE))
         if not self.ok:
             return
         # signal layout of stage 1
@@ -229,10 +228,13 @@ class FusedDynamics:
             lim_i.append(ps.slices["sexc"].start + 2 * se.n + i)
             lim_lo.append(se.Efd_min[i])
             lim_hi.append(se.Efd_max[i])
-        for i in range(dc.n):
+        for i in range(dc.n):   # a DC2's limits scale with its terminal voltage: checked with it (dc2_*)
             lim_i.append(ps.slices["dexc"].start + 2 * dc.n + i)
-            lim_lo.append(dc.VRmin[i])
-            lim_hi.append(dc.VRmax[i])
+            lim_lo.append(-np.inf if dc.dc2[i] else dc.VRmin[i])
+            lim_hi.append(np.inf if dc.dc2[i] else dc.VRmax[i])
+        k2 = np.flatnonzero(dc.dc2)
+        self.dc2_x = ps.slices["dexc"].start + 2 * dc.n + k2
+        self.dc2_gen, self.dc2_lo, self.dc2_hi = dc.gen[k2], dc.VRmin[k2], dc.VRmax[k2]
         for i in range(tc.n):
             lim_i.append(ps.slices["tcsc"].start + i)
             lim_lo.append(tc.Bmin[i])
@@ -278,8 +280,17 @@ class FusedDynamics:
                 idx[r, j] = k
         return C, idx
 
-    def within_limits(self, x: np.ndarray) -> bool:
-        """True when no limited state is outside its limits (the linear form then holds exactly)."""
+    def within_limits(self, x: np.ndarray, eterm: np.ndarray | None = None) -> bool:
+        """True when no limited state is outside its limits (the linear form then holds exactly);
+        a DC2 exciter's V_R limits are VRmax, VRmin times its machine's terminal voltage ``eterm``
+        (without it, a case with DC2 exciters is never within)."""
+        if self.dc2_x.size:
+            if eterm is None:
+                return False
+            et = eterm[self.dc2_gen]
+            v = x[self.dc2_x]
+            if _any(v > self.dc2_hi * et) or _any(v < self.dc2_lo * et):
+                return False
         if not self.lim_i.size:
             return True
         v = x[self.lim_i]

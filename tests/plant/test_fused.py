@@ -31,7 +31,7 @@ def test_fused_controls_equal_the_device_modules(case, request):
         x = sim.x + rng.normal(0, 1e-3, ps.n_states)
         u = rng.normal(0, 0.05, ps.n_inputs)
         pf = rng.normal(0, 0.01, ps.pss.n) if k % 2 else None
-        if not ps._fused.within_limits(x):
+        if not ps._fused.within_limits(x, ps.eterm0):
             continue
         (d1, e1), (d2, e2) = _both(ps, x, u, sim.net, sim.Vn, pf)
         scale = 1.0 + np.abs(d2).max()
@@ -84,10 +84,34 @@ def test_fused_with_st3_and_network_devices_equals_the_device_modules(tmp_path):
     for _ in range(8):
         x = ps.x0 + rng.normal(0, 1e-3, ps.n_states) * ps.active
         u = rng.normal(0, 0.01, ps.n_inputs)
-        if not ps._fused.within_limits(x):
+        if not ps._fused.within_limits(x, ps.eterm0):
             continue
         (d1, e1), (d2, e2) = _both(ps, x, u, net, ps.Vn0)
         np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-11 * (1.0 + np.abs(d2).max()))
         np.testing.assert_allclose(e1.vex, e2.vex, rtol=0, atol=1e-11)
         checked += 1
     assert checked >= 6
+
+
+def test_dc2_limits_scale_with_the_terminal_voltage(tmp_path):
+    """A DC2 exciter (exc_con type 2): inside its limits times V_t the fused evaluation equals the
+    modules'; a V_R inside VRmax but above VRmax V_t is outside (the modules' anti-windup)."""
+    from plant.case import load_case
+    from plant.system import PowerSystem
+    from tests.plant.test_jit import NO_NC
+
+    p = tmp_path / "dc2.m"
+    p.write_text(NO_NC.replace("exc_con = [0 1 0.01 50 0 0 0 5 -5];",
+                               "exc_con = [2 1 0.01 46.0 0.06 0 0 5.0 -5.0 0.0 0.46 3.1 0.33 2.3 0.1 0.1 1.0];"))
+    ps = PowerSystem(load_case(p))
+    assert ps.dexc.dc2[0] and ps._fused is not None
+    net = ps.network.reduced(ps.topology0)
+    (d1, e1), (d2, e2) = _both(ps, ps.x0.copy(), ps.u0, net, ps.Vn0)
+    np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-12)
+    et = ps.eterm0[ps.dexc.gen[0]]
+    vr = ps.slices["dexc"].start + 2
+    x = ps.x0.copy()
+    x[vr] = 0.5 * (ps.dexc.VRmax[0] + ps.dexc.VRmax[0] * et)      # between VRmax V_t and VRmax
+    assert (ps.dexc.VRmax[0] * et < x[vr] < ps.dexc.VRmax[0]) or (ps.dexc.VRmax[0] < x[vr] < ps.dexc.VRmax[0] * et)
+    assert ps._fused.within_limits(x, ps.eterm0) == (x[vr] <= ps.dexc.VRmax[0] * et)
+    assert not ps._fused.within_limits(ps.x0, None)

@@ -215,3 +215,21 @@ def test_network_devices_svc_load_modulation_and_motors(tmp_path):
     for name, moved in (("SVC1.B_cv", 1e-3), ("LMOD1.G", 1e-3), ("MOT2.slip", 0.5), ("MOT1.slip", 1e-3),
                         ("EXC_G2.vr", 1e-3)):
         assert np.ptp(rb.state(name)) > moved, name
+
+
+def test_archive_file_with_dc2_exciters_st3_and_an_svc():
+    """data2a.m of the PST 3.0 archive (DC2 exciters, whose V_R limits scale with V_t, an ST3 and an
+    SVC) on its own disturbance and schedule: compiled and numpy runs agree to 1e-9."""
+    from plant.pst_reader import read_pst_scenario
+    from tests.conftest import SHARED
+
+    path = SHARED / "cases" / "pst_archive" / "data2a.m"
+    if not path.is_file():
+        pytest.skip(f"{path} not available (the PST 3.0 archive of the shared folder)")
+    ps = PowerSystem(load_case(path))
+    assert np.any(ps.dexc.dc2) and ps.st3.n and ps.svc.n and ps._fused is not None
+    line = ps.case.tables["line"]
+    (sa, ra), (sb, rb) = _pair(ps, read_pst_scenario(path), 3.0, pst_steps=True,
+                               monitor=[f"{int(line[0, 0])}-{int(line[0, 1])}"])
+    _agree(ra, rb)
+    assert sb.kernel.steps >= 0.5 * sb.n_steps, sb.kernel.reasons
