@@ -416,6 +416,8 @@ def _stage(x, u, pf, pf_given, M, Fz, N, D, S, has_anchor, ca, Va, V0, corr, has
         W[o_pf + i] = pf[i] if pf_given else 0.0
     W[o_pf + npss] = 1.0
     W[o_pf + npss + 1] = 0.0
+    for g in range(ng):                     # P_e, machine base (a power-input PSS's input)
+        W[o_pf + npss + 2 + g] = pe[g] * s[g]
     # stage 1: PSS outputs and governor orders, limited
     for r in range(n_y1):
         v = _gather(C1, I1, W, r)

@@ -15,11 +15,12 @@ modules' parameters by following their equations, and evaluates them all in thre
     stage 3  the machines' derivatives (field voltage, mechanical power, T_e, i_d, i_q, Sat(E'q)).
 
 Signals: the state vector x, the machine speeds and terminal voltages, the input vector u, the
-PSS outputs fed to the field in PST's compat stage ordering, 1 and 0; stage 2 adds the limited
+PSS outputs fed to the field in PST's compat stage ordering, 1 and 0, the machines' electrical power
+(machine base, a power-input PSS's input); stage 2 adds the limited
 stage-1 outputs. When a limited state (E_fd of a static exciter with TA, V_R of a DC exciter, a TCSC
 susceptance) is outside its limits the device modules are used instead, so the anti-windup and
 PST's ordering quirks have one definition; so they are for configurations this form does not
-cover (power-input PSSs, DC exciters without TA or TE), see :attr:`FusedDynamics.ok`; an ST3
+cover (DC exciters without TA or TE), see :attr:`FusedDynamics.ok`; an ST3
 exciter's V_R is among the limited states, a DC2's with its limits times the terminal voltage.
 """
 from __future__ import annotations
@@ -64,13 +65,14 @@ class FusedDynamics:
         self.ps = ps
         m, se, dc, pss, gv, tc = ps.mac, ps.sexc, ps.dexc, ps.pss, ps.gov, ps.tcsc
         ng, nx, nu, npss = m.n, ps.n_states, ps.n_inputs, pss.n
-        self.ok = not (np.any(pss.power_input) or not np.all(dc.has_TA) or not np.all(dc.has_TE))
+        self.ok = not (not np.all(dc.has_TA) or not np.all(dc.has_TE))
         if not self.ok:
             return
         # signal layout of stage 1
         o_w, o_e, o_u, o_pf = nx, nx + ng, nx + 2 * ng, nx + 2 * ng + nu
         o_one = o_pf + npss
-        self.n_sig = o_one + 2                 # ... 1, 0
+        o_pe = o_one + 2                       # ... 1, 0, then P_e per machine (machine base)
+        self.n_sig = o_pe + ng
         o_y1 = self.n_sig                      # stage 2 appends the limited stage-1 outputs
         one = _Lin({o_one: 1.0})
 
@@ -79,12 +81,13 @@ class FusedDynamics:
             return _Lin({sl.start + s * nn + i: 1.0})
 
         W = lambda g: _Lin({o_w + int(g): 1.0})       # noqa: E731  speed of machine g
+        PIN = lambda i: _Lin({(o_pe if pss.power_input[i] else o_w) + int(pss.gen[i]): 1.0})  # noqa: E731  PSS input
         E = lambda g: _Lin({o_e + int(g): 1.0})       # noqa: E731  terminal voltage of machine g
         U = lambda k: _Lin({o_u + int(k): 1.0})       # noqa: E731  input k
         # stage 1: PSS outputs (before the limits), governor power orders (before the limits)
         y1, lo1, hi1 = [], [], []
         for i in range(npss):
-            v1 = W(pss.gen[i]) - X("pss", 0, i)
+            v1 = PIN(i) - X("pss", 0, i)
             v2 = pss.pot1[i] * pss.K[i] * v1 + X("pss", 1, i)
             v3 = pss.pot2[i] * v2 + X("pss", 2, i) if pss.has_T4[i] else v2
             y1.append(v3)
@@ -147,7 +150,7 @@ class FusedDynamics:
                 put("st3", s_, i, _Lin())
             field_src[int(st3.gen[i])] = ("s", i)
         for i in range(npss):
-            v1 = W(pss.gen[i]) - X("pss", 0, i)
+            v1 = PIN(i) - X("pss", 0, i)
             put("pss", 0, i, (1.0 / pss.Tw[i]) * v1)
             put("pss", 1, i, (1.0 / pss.T2[i]) * (pss.K[i] * (1.0 - pss.pot1[i]) * v1 - X("pss", 1, i)))
             if pss.has_T4[i]:
@@ -303,7 +306,8 @@ class FusedDynamics:
         ps = self.ps
         omega = x[self.mac_z][ps.mac.n: 2 * ps.mac.n]
         eterm = alg.eterm
-        sig = np.concatenate((x, omega, eterm, u, self.zero_pf if pss_field is None else pss_field, self._tail))
+        sig = np.concatenate((x, omega, eterm, u, self.zero_pf if pss_field is None else pss_field, self._tail,
+                              alg.pelect * ps.mac.s))
         y1 = np.add.reduce(self.C1 * sig[self.I1], axis=1)
         y1 = np.minimum(np.maximum(y1, self.lo1), self.hi1)
         if pss_field is None and self.pf_slice is not None:

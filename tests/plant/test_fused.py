@@ -115,3 +115,24 @@ def test_dc2_limits_scale_with_the_terminal_voltage(tmp_path):
     assert (ps.dexc.VRmax[0] * et < x[vr] < ps.dexc.VRmax[0]) or (ps.dexc.VRmax[0] < x[vr] < ps.dexc.VRmax[0] * et)
     assert ps._fused.within_limits(x, ps.eterm0) == (x[vr] <= ps.dexc.VRmax[0] * et)
     assert not ps._fused.within_limits(ps.x0, None)
+
+
+def test_power_input_pss_reads_the_electrical_power(tmp_path):
+    """A power-input PSS (pss_con type 2): its input is the machine's P_e (machine base), a signal of
+    the fused stage 1; random states around the initial point: fused equals the modules."""
+    from plant.case import load_case
+    from plant.system import PowerSystem
+    from tests.plant.test_jit import NO_NC
+
+    p = tmp_path / "ppss.m"
+    p.write_text(NO_NC + "pss_con = [2 1 0.5 10 0.05 0.02 0.05 0.02 0.2 -0.2];\n")
+    ps = PowerSystem(load_case(p))
+    assert ps.pss.power_input[0] and ps._fused is not None
+    net = ps.network.reduced(ps.topology0)
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        x = ps.x0 + rng.normal(0, 1e-3, ps.n_states) * ps.active
+        (d1, e1), (d2, e2) = _both(ps, x, ps.u0, net, ps.Vn0)
+        np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-11 * (1.0 + np.abs(d2).max()))
+        np.testing.assert_allclose(e1.pss_out, e2.pss_out, rtol=0, atol=1e-12)
+    assert np.any(np.abs(e1.pss_out) > 1e-6)      # the perturbed P_e reaches the PSS output

@@ -233,3 +233,21 @@ def test_archive_file_with_dc2_exciters_st3_and_an_svc():
                                monitor=[f"{int(line[0, 0])}-{int(line[0, 1])}"])
     _agree(ra, rb)
     assert sb.kernel.steps >= 0.5 * sb.n_steps, sb.kernel.reasons
+
+
+def test_archive_file_with_a_power_input_pss():
+    """d2a_pss.m (a power-input PSS, pss_con type 2, and exciter limit cycles) on its own disturbance
+    and schedule: compiled and numpy runs agree to 1e-9."""
+    from plant.pst_reader import read_pst_scenario
+    from tests.conftest import SHARED
+
+    path = SHARED / "cases" / "pst_archive" / "d2a_pss.m"
+    if not path.is_file():
+        pytest.skip(f"{path} not available (the PST 3.0 archive of the shared folder)")
+    ps = PowerSystem(load_case(path))
+    assert np.any(ps.pss.power_input) and ps._fused is not None
+    line = ps.case.tables["line"]
+    (sa, ra), (sb, rb) = _pair(ps, read_pst_scenario(path), 3.0, pst_steps=True,
+                               monitor=[f"{int(line[0, 0])}-{int(line[0, 1])}"])
+    _agree(ra, rb)
+    assert sb.kernel.steps >= 0.3 * sb.n_steps, sb.kernel.reasons
