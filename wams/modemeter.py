@@ -287,12 +287,14 @@ def _prepare(t, Y, channels):
 @_one_thread
 def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | None = None, fs: float = 10.0,
              fmin: float = 0.1, fmax: float = 2.0, order: int | None = None, max_order: int = 40,
-             detrend: str = "mean") -> ModeEstimate:
+             detrend: str = "mean", weights=None) -> ModeEstimate:
     """Modes of a ringdown: Y (samples x channels) at times t [s], window [t_start, t_end].
 
     ``detrend``: "mean" (remove each channel's mean; the slow recovery is fitted by real poles) or
-    "last" (remove the final value). Channels that do not move (RMS below 1e-9 of their level or
-    1e-12) are left out of the fit and get amplitude 0."""
+    "last" (remove the final value). ``weights``: per channel, what its RMS-scaled signal weighs in
+    the fit (default 1 each; e.g. 1/sqrt(n) for each of a group of n channels that should weigh as
+    one). Channels that do not move (RMS below 1e-9 of their level or 1e-12) are left out of the
+    fit and get amplitude 0."""
     t, Y, channels = _prepare(t, Y, channels)
     est = ModeEstimate(t_start=float(t_start if t_start is not None else (t[0] if t.size else 0.0)),
                        t_end=float(t_end if t_end is not None else (t[-1] if t.size else 0.0)),
@@ -312,7 +314,10 @@ def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | N
     if not live.any():
         est.note = "no channel moves"
         return est
-    scale = np.where(live, rms, 1.0)
+    w = np.ones(Y.shape[1]) if weights is None else np.asarray(weights, float)
+    if w.shape != (Y.shape[1],) or not np.all(np.isfinite(w) & (w > 0)):
+        raise ValueError(f"weights must be {Y.shape[1]} positive numbers")
+    scale = np.where(live, rms, 1.0) / w      # amplitudes and shapes come back in channel units
     Ys = Yr[:, live] / scale[live]
     dt = 1.0 / fs
     N = Ys.shape[0]

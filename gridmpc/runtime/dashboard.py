@@ -60,6 +60,14 @@ DRAIN_S = 0.05        # wall s the bus thread takes messages before it looks at 
 FREQ_COVER = 0.8      # a bus-frequency channel enters a window with frames for this share of it
 
 
+def _weights(names: list[str]) -> np.ndarray:
+    """The mode meter's channel weights: the bus frequencies together weigh as one flow or angle
+    (dozens of them, each with its local swings and its share of the common frequency's drift,
+    otherwise swamp the ties in the fit)."""
+    n_f = sum(n.startswith("f_") for n in names)
+    return np.array([1.0 / math.sqrt(n_f) if n.startswith("f_") else 1.0 for n in names])
+
+
 class LiveView:
     """What the page shows, fed by :meth:`on_message` (bus thread), read by :meth:`snapshot`."""
 
@@ -344,7 +352,7 @@ class LiveView:
         lo = t[-1] - MODE_WINDOW
         if t[0] > lo + 1.0:
             lo = t[0]
-        est = ringdown(t, Y, names, t_start=lo, t_end=t[-1])
+        est = ringdown(t, Y, names, t_start=lo, t_end=t[-1], weights=_weights(names))
         band = [m for m in est.modes if BAND[0] <= m.freq_hz <= BAND[1]]
         modes = [self._mode_row(m, names) for m in band]
         order = sorted(range(len(modes)), key=lambda i: (not modes[i]["valid"], -modes[i]["amplitude"]))

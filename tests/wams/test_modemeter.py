@@ -225,3 +225,20 @@ def test_a_growing_pole_whose_powers_square_past_the_float_range_is_fitted_witho
     R = _residues(np.array([z0, np.conj(z0), 341.0 + 0j]), Y)
     assert np.all(np.isfinite(R)) and abs(R[2, 0]) < 1e-200
     assert np.allclose(np.abs(R[0]), [1.0, 0.25], rtol=1e-6)
+
+
+def test_channel_weights_change_the_fit_not_the_units():
+    """Weights (a group of channels weighing as one) leave the amplitudes and shapes in each
+    channel's unit; a weight that is not a positive number is refused."""
+    t, Y, spec, ph = two_mode_signals(0.0)
+    plain = ringdown(t, Y, ["a", "b", "c"])
+    heavy = ringdown(t, Y, ["a", "b", "c"], weights=[1.0, 0.2, 0.2])
+    for f, (z, a) in spec.items():
+        m0 = min(plain.modes, key=lambda m: abs(m.freq_hz - f))
+        m1 = min(heavy.modes, key=lambda m: abs(m.freq_hz - f))
+        assert m1.freq_hz == pytest.approx(f, rel=1e-4) and m1.damping == pytest.approx(z, abs=1e-4)
+        assert m1.amplitude == pytest.approx(m0.amplitude, rel=1e-3)
+        assert np.allclose(m1.shape, m0.shape, atol=1e-3)
+    for bad in ([1.0, 0.0, 1.0], [1.0, 1.0], [1.0, float("nan"), 1.0]):
+        with pytest.raises(ValueError, match="weights"):
+            ringdown(t, Y, ["a", "b", "c"], weights=bad)
