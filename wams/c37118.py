@@ -274,9 +274,14 @@ class StationConfig:
         """Bytes of this station's block in a data frame."""
         return self._codec.st.size
 
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        """Every channel name in the order of the configuration frame: phasors, analogs, then 16
+        bits of each digital word."""
+        return (*self.phasor_names, *self.analog_names, *(n for word in self.digital_names for n in word))
+
     def pack(self) -> bytes:
-        names = [_name16(n, "channel name") for n in
-                 (*self.phasor_names, *self.analog_names, *(n for word in self.digital_names for n in word))]
+        names = [_name16(n, "channel name") for n in self.channel_names]
         out = [_name16(self.name, "station name"),
                struct.pack(">HHHHH", self.idcode, self.format_word, len(self.phasor_names),
                            len(self.analog_names), len(self.digital_names)),
@@ -688,8 +693,7 @@ def _name3(s: str, what: str) -> bytes:
 
 def _pack_station3(s: StationConfig) -> bytes:
     """A station's block of CFG-3 (C37.118.2-2011 Table 10)."""
-    names = [_name3(n, "channel name") for n in
-             (*s.phasor_names, *s.analog_names, *(n for word in s.digital_names for n in word))]
+    names = [_name3(n, "channel name") for n in s.channel_names]
     out = [_name3(s.name, "station name"), struct.pack(">H", s.idcode), bytes(16),
            struct.pack(">HHHH", s.format_word, len(s.phasor_names), len(s.analog_names), len(s.digital_names)),
            *names]
@@ -703,17 +707,39 @@ def _pack_station3(s: StationConfig) -> bytes:
     return b"".join(out)
 
 
-def _unpack_config3(frame, head: FrameHead) -> ConfigFrame:
-    mv, end = memoryview(frame), len(frame) - 2
-    o = 14
+class _Cursor:
+    """Reads a configuration frame's fields in order, from after the common header to before the CRC."""
 
-    def take(n):
-        nonlocal o
-        if o + n > end:
-            raise C37Error("configuration frame 3 ends inside a field", "truncated")
-        b = mv[o:o + n]
-        o += n
+    def __init__(self, frame, what: str):
+        self.mv, self.end, self.o, self.what = memoryview(frame), len(frame) - 2, 14, what
+
+    def take(self, n: int) -> memoryview:
+        if self.o + n > self.end:
+            raise C37Error(f"{self.what} ends inside a field", "truncated")
+        b = self.mv[self.o:self.o + n]
+        self.o += n
         return b
+
+    def done(self) -> None:
+        """The frame must end with DATA_RATE."""
+        if self.o != self.end:
+            raise C37Error(f"{self.what} has {self.end - self.o} bytes after DATA_RATE", "size")
+
+
+def _station(name, idc, fmt, names, nph, nan_, ndg, phu, anu, dgu, fnom_w, cfgcnt) -> StationConfig:
+    """A station as read from CFG-1/2/3 (its names in frame order, its FORMAT and FNOM words)."""
+    dn = names[nph + nan_:]
+    return StationConfig(
+        name=name, idcode=idc, phasor_names=tuple(names[:nph]), phasor_units=tuple(phu),
+        analog_names=tuple(names[nph:nph + nan_]), analog_units=tuple(anu),
+        digital_names=tuple(tuple(dn[16 * i:16 * i + 16]) for i in range(ndg)),
+        digital_units=tuple(tuple(u) for u in dgu), polar=bool(fmt & 1), phasor_float=bool(fmt & 2),
+        analog_float=bool(fmt & 4), freq_float=bool(fmt & 8), fnom=50 if fnom_w & 1 else 60, cfgcnt=cfgcnt)
+
+
+def _unpack_config3(frame, head: FrameHead) -> ConfigFrame:
+    cur = _Cursor(frame, "configuration frame 3")
+    take = cur.take
 
     def name():
         (n,) = take(1)
@@ -746,16 +772,9 @@ def _unpack_config3(frame, head: FrameHead) -> ConfigFrame:
         dgu = [struct.unpack(">HH", take(4)) for _ in range(ndg)]
         take(12 + 1 + 4 + 4)                             # WGS84 position, SVC_CLASS, WINDOW, GRP_DLY
         fnom_w, cfgcnt = struct.unpack(">HH", take(4))
-        dn = names[nph + nan_:]
-        stations.append(StationConfig(
-            name=stn, idcode=idc, phasor_names=tuple(names[:nph]), phasor_units=tuple(phu),
-            analog_names=tuple(names[nph:nph + nan_]), analog_units=tuple(anu),
-            digital_names=tuple(tuple(dn[16 * i:16 * i + 16]) for i in range(ndg)),
-            digital_units=tuple(tuple(u) for u in dgu), polar=bool(fmt & 1), phasor_float=bool(fmt & 2),
-            analog_float=bool(fmt & 4), freq_float=bool(fmt & 8), fnom=50 if fnom_w & 1 else 60, cfgcnt=cfgcnt))
+        stations.append(_station(stn, idc, fmt, names, nph, nan_, ndg, phu, anu, dgu, fnom_w, cfgcnt))
     (rate,) = struct.unpack(">h", take(2))
-    if o != end:
-        raise C37Error(f"configuration frame 3 has {end - o} bytes after DATA_RATE", "size")
+    cur.done()
     return ConfigFrame(head.idcode, tuple(stations), tb & 0xFFFFFF, rate, CFG3, head.soc, head.fracsec,
                        head.time_flags, head.version)
 
@@ -772,17 +791,8 @@ def unpack_config(frame: bytes | memoryview, head: FrameHead | None = None) -> C
             raise C37Error(f"bad configuration frame 3: {exc}", "config") from None
     if head.kind not in (CFG1, CFG2):
         raise C37Error(f"not a configuration frame ({FRAME_NAMES[head.kind]})", "type")
-    mv, end = memoryview(frame), len(frame) - 2
-    o = 14
-
-    def take(n):
-        nonlocal o
-        if o + n > end:
-            raise C37Error("configuration frame ends inside a field", "truncated")
-        b = mv[o:o + n]
-        o += n
-        return b
-
+    cur = _Cursor(frame, "configuration frame")
+    take = cur.take
     tb, npmu = struct.unpack(">IH", take(6))
     time_base = tb & 0xFFFFFF
     stations = []
@@ -798,22 +808,14 @@ def unpack_config(frame: bytes | memoryview, head: FrameHead | None = None) -> C
                 anu.append((b[0], int.from_bytes(b[1:], "big", signed=True)))
             dgu = [struct.unpack(">HH", take(4)) for _ in range(ndg)]
             fnom_w, cfgcnt = struct.unpack(">HH", take(4))
-            dn = names[nph + nan_:]
-            stations.append(StationConfig(
-                name=name, idcode=idc, phasor_names=tuple(names[:nph]),
-                phasor_units=tuple((bool(u >> 24 & 0xFF), u & 0xFFFFFF) for u in phu),
-                analog_names=tuple(names[nph:nph + nan_]), analog_units=tuple(anu),
-                digital_names=tuple(tuple(dn[16 * i:16 * i + 16]) for i in range(ndg)),
-                digital_units=tuple(tuple(u) for u in dgu),
-                polar=bool(fmt & 1), phasor_float=bool(fmt & 2), analog_float=bool(fmt & 4),
-                freq_float=bool(fmt & 8), fnom=50 if fnom_w & 1 else 60, cfgcnt=cfgcnt))
+            stations.append(_station(name, idc, fmt, names, nph, nan_, ndg,
+                                     [(bool(u >> 24 & 0xFF), u & 0xFFFFFF) for u in phu], anu, dgu, fnom_w, cfgcnt))
         (rate,) = struct.unpack(">h", take(2))
     except C37Error as exc:
         if exc.code in ("truncated",):
             raise
         raise C37Error(f"bad configuration: {exc}", "config") from None
-    if o != end:
-        raise C37Error(f"configuration frame has {end - o} bytes after DATA_RATE", "size")
+    cur.done()
     return ConfigFrame(head.idcode, tuple(stations), time_base, rate, head.kind, head.soc, head.fracsec,
                        head.time_flags, head.version)
 
