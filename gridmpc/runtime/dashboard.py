@@ -39,6 +39,7 @@ import numpy as np
 from bus_schemas import FLAG_INVALID, FLAG_STALE
 from wams.modemeter import AMBIENT_SPAN, VALID, ambient, ringdown
 
+from .listener import Listener
 from ..measured_modes import BAND, flow_columns
 
 STRIP_S = 30.0        # s of sim time kept in the strip charts
@@ -68,8 +69,11 @@ def _weights(names: list[str]) -> np.ndarray:
     return np.array([1.0 / math.sqrt(n_f) if n.startswith("f_") else 1.0 for n in names])
 
 
-class LiveView:
+class LiveView(Listener):
     """What the page shows, fed by :meth:`on_message` (bus thread), read by :meth:`snapshot`."""
+
+    HANDLERS = {"trace": "on_trace", "ctrl": "on_ctrl", "status": "on_status", "fault": "on_fault",
+                "fault_ack": "on_ack", "pdc": "on_pdc"}
 
     def __init__(self, ps=None, areas=None, scenario=None, controllers=(), threshold: float = THRESHOLD,
                  clock=time.monotonic):
@@ -261,20 +265,6 @@ class LiveView:
             e["acks"].append({"by": a.sender, "accepted": a.accepted, "reason": a.reason, "t": a.t_meas})
             if e.get("t_apply") is None and a.accepted:
                 e["t_apply"] = a.t_meas
-
-    def on_message(self, kind: str, msg) -> None:
-        if kind == "trace":
-            self.on_trace(msg)
-        elif kind == "ctrl":
-            self.on_ctrl(msg)
-        elif kind == "status":
-            self.on_status(msg)
-        elif kind == "fault":
-            self.on_fault(msg)
-        elif kind == "fault_ack":
-            self.on_ack(msg)
-        elif kind == "pdc":
-            self.on_pdc(msg)
 
     # ------------------------------------------------------------------ mode meter
     def meter_data(self, t_from: float) -> tuple[np.ndarray, np.ndarray, list[str]]:

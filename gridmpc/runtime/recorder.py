@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .listener import Listener
 from .bus import Bus
 from .guard import parse_note
 from ..stops import parse_stop_note
@@ -36,7 +37,10 @@ FAULT_WINDOW = 2.0   # s: J before / after an injected fault is taken over this 
 FSYNC_S = 1.0        # s of wall time between two fsyncs of timeseries.csv (flushed at every Trace)
 
 
-class RecorderProcess:
+class RecorderProcess(Listener):
+    HANDLERS = {"trace": "on_trace", "status": "on_status", "fault": "on_fault", "fault_ack": "on_ack",
+                "op": "on_op"}
+
     def __init__(self, ctx: RunContext, log):
         self.ctx = ctx
         self.log = log
@@ -333,21 +337,8 @@ class RecorderProcess:
             while True:
                 got = bus.recv(timeout=0.5)
                 if got is not None:
-                    kind, _key, msg, _tw = got
-                    self.counts[kind] += 1
-                    if kind == "trace":
-                        self.on_trace(msg)
-                    elif kind == "act":
-                        self.on_delivery(msg, getattr(got, "inner", None))
-                    elif kind == "status":
-                        self.on_status(msg)
-                    elif kind == "fault":
-                        self.on_fault(msg)
-                    elif kind == "fault_ack":
-                        self.on_ack(msg)
-                    elif kind == "op":
-                        self.on_op(msg)
-                    elif kind == "clock" and msg.phase != "stop":
+                    kind, msg = self._handle(got)
+                    if kind == "clock" and msg.phase != "stop":
                         self.on_tick(msg)
                     elif kind == "clock" and msg.phase == "stop" and msg.sender == "plant":
                         self.finished = True
@@ -385,22 +376,19 @@ class RecorderProcess:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             got = bus.recv(timeout=0.1)
-            if got is None:
-                continue
-            kind, _key, msg, _tw = got
-            self.counts[kind] += 1
-            if kind == "trace":
-                self.on_trace(msg)
-            elif kind == "status":
-                self.on_status(msg)
-            elif kind == "act":
-                self.on_delivery(msg, getattr(got, "inner", None))
-            elif kind == "fault":
-                self.on_fault(msg)
-            elif kind == "fault_ack":
-                self.on_ack(msg)
-            elif kind == "op":
-                self.on_op(msg)
+            if got is not None:
+                self._handle(got)
+
+    def _handle(self, got) -> tuple[str, object]:
+        """Count a received message and hand it to its handler (a delivery with the command it
+        carries); returns its kind and the message."""
+        kind, _key, msg, _tw = got
+        self.counts[kind] += 1
+        if kind == "act":
+            self.on_delivery(msg, getattr(got, "inner", None))
+        else:
+            self.on_message(kind, msg)
+        return kind, msg
 
 
 def repair_csv(path: Path, header: bytes) -> float | None:
