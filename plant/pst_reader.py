@@ -243,93 +243,8 @@ class _Bad(Exception):
 
 
 class _Expr:
-    """Recursive-descent evaluator: sum := prod (+|- prod)*; prod := unary (*|/|\\ unary)*;
-    unary := (+|-) unary | power; power := atom (^ (+|-)* atom)*; atom := number | constant | (sum)."""
-
-    def __init__(self, toks: list[Tok]):
-        self.toks, self.i = toks, 0
-
-    def value(self) -> float:
-        if not self.toks:
-            raise _Bad("empty entry")
-        v = self.sum()
-        if self.i < len(self.toks):
-            t = self.toks[self.i]
-            raise _Bad("unbalanced parenthesis" if t.is_op(")") else f"unexpected '{t.text}'")
-        return v
-
-    def peek(self, *ops: str) -> str | None:
-        t = self.toks[self.i] if self.i < len(self.toks) else None
-        if t is not None and t.is_op(*ops):
-            self.i += 1
-            return t.text
-        return None
-
-    def sum(self) -> float:
-        v = self.prod()
-        while op := self.peek("+", "-"):
-            w = self.prod()
-            v = v + w if op == "+" else v - w
-        return v
-
-    def prod(self) -> float:
-        v = self.unary()
-        while op := self.peek("*", ".*", "/", "./", "\\", ".\\"):
-            w = self.unary()
-            a, b = (v, w) if op in ("*", ".*", "/", "./") else (w, v)
-            if op in ("*", ".*"):
-                v = a * b
-            elif b == 0:
-                raise _Bad("division by zero")
-            else:
-                v = a / b
-        return v
-
-    def unary(self) -> float:
-        if op := self.peek("+", "-"):
-            v = self.unary()
-            return -v if op == "-" else v
-        return self.power()
-
-    def power(self) -> float:
-        v = self.atom()
-        while self.peek("^", ".^"):
-            sign = 1.0
-            while op := self.peek("+", "-"):
-                sign = -sign if op == "-" else sign
-            e = sign * self.atom()
-            try:
-                r = v ** e
-            except (ZeroDivisionError, OverflowError):
-                raise _Bad("invalid power") from None
-            if isinstance(r, complex):
-                raise _Bad("complex result")
-            v = r
-        return v
-
-    def atom(self) -> float:
-        if self.i >= len(self.toks):
-            raise _Bad("incomplete expression")
-        t = self.toks[self.i]
-        self.i += 1
-        if t.kind == "num":
-            return float(t.text)
-        if t.kind == "id":
-            if t.text in CONSTANTS:
-                return CONSTANTS[t.text]
-            raise _Bad(f"unknown name '{t.text}'; only numbers and constant expressions are read")
-        if t.is_op("("):
-            v = self.sum()
-            if not self.peek(")"):
-                raise _Bad("unbalanced parenthesis")
-            return v
-        if t.is_op(")"):
-            raise _Bad("unbalanced parenthesis")
-        raise _Bad(f"unexpected '{t.text}'")
-
-
-class _ArrExpr:
-    """MATLAB expressions with matrix values, for statements beyond literals: numbers and constants,
+    """MATLAB expressions with matrix values (every matrix entry and assigned value is read by it):
+    numbers and constants,
     the tables assigned so far (``bus``, ``bus(:, 4:7)``, ``line(:, 1)``, with ``end``), ranges
     ``a:b`` / ``a:s:b``, literals ``[ ... ]``, transposes, ``length size numel zeros ones``, and the
     arithmetic ``+ - .* ./ .^`` elementwise (sizes equal or one a scalar), ``*`` (scalar or matrix
@@ -472,7 +387,7 @@ class _ArrExpr:
         if name in self.FUNCS and call:
             args, close = _args(self.toks, self.i)
             self.i = close + 1
-            return self.func(name, [_ArrExpr(self.f, a).value() for a in args])
+            return self.func(name, [_Expr(self.f, a).value() for a in args])
         m = self.f.mats.get(name)
         if m is None:
             raise _Bad(f"unknown name '{name}'; only numbers, constant expressions and tables assigned "
@@ -615,18 +530,16 @@ def _add_row(f: _PstFile, name: str, m: _Matrix, row: list[Tok]) -> None:
     r, ln = len(m.rows) + 1, row[0].line
     values = []
     for c, ent in enumerate(_split_entries(row), start=1):
-        try:
-            values.append(_Expr(ent).value())
+        try:     # a number, or a range or an expression over tables: a row vector is spliced in
+            if not ent:
+                raise _Bad("empty entry")
+            v = _Expr(f, ent).value()
+            if v.shape[0] != 1:
+                raise _Bad(f"a {v.shape[0]}x{v.shape[1]} value, not a number or a row")
         except _Bad as exc:
-            try:     # a range or an expression over tables: a row vector is spliced in
-                v = _ArrExpr(f, ent).value() if ent else None
-            except _Bad:
-                v = None
-            if v is not None and v.shape[0] == 1:
-                values.extend(v[0].tolist())
-                continue
             shown = f" '{f.src(ent)}'" if ent else ""
             raise CaseError(f"{f.where(name, r, c, ln)}: non-numeric entry{shown} ({exc})") from None
+        values.extend(v[0].tolist())
     if m.rows and len(values) != len(m.rows[0]):
         raise CaseError(f"{f.where(name, r, None, ln)}: has {len(values)} entries but row 1 has "
                         f"{len(m.rows[0])} (every row needs the same number of columns)")
@@ -636,7 +549,7 @@ def _add_row(f: _PstFile, name: str, m: _Matrix, row: list[Tok]) -> None:
 
 def _scalar(f: _PstFile, name: str, toks: list[Tok], what: str, line: int) -> float:
     try:
-        return _Expr(toks).value()
+        return _Expr.scalar(_Expr(f, toks).value())
     except _Bad as exc:
         raise CaseError(f"{f.where(name, None, None, line)}: {what} '{f.src(toks)}' is not a number "
                         f"({exc})") from None
@@ -668,7 +581,7 @@ def _assign_indexed(f: _PstFile, name: str, toks: list[Tok], close: int) -> None
     a = m.array() if m is not None else np.zeros((0, 0))
     try:
         args, _ = _args(toks, 1)
-        rhs = _ArrExpr(f, toks[close + 2:]).value()
+        rhs = _Expr(f, toks[close + 2:]).value()
         a = _assign(f, a, args, rhs)
     except _Bad as exc:
         raise CaseError(f"{f.where(name, None, None, line)}: statement '{f.src(toks)}' cannot be read "
@@ -723,7 +636,7 @@ def _index(f: _PstFile, arg: list[Tok], size: int, end: int, fill: int) -> np.nd
     """0-based indices of one subscript (``:`` = all, or ``fill`` new ones of an empty dimension)."""
     if len(arg) == 1 and arg[0].is_op(":"):
         return np.arange(size if size else fill)
-    v = _ArrExpr(f, arg, end=end).value().reshape(-1)
+    v = _Expr(f, arg, end=end).value().reshape(-1)
     if v.size and (np.any(v != np.round(v)) or np.any(v < 1) or np.any(v > 1e6)):
         bad = v[(v != np.round(v)) | (v < 1) | (v > 1e6)][0]
         raise _Bad(f"index {bad:g} must be a positive integer")
@@ -773,7 +686,7 @@ def _interpret(f: _PstFile, s: _Stmt) -> None:
         f.mats.pop(name, None)
     else:   # an expression over numbers and the tables assigned so far
         try:
-            a = _ArrExpr(f, rhs).value()
+            a = _Expr(f, rhs).value()
         except _Bad as exc:
             raise CaseError(f"{f.where(name, None, None, line)}: '{f.src(rhs)}' cannot be read: {exc} "
                             f"(a matrix literal [ ... ] or an expression over numbers and tables "
