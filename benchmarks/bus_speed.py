@@ -182,12 +182,20 @@ def bench_codec(n: int) -> list[dict]:
     return rows
 
 
+def _print_columns(spec: list[tuple[str, int, str]], rows) -> None:
+    """A table: ``spec`` is (header, width, format) per column, the first left-aligned; ``rows``
+    are tuples of values in column order."""
+    print("   " + " ".join(f"{h:{w}s}" if i == 0 else f"{h:>{w}s}" for i, (h, w, _f) in enumerate(spec)))
+    for r in rows:
+        print("   " + " ".join(f"{v:{w}{f}}" for (_h, w, f), v in zip(spec, r)))
+
+
 def print_codec(rows: list[dict], n: int) -> None:
     print(f"\n1. codec: msg.pack() and decode(raw, expected=...), {n} calls each [us]")
-    print(f"   {'message':28s} {'bytes':>6s} {'pack med':>9s} {'pack p99':>9s} {'dec med':>8s} {'dec p99':>8s}")
-    for r in rows:
-        print(f"   {r['label']:28s} {r['bytes']:6d} {r['enc'].median:9.1f} {r['enc'].p99:9.1f} "
-              f"{r['dec'].median:8.1f} {r['dec'].p99:8.1f}")
+    _print_columns([("message", 28, "s"), ("bytes", 6, "d"), ("pack med", 9, ".1f"), ("pack p99", 9, ".1f"),
+                    ("dec med", 8, ".1f"), ("dec p99", 8, ".1f")],
+                   [(r["label"], r["bytes"], r["enc"].median, r["enc"].p99, r["dec"].median, r["dec"].p99)
+                    for r in rows])
 
 
 # ============================================================================ 4. authentication
@@ -222,10 +230,10 @@ def bench_auth(n: int) -> list[dict]:
 
 def print_auth(rows: list[dict], n: int) -> None:
     print(f"\n4. authentication: seal() (7 receivers) and Verifier.check() + commit(), {n} calls each [us]")
-    print(f"   {'message':28s} {'bytes':>6s} {'+env':>5s} {'sign med':>9s} {'sign p99':>9s} {'ver med':>8s} {'ver p99':>8s}")
-    for r in rows:
-        print(f"   {r['label']:28s} {r['bytes']:6d} {r['extra']:5d} {r['sign'].median:9.1f} {r['sign'].p99:9.1f} "
-              f"{r['verify'].median:8.1f} {r['verify'].p99:8.1f}")
+    _print_columns([("message", 28, "s"), ("bytes", 6, "d"), ("+env", 5, "d"), ("sign med", 9, ".1f"),
+                    ("sign p99", 9, ".1f"), ("ver med", 8, ".1f"), ("ver p99", 8, ".1f")],
+                   [(r["label"], r["bytes"], r["extra"], r["sign"].median, r["sign"].p99, r["verify"].median,
+                     r["verify"].p99) for r in rows])
 
 
 # ============================================================================ 2. Zenoh round trip
