@@ -159,6 +159,17 @@ def areas_from_dict(doc: dict, ps, org: str = "areas") -> AreaSet:
     return AreaSet(name=str(doc.get("name", org)), case_name=str(doc.get("case", case.name)), areas=areas)
 
 
+def _claim(where: str, name: str, what: str, items, known, seen: dict) -> None:
+    """Give each of ``items`` (generator or bus numbers) to area ``name``: each must be ``known`` and
+    not yet in another area (``seen``: number -> area, updated)."""
+    for x in items:
+        if x not in known:
+            raise AreaConfigError(f"{where} ({name}): unknown {what} {x}")
+        if x in seen:
+            raise AreaConfigError(f"{where} ({name}): {what} {x} is also in area {seen[x]}")
+        seen[x] = name
+
+
 def _area_entry(e, where: str, ps, gen_bus: dict, all_buses: list, seen_gen: dict, seen_bus: dict,
                 names: list, rest: str | None) -> tuple[Area, bool]:
     """One ``[[area]]`` entry checked (name, generators, buses, devices, external groups); records
@@ -177,12 +188,7 @@ def _area_entry(e, where: str, ps, gen_bus: dict, all_buses: list, seen_gen: dic
     gens = e.get("generators")
     if not isinstance(gens, list) or not gens or not all(isinstance(g, int) for g in gens):
         raise AreaConfigError(f"{where} ({name}): generators must be a non-empty list of generator numbers")
-    for g in gens:
-        if g not in gen_bus:
-            raise AreaConfigError(f"{where} ({name}): unknown generator {g}")
-        if g in seen_gen:
-            raise AreaConfigError(f"{where} ({name}): generator {g} is also in area {seen_gen[g]}")
-        seen_gen[g] = name
+    _claim(where, name, "generator", gens, gen_bus, seen_gen)
     buses = e.get("buses", "rest")
     takes_rest = buses == "rest"
     if takes_rest:
@@ -191,12 +197,7 @@ def _area_entry(e, where: str, ps, gen_bus: dict, all_buses: list, seen_gen: dic
         blist = []
     elif isinstance(buses, list) and all(isinstance(b, int) for b in buses):
         blist = list(buses)
-        for b in blist:
-            if b not in all_buses:
-                raise AreaConfigError(f"{where} ({name}): unknown bus {b}")
-            if b in seen_bus:
-                raise AreaConfigError(f"{where} ({name}): bus {b} is also in area {seen_bus[b]}")
-            seen_bus[b] = name
+        _claim(where, name, "bus", blist, all_buses, seen_bus)
     else:
         raise AreaConfigError(f"{where} ({name}): buses must be a list of bus numbers or \"rest\"")
     devices = e.get("devices", [])
