@@ -529,8 +529,6 @@ def run_distributed(duration: float, out: Path, case: str = "paper70", areas: st
 
         cfg.bus.tls_dir = str(make_certs(out / "tls", cfg.principals() + ["bench"]).resolve())
     if cfg.bus.auth:        # one key set for the run and the watcher (as launch makes it, plus "bench")
-        from bus_schemas.auth import generate_keyrings, write_keyrings
-
         write_keyrings(generate_keyrings(cfg.principals() + ["bench"]), out / "keys")
         cfg.bus.keys_dir = str((out / "keys").resolve())
     cfg.validate()

@@ -73,6 +73,34 @@ def observer_config(run_cfg):
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}))
 
 
+class ThreadLaunch:
+    """``launch(cfg)`` in a thread of the test's process, for a test that talks to the run while it
+    goes on: ``run_toml`` once the launcher has written it (waits up to ``timeout`` s), ``join``
+    for the exit code (None if the run has not ended by then)."""
+
+    def __init__(self, cfg, timeout: float = 30.0, **kw):
+        import threading
+        import time
+
+        from gridmpc.runtime.launcher import launch
+
+        self.res: dict = {}
+        self.thread = threading.Thread(target=lambda: self.res.setdefault("rc", launch(cfg.validate(), progress=False,
+                                                                                        **kw)))
+        self.thread.start()
+        self.run_toml = Path(cfg.run.out) / "run.toml"
+        end = time.monotonic() + timeout
+        while not self.run_toml.exists() and time.monotonic() < end and self.thread.is_alive():
+            time.sleep(0.05)
+
+    def is_alive(self) -> bool:
+        return self.thread.is_alive()
+
+    def join(self, timeout: float) -> int | None:
+        self.thread.join(timeout=timeout)
+        return self.res.get("rc")
+
+
 class BackgroundLaunch:
     """A ``gridmpc launch`` in a process of its own that goes on (lockstep, held to ``max_speed``)
     until the test has seen what it waits for in the recorder's summary.json (rewritten every 3 s

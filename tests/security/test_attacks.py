@@ -24,12 +24,12 @@ import msgpack
 import numpy as np
 import pytest
 
-from bus_schemas import AreaState, ControlCommand, Delivery, Keys, MeasurementSet, Presence
+from bus_schemas import AreaState, ControlCommand, Delivery, Keys, Presence
 from bus_schemas.auth import KeyRing, seal
 from gridmpc.runtime.launcher import launch
 from gridmpc.results import read_csv
 from gridmpc.runtime.runconfig import RunConfig, load_run_config
-from tests.conftest import observer_config
+from tests.conftest import ThreadLaunch, observer_config
 
 pytestmark = [pytest.mark.bus, pytest.mark.slow]
 
@@ -242,23 +242,16 @@ def attacked(request, tmp_path_factory, quiet):
     cfg.run.duration = DURATION
     cfg.run.max_speed = 2.0
     cfg.bus.auth_window_s = WINDOW
-    res: dict = {}
     err: list = []
     with transport(request.param, cfg):
-        th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
-        th.start()
-        run_toml = tmp / "run" / "run.toml"
-        for _ in range(600):
-            if run_toml.exists():
-                break
-            time.sleep(0.05)
-        att = Attacker(run_toml)
+        th = ThreadLaunch(cfg)
+        att = Attacker(th.run_toml)
         at = threading.Thread(target=lambda: _catch(att.run, err))
         at.start()
         at.join(timeout=300)
-        th.join(timeout=300)
+        rc = th.join(timeout=300)
     assert not err, err
-    return {"rc": res.get("rc"), "attacker": att, "transport": request.param,
+    return {"rc": rc, "attacker": att, "transport": request.param,
             "quiet": quiet["summary"], "quiet_ts": quiet["ts"],
             "summary": json.loads((tmp / "run" / "summary.json").read_text()),
             "ts": read_csv(tmp / "run" / "timeseries.csv")}

@@ -3,12 +3,9 @@ the forged square wave of issue 11 against a launch with message authentication 
 from __future__ import annotations
 
 import json
-import threading
 import time
 import types
-from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
 
@@ -109,9 +106,8 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
     import zenoh
 
     from bus_schemas import Delivery, Keys, decode
-    from gridmpc.runtime.launcher import launch
     from gridmpc.runtime.runconfig import RunConfig, load_run_config
-    from tests.conftest import observer_config
+    from tests.conftest import ThreadLaunch, observer_config
 
     from gridmpc.results import read_csv
 
@@ -122,15 +118,8 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
     cfg.bus.auth = False
     cfg.run.state = "ideal"        # the guard acts at the plant, whatever the controllers estimate
     cfg.run.guard_quiet_s = 5.0
-    res = {}
-    th = threading.Thread(target=lambda: res.setdefault("rc", launch(cfg.validate(), progress=False)))
-    th.start()
-    run_toml = tmp_path / "run" / "run.toml"
-    for _ in range(600):
-        if run_toml.exists():
-            break
-        time.sleep(0.05)
-    rc = load_run_config(run_toml)
+    th = ThreadLaunch(cfg)
+    rc = load_run_config(th.run_toml)
     k = Keys(rc.run.id)
     names = tuple(f"exc_G{g}" for g in range(10, 17)) + ("tcsc_1",)
     sent = []
@@ -160,8 +149,7 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
                 sent.append(t)
         finally:
             sub.undeclare()
-    th.join(timeout=240)
-    assert res.get("rc") == 0                                   # the plant ran to the end: no collapse
+    assert th.join(timeout=240) == 0                                   # the plant ran to the end: no collapse
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert len(sent) > 50 and s["complete"]
     p = s["processes"]["plant"]
