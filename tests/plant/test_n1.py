@@ -250,7 +250,7 @@ def test_paper70_g9_loses_step_on_28_29_as_the_plant_does(ps70, ps16c):
         sim.run(10.0)
     assert ei.value.kind == "loss_of_synchronism" and ei.value.info["machines"] == ["G9"] and 4.0 < ei.value.t < 4.6
     efd = sim.rec.vex[sim.rec.t > 0.2, 8]
-    assert np.mean(np.abs(efd) >= 4.99) > 0.9          # at a ceiling 95 % of the time (the lead-lag: 20 %)
+    assert np.mean(np.abs(efd) >= 4.99) > 0.9          # at a ceiling 95 % of the time (with the K = 7 lead-lag: 13 %)
     c = ps70.case.copy()
     c.tables["line"][line_rows_for_corridor(c, 28, 29), col_index("line", "status")] = 0.0
     lam = np.linalg.eigvals(linearize(PowerSystem(c)).A)
