@@ -126,7 +126,7 @@ def archive(repeat: int, duration: float = 10.0) -> None:
 
 
 DEVICE_FILES = {"d2a_dce": "SVC", "d2a_dcem": "SVC", "datasmib_svc": "SVC, ST3", "data2a": "SVC, ST3, DC2",
-                "datasmib": "ST3", "d2a_pssd": "ST3, DC2", "d2a_pflf": "SVC, ST3, DC2", "datasmib_tcsc": "ST3, TCSC",
+                "datasmib": "ST3", "d2a_pssd": "ST3, DC2", "datasmib_tcsc": "ST3, TCSC",
                 "d2a_pss": "power-input PSS",
                 "d19jlm": "load modulation",
                 "d2aload": "motor", "data3m9b": "2 motors", "da3m9bst": "motor start", "data3mIg": "induction gen."}
@@ -145,6 +145,9 @@ def devices(repeat: int, duration: float = 10.0) -> None:
         path = ARCHIVE / f"{name}.m"
         ps = PowerSystem(load_case(path))
         sc = read_pst_scenario(path)
+        if sc is None:
+            print(f"{name:12s} {what:16s} no sw_con: nothing to time")
+            continue
         best, share, t_end = {}, 0.0, 0.0
         for use in (True, False):
             for _ in range(repeat):
