@@ -31,11 +31,11 @@ from plant.timing import TIME_TOL   # a reading must be stamped at the instant i
 from area_controller.estimators import BoundaryEstimator
 from area_controller.schemes import StepInfo
 
+from .readings import PROBLEMS, S_MAX, VM_MAX, gather, problems, unit_range  # noqa: F401  (VM_MAX, S_MAX: the rules)
+
 PMU_RATE = 60.0       # frames/s per PMU by default (IEEE C37.118.1 on a 60 Hz system: 10 to 60)
 PMU_INTERVAL = 1.0 / PMU_RATE   # s: reporting interval the boundary estimator differentiates over
 MAX_PREDICT = 5       # control periods a controller may bridge with its own model's prediction
-VM_MAX = 2.0          # pu: a voltage magnitude above this is bad data
-S_MAX = 50.0          # pu (5 GW): a line flow above this is bad data
 Y_MAX = 0.05          # pu (3 Hz): a speed deviation above this is bad data
 
 _log = logging.getLogger(__name__)
@@ -58,6 +58,11 @@ class ControllerRuntime:
             self._tcsc_ids = [(f"B{f}", f"{f}-{t}", f"B{t}") for _i, f, t in self.dse.tcsc]
             self._speed_names = [f"G{g}.omega" for g in a.generators]
         self.ties = [(f"B{t.bus}", f"{t.bus}-{t.far}") for t in bundle.area.ties]
+        self._tie_ids = [p for p, _ in self.ties]
+        self._tie_lines = [lid for _, lid in self.ties]
+        self._tie_first = np.array(sorted({p: k for k, p in reversed(list(enumerate(self._tie_ids)))}.values()),
+                                   int)                        # each tie PMU's first entry
+        self._plans: dict = {}   # gridmpc.readings index plans of the plant's reading sets
         self.boundary = isinstance(bundle.estimator, BoundaryEstimator)
         self.needs_frames = self.boundary or bundle.mpc.use_ties
         self.n_pred = 0          # consecutive steps bridged by prediction
@@ -69,41 +74,24 @@ class ControllerRuntime:
         return self.b.name
 
     def reading_problem(self, f, t: float | None) -> str | None:
-        """Why reading ``f`` cannot be used at instant ``t`` (None if it can)."""
-        if getattr(f, "flags", 0):
-            return "flagged"
-        ts = getattr(f, "t_meas", getattr(f, "t", None))
-        if t is not None and ts is not None and abs(ts - t) > TIME_TOL:
-            return "stale" if ts < t else "future"
-        p, q = np.asarray(f.p, float), np.asarray(f.q, float)
-        if not (np.isfinite(f.vm) and np.isfinite(f.va) and np.isfinite(p).all() and np.isfinite(q).all()):
-            return "nonfinite"
-        if not (0.0 <= f.vm <= VM_MAX) or np.any(np.abs(p) > S_MAX) or np.any(np.abs(q) > S_MAX):
-            return "range"
-        return None
+        """Why reading ``f`` cannot be used at instant ``t`` (None if it can): ``gridmpc.readings``'s
+        rules on one reading."""
+        return PROBLEMS[int(problems(gather({"f": f}, ["f"]), t)[0])] or None
+
+    def _count(self, prefix: str, code: np.ndarray) -> None:
+        """Count the rejected readings by reason (``code``: ``gridmpc.readings.PROBLEMS`` codes)."""
+        for c in np.unique(code[code > 0]).tolist():
+            self.rejected[f"{prefix}{PROBLEMS[c]}"] += int(np.count_nonzero(code == c))
 
     def tie_phasors(self, frames: dict, t: float | None = None):
         """Voltage at the area end of each tie and the power entering it, from the bus PMUs (NaN
         where a reading is missing or unusable at instant ``t``: see the module docstring)."""
-        Va = np.full(len(self.ties), np.nan + 0j)
-        Sa = np.full(len(self.ties), np.nan + 0j)
-        checked: dict[str, str | None] = {}
-        for k, (pid, lid) in enumerate(self.ties):
-            f = frames.get(pid)
-            if f is None:
-                continue
-            if pid not in checked:
-                checked[pid] = self.reading_problem(f, t)
-                if checked[pid] is not None:
-                    self.rejected[f"reading_{checked[pid]}"] += 1
-            if checked[pid] is not None:
-                continue
-            try:
-                i = list(f.line_ids).index(lid)
-            except ValueError:
-                continue
-            Va[k] = f.vm * np.exp(1j * f.va)
-            Sa[k] = f.p[i] + 1j * f.q[i]
+        g = gather(frames, self._tie_ids, self._tie_lines, plan_cache=self._plans)
+        code = problems(g, t)
+        self._count("reading_", code[self._tie_first])       # each PMU once
+        use = g.present & (code == 0) & ~np.isnan(g.line_S)
+        Va = np.where(use, g.V, np.nan + 0j)
+        Sa = np.where(use, g.line_S, np.nan + 0j)
         return Va, Sa
 
     def state_problem(self, x: np.ndarray, y: np.ndarray | None) -> str | None:
@@ -134,24 +122,16 @@ class ControllerRuntime:
         for ts, frames in series:
             if dse.t is not None and ts <= dse.t + TIME_TOL:
                 continue
+            g = gather(frames, self._gen_ids, plan_cache=self._plans)
+            code = problems(g, ts)
+            code[(code == 0) & unit_range(g)] = PROBLEMS.index("range")
+            self._count("unit_reading_", code[g.present])
+            ok = g.present & (code == 0)
             V = np.zeros(ng, complex)
             S = np.zeros(ng, complex)
-            ok = np.zeros(ng, bool)
-            fq = np.full(ng, np.nan)
-            for i, pid in enumerate(self._gen_ids):
-                f = frames.get(pid)
-                if f is None:
-                    continue
-                why = self.reading_problem(f, ts)
-                if why is None and (f.gen_p is None or not (abs(f.gen_p) <= S_MAX and abs(f.gen_q) <= S_MAX)):
-                    why = "range"
-                if why is not None:
-                    self.rejected[f"unit_reading_{why}"] += 1
-                    continue
-                V[i] = f.vm * np.exp(1j * f.va)
-                S[i] = complex(f.gen_p, f.gen_q)
-                ok[i] = True
-                fq[i] = f.freq
+            V[ok] = g.V[ok]
+            S[ok] = g.gen_S[ok]
+            fq = np.where(ok, g.freq, np.nan)
             tm = None
             if nt:
                 Vf, Vt, Sf, tok = (np.zeros(nt, complex), np.zeros(nt, complex), np.zeros(nt, complex),

@@ -202,15 +202,17 @@ class PMUBank:
 
 class BankReadings(Mapping):
     """One reporting instant of a bank: arrays over its PMUs, and a read-only mapping PMU id ->
-    :class:`wams.pmu.PMUReading` whose readings are built when first asked for."""
+    :class:`wams.pmu.PMUReading` whose readings are built when first asked for. ``memo``: free for
+    a consumer to keep what it derives from the instant once (``gridmpc.readings``)."""
 
-    __slots__ = ("bank", "t", "vm", "va", "freq", "rocof", "p", "q", "gen_p", "gen_q", "flags", "_built")
+    __slots__ = ("bank", "t", "vm", "va", "freq", "rocof", "p", "q", "gen_p", "gen_q", "flags", "_built", "memo")
 
     def __init__(self, bank: PMUBank, t, vm, va, freq, rocof, p, q, gen_p, gen_q, flags):
         self.bank, self.t = bank, t
         self.vm, self.va, self.freq, self.rocof = vm, va, freq, rocof
         self.p, self.q, self.gen_p, self.gen_q, self.flags = p, q, gen_p, gen_q, flags
         self._built: dict[str, PMUReading] = {}
+        self.memo = None
 
     def reading(self, i: int) -> PMUReading:
         """PMU ``i``'s reading (its p, q: read-only views of the instant's arrays)."""
