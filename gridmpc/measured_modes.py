@@ -10,7 +10,9 @@ mode of largest amplitude on it in the inter-area band (``BAND``), the valid one
 
 Windows: ``disturbance`` -- from ``SETTLE`` s after a disturbance (scenario events and injected
 grid faults closer than ``GAP`` s form one) to the next one or the end of the run; ``sliding`` --
-``WINDOW`` s every ``STEP`` s over the whole run.
+``WINDOW`` s every ``STEP`` s over the whole run; ``ambient`` -- the correlation-based estimate
+(:func:`wams.modemeter.ambient`, ``AMBIENT_LAGS_S`` s of lags) over the whole run, when it lasts
+at least ``AMBIENT_SPAN`` times that (200 s: it needs random excitation and many periods).
 """
 from __future__ import annotations
 
@@ -18,13 +20,14 @@ import math
 
 import numpy as np
 
-from wams.modemeter import VALID, ringdown
+from wams.modemeter import AMBIENT_SPAN, VALID, ambient, ringdown
 
 TIES = ("P_1_2", "P_9_8", "P_1_27")
 BAND = (0.1, 1.0)     # Hz: inter-area modes
 SETTLE = 0.5          # s after the last event of a disturbance before its ringdown window opens
 GAP = 1.0             # s: events closer than this are one disturbance
 WINDOW, STEP = 10.0, 5.0
+AMBIENT_LAGS_S = 5.0  # s of correlation lags of the ambient estimate
 
 
 def disturbances(times) -> list[tuple[float, float]]:
@@ -90,7 +93,8 @@ def _entries(est, window: str, extra: dict) -> list[dict]:
 def measured_modes(cols: dict, event_times, ps=None, areas=None, window: float = WINDOW,
                    step: float = STEP) -> list[dict]:
     """The summary's ``modes_measured`` list: {signal, t_start, t_end, freq_hz, damping [ratio],
-    amplitude [signal units], validity [0-1], window ("disturbance" or "sliding"), and for
+    amplitude [signal units; ambient: of the correlation function], validity [0-1], window
+    ("disturbance", "sliding" or "ambient"), and for
     disturbance windows ``disturbance_t`` (its first event)}."""
     t = np.asarray(cols["t"], float)
     names, Y = signals(cols, ps, areas)
@@ -107,6 +111,8 @@ def measured_modes(cols: dict, event_times, ps=None, areas=None, window: float =
     while a + window <= t[-1] + 1e-6:
         out += _entries(ringdown(t, Y, names, t_start=a, t_end=a + window), "sliding", {})
         a += step
+    if t[-1] - t[0] >= AMBIENT_SPAN * AMBIENT_LAGS_S:
+        out += _entries(ambient(t, Y, names, lags_s=AMBIENT_LAGS_S), "ambient", {})
     return out
 
 

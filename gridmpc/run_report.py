@@ -203,10 +203,14 @@ def _modes_html(s: dict) -> str:
         best = max(ms, key=lambda m: (m["validity"] >= 0.5, m["amplitude"] if m["signal"].startswith("P_") else 0))
         srows.append([f"{a:.1f}–{b:.1f}", html.escape(best["signal"]), _fmt(best["freq_hz"], ".3f"),
                       _fmt(100 * best["damping"], ".1f"), _fmt(best["validity"], ".2f")])
+    amb = [[html.escape(m["signal"]), f"{m['t_start']:.0f}–{m['t_end']:.0f}", _fmt(m["freq_hz"], ".3f"),
+            _fmt(100 * m["damping"], ".1f"), _fmt(m["validity"], ".2f")] for m in mm if m["window"] == "ambient"]
     return ("<h3>Modes after each disturbance</h3>"
             + _table(["disturbance at [s]", "signal", "window [s]", "f [Hz]", "damping [%]", "amplitude", "validity"], rows)
             + "<h3>Modes over 10 s windows (largest tie-flow mode)</h3>"
-            + _table(["window [s]", "signal", "f [Hz]", "damping [%]", "validity"], srows))
+            + _table(["window [s]", "signal", "f [Hz]", "damping [%]", "validity"], srows)
+            + ("<h3>Ambient estimate over the whole run (correlations)</h3>"
+               + _table(["signal", "window [s]", "f [Hz]", "damping [%]", "validity"], amb) if amb else ""))
 
 
 def _mode_around(mm: list[dict], ta) -> str:

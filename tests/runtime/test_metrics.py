@@ -60,3 +60,28 @@ def test_modes_measured_per_disturbance_and_windowed():
     assert first_damping(mm)[2] == "P_9_8" and first_damping(mm)[0] == pytest.approx(0.05, abs=0.005)
     sl = [m for m in mm if m["window"] == "sliding"]
     assert sl and all(set(m) >= {"signal", "t_start", "t_end", "freq_hz", "damping", "amplitude", "validity"} for m in sl)
+
+
+def test_a_long_run_gets_an_ambient_estimate_of_its_noise_driven_mode():
+    """320 s of a 0.5 Hz, 6 % mode driven by white noise on the tie flows (no disturbance): the
+    summary's ambient entry finds it (one seed; the spread over seeds of such a window is about
+    1 % and 1.3 points); a run shorter than 200 s has no ambient entry."""
+    import scipy.linalg as sl
+    from scipy.signal import lfilter
+
+    from gridmpc.measured_modes import measured_modes
+
+    fs, f, zeta = 50.0, 0.5, 0.06
+    wn = 2 * np.pi * f / np.sqrt(1 - zeta ** 2)
+    Ad = sl.expm(np.array([[0, 1], [-wn ** 2, -2 * zeta * wn]]) / fs)
+    x = lfilter([0, 1], np.poly(np.linalg.eigvals(Ad)).real, np.random.default_rng(4).standard_normal(int(320 * fs)))
+    t = np.arange(x.size) / fs
+    cols = {"t": t, "P_1_2": -1.0 + 0.05 * x, "P_9_8": 0.3 - 0.02 * x}
+    amb = [m for m in measured_modes(cols, []) if m["window"] == "ambient"]
+    assert {m["signal"] for m in amb} == {"P_1_2", "P_9_8"}
+    m = amb[0]
+    assert m["t_start"] == pytest.approx(0.0) and m["t_end"] == pytest.approx(t[-1], abs=0.1)
+    assert m["freq_hz"] == pytest.approx(0.5, rel=0.03) and m["damping"] == pytest.approx(0.06, abs=0.03)
+    assert m["validity"] >= 0.5
+    short = {k: v[: int(150 * fs)] for k, v in cols.items()}
+    assert not [m for m in measured_modes(short, []) if m["window"] == "ambient"]

@@ -55,3 +55,13 @@ def test_report_refuses_what_is_not_a_finished_run(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert main(["report", str(tmp_path), "--threshold", "5"]) == 2
+
+
+def test_the_report_shows_an_ambient_estimate_when_the_summary_has_one():
+    from gridmpc.run_report import _modes_html
+
+    entry = {"signal": "P_1_2", "t_start": 0.0, "t_end": 320.0, "freq_hz": 0.5036, "damping": 0.0616,
+             "amplitude": 7.0, "validity": 0.75, "window": "ambient"}
+    text = _modes_html({"modes_measured": [entry]})
+    assert "Ambient estimate over the whole run" in text and "0.504" in text and "6.2" in text and "0–320" in text
+    assert "Ambient" not in _modes_html({"modes_measured": [dict(entry, window="sliding")]})
