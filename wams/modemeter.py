@@ -284,6 +284,45 @@ def _prepare(t, Y, channels):
     return t[ok], Y[ok], list(channels)
 
 
+def _window(method: str, t, Y, channels, t_start, t_end, fs: float):
+    """The common start of both estimators: the finite samples, the estimate to fill in (its note
+    set when there are too few samples), the window resampled at fs (None when too few) and each
+    channel's largest magnitude over the whole record."""
+    t, Y, channels = _prepare(t, Y, channels)
+    est = ModeEstimate(t_start=float(t_start if t_start is not None else (t[0] if t.size else 0.0)),
+                       t_end=float(t_end if t_end is not None else (t[-1] if t.size else 0.0)),
+                       channels=channels, method=method)
+    if t.size < 4:
+        est.note = "too few samples"
+        return est, None, None, None
+    tt, Yr = resample(t, Y, fs, t_start, t_end)
+    return est, tt, Yr, np.max(np.abs(Y), axis=0)
+
+
+def _fit(est: ModeEstimate, data: np.ndarray, dt: float, live: np.ndarray, scale: np.ndarray,
+         order: int | None, max_order: int, fmin: float, fmax: float, T: float,
+         floor: float = 0.0) -> ModeEstimate:
+    """The matrix pencil on ``data`` (samples x live channels, scaled by ``scale``) and a second one
+    of the same order with a longer pencil parameter (each pole's consistency); the modes in
+    [fmin, fmax] Hz over every channel of ``est`` (0 for the ones left out). An ill-posed window
+    gives no estimate and a note, never an error. ``floor``: the noise floor of the SNR (0: the fit's
+    residual alone)."""
+    try:
+        fit_ = _pencil(data, dt, order=order, max_order=max_order)
+        M = fit_[-1]
+        lam2 = _pencil(data, dt, order=M, L=max(M + 2, int(data.shape[0] * 0.45)))[0]
+    except np.linalg.LinAlgError as e:
+        est.note = f"no fit: {e}"
+        return est
+    modes, fit = _modes(fit_, lam2, scale[live], data, fmin, fmax, T, live,
+                        floor=floor)
+    est.modes = [_widen(m, live) for m in modes]
+    est.order, est.fit = M, fit
+    if not est.modes:
+        est.note = f"no oscillatory mode in {fmin:g}-{fmax:g} Hz"
+    return est
+
+
 @_one_thread
 def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | None = None, fs: float = 10.0,
              fmin: float = 0.1, fmax: float = 2.0, order: int | None = None, max_order: int = 40,
@@ -295,47 +334,26 @@ def ringdown(t, Y, channels=None, t_start: float | None = None, t_end: float | N
     the fit (default 1 each; e.g. 1/sqrt(n) for each of a group of n channels that should weigh as
     one). Channels that do not move (RMS below 1e-9 of their level or 1e-12) are left out of the
     fit and get amplitude 0."""
-    t, Y, channels = _prepare(t, Y, channels)
-    est = ModeEstimate(t_start=float(t_start if t_start is not None else (t[0] if t.size else 0.0)),
-                       t_end=float(t_end if t_end is not None else (t[-1] if t.size else 0.0)),
-                       channels=channels, method="ringdown")
-    if t.size < 4:
-        est.note = "too few samples"
+    est, tt, Yr, level = _window("ringdown", t, Y, channels, t_start, t_end, fs)
+    if tt is None:
         return est
-    tt, Yr = resample(t, Y, fs, t_start, t_end)
     if tt.size < 20:
         est.note = f"window too short ({tt.size} samples at {fs:g} Hz)"
         return est
     est.t_start, est.t_end = float(tt[0]), float(tt[-1])
     Yr = Yr - (Yr.mean(axis=0) if detrend == "mean" else Yr[-1])
     rms = np.sqrt(np.mean(Yr ** 2, axis=0))
-    level = np.max(np.abs(Y), axis=0)
     live = rms > np.maximum(1e-9 * level, 1e-12)
     if not live.any():
         est.note = "no channel moves"
         return est
-    w = np.ones(Y.shape[1]) if weights is None else np.asarray(weights, float)
-    if w.shape != (Y.shape[1],) or not np.all(np.isfinite(w) & (w > 0)):
-        raise ValueError(f"weights must be {Y.shape[1]} positive numbers")
+    n_ch = Yr.shape[1]
+    w = np.ones(n_ch) if weights is None else np.asarray(weights, float)
+    if w.shape != (n_ch,) or not np.all(np.isfinite(w) & (w > 0)):
+        raise ValueError(f"weights must be {n_ch} positive numbers")
     scale = np.where(live, rms, 1.0) / w      # amplitudes and shapes come back in channel units
-    Ys = Yr[:, live] / scale[live]
-    dt = 1.0 / fs
-    N = Ys.shape[0]
-    try:
-        fit_ = _pencil(Ys, dt, order=order, max_order=max_order)
-        M = fit_[-1]
-        lam2 = _pencil(Ys, dt, order=M, L=max(M + 2, int(N * 0.45)))[0]
-    except np.linalg.LinAlgError as e:      # an ill-posed window gives no estimate, never an error
-        est.note = f"no fit: {e}"
-        return est
-    T = tt[-1] - tt[0]
-    modes, fit = _modes(fit_, lam2, scale[live], Ys, fmin, fmax, T, live)
-    # shapes over every channel (0 for the ones left out)
-    est.modes = [_widen(m, live) for m in modes]
-    est.order, est.fit = M, fit
-    if not est.modes:
-        est.note = f"no oscillatory mode in {fmin:g}-{fmax:g} Hz"
-    return est
+    return _fit(est, Yr[:, live] / scale[live], 1.0 / fs, live, scale, order, max_order, fmin, fmax,
+                tt[-1] - tt[0])
 
 
 def _widen(m: Mode, live: np.ndarray) -> Mode:
@@ -357,14 +375,9 @@ def ambient(t, Y, channels=None, t_start: float | None = None, t_end: float | No
     The window must span ``AMBIENT_SPAN`` x lags_s (200 s by default). Amplitudes are those of the correlation functions' modes
     (channel units x reference RMS); the shapes are the modes' shapes. Needs a window of many
     periods of the slowest mode (minutes in practice)."""
-    t, Y, channels = _prepare(t, Y, channels)
-    est = ModeEstimate(t_start=float(t_start if t_start is not None else (t[0] if t.size else 0.0)),
-                       t_end=float(t_end if t_end is not None else (t[-1] if t.size else 0.0)),
-                       channels=channels, method="ambient")
-    if t.size < 4:
-        est.note = "too few samples"
+    est, tt, Yr, _ = _window("ambient", t, Y, channels, t_start, t_end, fs)
+    if tt is None:
         return est
-    tt, Yr = resample(t, Y, fs, t_start, t_end)
     K = int(round(lags_s * fs))
     if tt.size < AMBIENT_SPAN * K:
         est.note = f"window too short for {lags_s:g} s of lags (needs {AMBIENT_SPAN * lags_s:g} s)"
@@ -383,24 +396,11 @@ def ambient(t, Y, channels=None, t_start: float | None = None, t_end: float | No
     nfft = 1 << int(math.ceil(math.log2(2 * n)))
     F = np.fft.rfft(Ys, nfft, axis=0)
     C = np.fft.irfft(F * np.conj(F[:, r])[:, None], nfft, axis=0)[:K + 1] / (n - np.arange(K + 1))[:, None]
-    dt = 1.0 / fs
-    try:
-        fit_ = _pencil(C, dt, order=order, max_order=max_order)
-        M = fit_[-1]
-        lam2 = _pencil(C, dt, order=M, L=max(M + 2, int((K + 1) * 0.45)))[0]
-    except np.linalg.LinAlgError as e:      # an ill-posed window gives no estimate, never an error
-        est.note = f"no fit: {e}"
-        return est
     # Bartlett: the standard error of an estimated correlation (unit-RMS channels, n samples) is
     # sqrt((1 + 2 sum_k rho_k^2) / n), rho the reference's normalized autocorrelation
     rho = C[1:, r] / C[0, r] if C[0, r] > 0 else np.zeros(K)
     floor = math.sqrt((1.0 + 2.0 * float(np.sum(rho ** 2))) / n)
-    modes, fit = _modes(fit_, lam2, scale[live], C, fmin, fmax, lags_s, live, floor=floor)
-    est.modes = [_widen(m, live) for m in modes]
-    est.order, est.fit = M, fit
-    if not est.modes:
-        est.note = f"no oscillatory mode in {fmin:g}-{fmax:g} Hz"
-    return est
+    return _fit(est, C, 1.0 / fs, live, scale, order, max_order, fmin, fmax, lags_s, floor=floor)
 
 
 def sliding(t, Y, channels=None, window: float = 10.0, step: float = 5.0, method: str = "ringdown",
