@@ -1,6 +1,6 @@
 """Linear prediction models of one area (or the whole grid) for the MPC.
 
-An :class:`AreaModel` linearizes the area's own case (``equivalent.build_area_case``) — or the full
+An :class:`AreaModel` linearizes the area's own case (``equivalent.build_reduced_case``) — or the full
 case for the centralized MPC — at the operating point, with the area's inputs and, as outputs, the
 speed deviations of its generators and the active power of its tie lines at its own end.
 
@@ -25,7 +25,7 @@ from plant.system import PowerSystem
 
 from .areas import Area, inertia
 from .discretize import discretize
-from .equivalent import AreaCase
+from .equivalent import ReducedCase
 
 
 @dataclass
@@ -82,7 +82,7 @@ def _relative_angles(lm: LinearModel, ref: str):
     return P, E, [names[i] for i in keep]
 
 
-def build_model(ps_model: PowerSystem, area: Area, plant: PowerSystem, area_case: AreaCase | None = None,
+def build_model(ps_model: PowerSystem, area: Area, plant: PowerSystem, area_case: ReducedCase | None = None,
                 dt: float = 0.1, method: str = "zoh", delta: float | None = None) -> AreaModel:
     """Linear model of ``area`` from ``ps_model`` (its own case, or the full case for ``central``)."""
     speeds = [f"omega_G{g}" for g in area.generators]
@@ -103,7 +103,7 @@ def build_model(ps_model: PowerSystem, area: Area, plant: PowerSystem, area_case
                      p0=lm.y0[ny:], linear=lm)
 
 
-def _plant_map(ps_model: PowerSystem, lm: LinearModel, plant: PowerSystem, area_case: AreaCase | None) -> np.ndarray:
+def _plant_map(ps_model: PowerSystem, lm: LinearModel, plant: PowerSystem, area_case: ReducedCase | None) -> np.ndarray:
     """Matrix mapping plant state deviations onto the model's (full-angle) state deviations."""
     Tm = np.zeros((len(lm.state_names), plant.n_states))
     groups = {f"G{g.gen}": g for g in (area_case.groups if area_case else [])}

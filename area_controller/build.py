@@ -10,7 +10,7 @@ from plant.system import PowerSystem
 
 from .area_model import AreaModel, build_model
 from .areas import Area, AreaSet, central_area, load_areas
-from .equivalent import build_area_case
+from .equivalent import build_reduced_case
 from .dse import AreaDSE, DSESettings
 from .estimators import BoundaryEstimator, IdealEstimator
 from .schemes import SCHEMES, MPCController, MPCSettings
@@ -94,7 +94,7 @@ def build_controllers(ps: PowerSystem, scheme: str, areas: AreaSet | str | None 
             continue
 
         def make(area=area):
-            ac = build_area_case(ps, areas, area.name, inertia_mode=equivalent)
+            ac = build_reduced_case(ps, areas, area.name, inertia_mode=equivalent)
             return ac, build_model(ac.ps, area, ps, ac, dt=settings.dt, method=settings.discretization, delta=delta)
 
         ac, model = _cached(ps, (key_areas, area.name, equivalent, settings.dt, settings.discretization, delta), make,

@@ -52,8 +52,9 @@ class EquivalentGroup:
 
 
 @dataclass
-class AreaCase:
-    """The area's own case (validated) and how it maps onto the full grid."""
+class ReducedCase:
+    """An area's own case (validated): its buses and machines, the rest of the grid reduced to
+    coherent-group equivalents; and how it maps onto the full grid."""
 
     area: Area
     case: Case
@@ -71,7 +72,7 @@ class EquivalentError(GridMPCError):
     pass
 
 
-def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: str = "aggregate") -> AreaCase:
+def build_reduced_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: str = "aggregate") -> ReducedCase:
     """Build the area case of area ``name`` from the full system ``ps`` at its operating point."""
     if inertia_mode not in ("aggregate", "infinite"):
         raise EquivalentError(f"inertia_mode must be 'aggregate' or 'infinite', got {inertia_mode!r}")
@@ -94,7 +95,7 @@ def build_area_case(ps: PowerSystem, areas: AreaSet, name: str, inertia_mode: st
     eqb, shunt = _boundary_branches(Ybb - sum(e["dY"] for e in eq), boundary, [r for e in eq for r in e["rei"]])
     case = _area_table_case(ps, area, name, boundary, shunt, eqb, eq)
     validate(case)
-    ac = AreaCase(area=area, case=case, groups=groups, boundary=boundary, Ybb=Ybb, J0=J0,
+    ac = ReducedCase(area=area, case=case, groups=groups, boundary=boundary, Ybb=Ybb, J0=J0,
                   ties=_tie_admittances(ps, area, boundary))
     ac.ps = PowerSystem(case)
     # the area's operating point must be the full system's

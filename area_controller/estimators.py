@@ -46,7 +46,7 @@ class BoundaryEstimator:
 
     At each tie's area end a PMU gives the voltage V_a and the power S_a into the tie. The tie's
     two-port gives the far-end voltage V_b and the current the tie delivers into the external system;
-    the equivalent (``AreaCase.Ybb``, ``J0``) says that  Ybb V_b - I_ext = sum_j J0_j exp(j d_j),  which a
+    the equivalent (``ReducedCase.Ybb``, ``J0``) says that  Ybb V_b - I_ext = sum_j J0_j exp(j d_j),  which a
     few Gauss-Newton steps solve for the neighbours' angle deviations d_j (least squares over the
     boundary buses). Their speed deviations come from an observer: the model's one-step prediction
     corrected by the fitted angle's innovation (``speed_gain``); before the first prediction, from two

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from area_controller.areas import load_areas  # noqa: E402
 from area_controller.build import area_tcscs, build_controllers  # noqa: E402
 from area_controller.dse import AreaDSE, DSESettings, UnitModel, take  # noqa: E402
-from gridmpc.driver import AreaSpec, PlantDriver  # noqa: E402
+from gridmpc.driver import ControllerPort, PlantDriver  # noqa: E402
 from gridmpc.runner import run_closed_loop  # noqa: E402
 from plant.case import load_case  # noqa: E402
 from plant.scenario import load_scenario  # noqa: E402
@@ -40,7 +40,7 @@ NOISE = (0.0, 0.002, 0.01)
 
 def frames_of(ps, area_name: str, T: float, noise: float):
     areas = load_areas("paper70-2areas", ps)
-    specs = [AreaSpec(name=a.name, input_index=np.array([ps.input_index[n] for n in a.inputs]), input_names=a.inputs,
+    specs = [ControllerPort(name=a.name, input_index=np.array([ps.input_index[n] for n in a.inputs]), input_names=a.inputs,
                       state_cols=np.zeros(0, int), state_names=[],
                       gen_index=np.array([ps.gen_idx[g] for g in a.generators]), pmus=list(a.pmus), u_max=0.1)
              for a in areas.areas]

@@ -28,7 +28,7 @@ from wams.pmubank import BankReadings, PMUBank
 
 
 @dataclass
-class AreaSpec:
+class ControllerPort:
     """What the plant knows of one controller: inputs, the states its estimator reads, its PMUs."""
 
     name: str
@@ -42,7 +42,7 @@ class AreaSpec:
     speeds: bool = True            # AreaState.y carries its units' exact speeds (the ideal state only)
 
     @classmethod
-    def from_bundle(cls, ps: PowerSystem, b, u_max: float) -> "AreaSpec":
+    def from_bundle(cls, ps: PowerSystem, b, u_max: float) -> "ControllerPort":
         pmus = list(b.area.pmus)
         cols = b.snapshot_cols
         return cls(name=b.name, input_index=b.u_index.copy(), input_names=list(b.model.input_names),
@@ -70,7 +70,7 @@ class Pending:
 class PlantDriver:
     """Simulator + PMUs + input schedule."""
 
-    def __init__(self, ps: PowerSystem, scenario, specs: list[AreaSpec], step: float = 0.005,
+    def __init__(self, ps: PowerSystem, scenario, specs: list[ControllerPort], step: float = 0.005,
                  pmu_rate: float = 60.0, seed: int = 1, pmu_noise: float = 0.0):
         """``pmu_noise``: RMS total vector error of every PMU's phasor and flows (seeded; 0.01 = 1 %)."""
         if not (np.isfinite(pmu_noise) and 0.0 <= pmu_noise <= 0.5):

@@ -25,7 +25,7 @@ from plant.system import PowerSystem
 
 from .control import (PMU_RATE, ControllerRuntime, MissingMeasurement, gen_trip_note, no_model_note,
                       rebuild_for_lines)
-from .driver import AreaSpec, PlantDriver
+from .driver import ControllerPort, PlantDriver
 
 from .measured_modes import measured_modes
 from .metrics import j_omega, j_osc, j_tie, tie_column
@@ -50,8 +50,8 @@ class RunResult:
     stopped: RunStopped | None = None             # what ended the run before its end time (on_stop="record")
 
 
-def specs_for(ps: PowerSystem, bundles: list[ControllerBundle], settings: MPCSettings) -> list[AreaSpec]:
-    return [AreaSpec.from_bundle(ps, b, settings.u_max) for b in bundles]
+def specs_for(ps: PowerSystem, bundles: list[ControllerBundle], settings: MPCSettings) -> list[ControllerPort]:
+    return [ControllerPort.from_bundle(ps, b, settings.u_max) for b in bundles]
 
 
 def run_closed_loop(ps: PowerSystem, scenario: Scenario, scheme: str, duration: float | None = None,

@@ -33,7 +33,7 @@ from ..driver import PlantDriver
 PLANT_GONE_S = 5.0   # wall s without the plant's liveliness token before a controller stops
 
 
-class AreaProcess:
+class ControllerProcess:
     def __init__(self, ctx: RunContext, name: str, log):
         self.ctx = ctx
         self.cfg = ctx.cfg
@@ -284,7 +284,7 @@ class AreaProcess:
 
 
 def main(ctx: RunContext, name: str, log) -> int:
-    proc = AreaProcess(ctx, name, log)
+    proc = ControllerProcess(ctx, name, log)
     with Bus(ctx.cfg, name, ctx.registry()) as bus:
         k = bus.keys
         # the plant's status, not the clock: a controller needs only the end of the run ("stopped"),

@@ -14,7 +14,7 @@ from plant.errors import ScenarioError
 from plant.scenario import Scenario, check_event, load_scenario
 from plant.system import PowerSystem
 
-from ..driver import AreaSpec
+from ..driver import ControllerPort
 from .runconfig import RunConfig
 
 
@@ -25,7 +25,7 @@ class RunContext:
     scenario: Scenario
     settings: object
     bundles: list[ControllerBundle]
-    specs: list[AreaSpec]
+    specs: list[ControllerPort]
 
     @property
     def areas(self) -> list[str]:
@@ -46,7 +46,7 @@ def build_context(cfg: RunConfig, only: str | None = None) -> RunContext:
     bundles = build_controllers(ps, cfg.run.scheme, cfg.run.areas, settings, estimator=cfg.run.estimator,
                                 only=only if only not in (None, "central") else None, state=cfg.run.state,
                                 pmu_noise=cfg.run.pmu_noise)
-    specs = [AreaSpec.from_bundle(ps, b, settings.u_max) for b in bundles]
+    specs = [ControllerPort.from_bundle(ps, b, settings.u_max) for b in bundles]
     return RunContext(cfg=cfg, ps=ps, scenario=sc, settings=settings, bundles=bundles, specs=specs)
 
 

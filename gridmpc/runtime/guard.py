@@ -67,7 +67,7 @@ class _Area:
 
 
 class ActuatorGuard:
-    """The guards of every input of the areas of ``specs`` (``gridmpc.driver.AreaSpec``)."""
+    """The guards of every input of the areas of ``specs`` (``gridmpc.driver.ControllerPort``)."""
 
     def __init__(self, ps, specs, dt: float, rate_limit: float = 1.5, growth: float = 3.0, quiet_s: float = 10.0,
                  enabled: bool = True):

@@ -4,7 +4,7 @@ import pytest
 
 from area_controller.area_model import build_model
 from area_controller.areas import central_area, load_areas
-from area_controller.equivalent import build_area_case
+from area_controller.equivalent import build_reduced_case
 from plant.scenario import load_scenario
 from plant.simulator import Simulator
 
@@ -14,7 +14,7 @@ def models(ps70):
     ar = load_areas("paper70-2areas", ps70)
     out = {"central": build_model(ps70, central_area(ps70), ps70)}
     for a in ar.areas:
-        ac = build_area_case(ps70, ar, a.name)
+        ac = build_reduced_case(ps70, ar, a.name)
         out[a.name] = build_model(ac.ps, a, ps70, ac)
     return out
 

@@ -12,12 +12,12 @@ def _run(ps, scenario, T, noise=0.0, drop=None, seed=1):
     """Open loop (PSSs only) with every area's PMUs: per reporting instant, A2's unit frames as
     arrays (V, S, ok, freq), the plant's machine states, field voltages and mechanical powers."""
     from area_controller.areas import load_areas
-    from gridmpc.driver import AreaSpec, PlantDriver
+    from gridmpc.driver import ControllerPort, PlantDriver
     from plant.scenario import load_scenario
 
     areas = load_areas("paper70-2areas", ps)
     a = areas["A2"]
-    specs = [AreaSpec(name=x.name, input_index=np.array([ps.input_index[n] for n in x.inputs]), input_names=x.inputs,
+    specs = [ControllerPort(name=x.name, input_index=np.array([ps.input_index[n] for n in x.inputs]), input_names=x.inputs,
                       state_cols=np.zeros(0, int), state_names=[],
                       gen_index=np.array([ps.gen_idx[g] for g in x.generators]), pmus=list(x.pmus), u_max=0.1)
              for x in areas.areas]

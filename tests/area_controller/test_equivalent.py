@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from area_controller.areas import load_areas
-from area_controller.equivalent import build_area_case
+from area_controller.equivalent import build_reduced_case
 from plant.models.machine import internal_voltage
 
 
@@ -12,7 +12,7 @@ from plant.models.machine import internal_voltage
 def test_operating_point_reproduced(ps70, cfg):
     ar = load_areas(cfg, ps70)
     for a in ar.areas:
-        ac = build_area_case(ps70, ar, a.name)
+        ac = build_reduced_case(ps70, ar, a.name)
         assert ac.max_pf_error < 1e-9
         # and the area case's dynamic initial state equals the plant's for the area's machines
         for g in a.generators:
@@ -32,7 +32,7 @@ def test_equivalent_exact_for_coherent_neighbour(ps70):
     """Rotate every NETS machine by 0.05 rad in the full system and the NETS equivalent by the same
     angle in A1's case: A1's tie-line flows agree (constant-impedance loads outside A1 are exact)."""
     ar = load_areas("paper70-2areas", ps70)
-    ac = build_area_case(ps70, ar, "A1")
+    ac = build_reduced_case(ps70, ar, "A1")
     a1 = ar["A1"]
     d = 0.05
     x_full = ps70.x0.copy()

@@ -10,12 +10,12 @@ from gridmpc.control import ControllerRuntime
 def area(ps70):
     from area_controller.build import build_controllers
     from area_controller.schemes import MPCSettings
-    from gridmpc.driver import AreaSpec, PlantDriver
+    from gridmpc.driver import ControllerPort, PlantDriver
     from plant.scenario import load_scenario
 
     st = MPCSettings().validate()
     bundles = build_controllers(ps70, "implicit", "paper70-2areas", st)
-    specs = [AreaSpec.from_bundle(ps70, b, st.u_max) for b in bundles]
+    specs = [ControllerPort.from_bundle(ps70, b, st.u_max) for b in bundles]
     d = PlantDriver(ps70, load_scenario("flat"), specs)
     d.advance(0.0)
     b = [x for x in bundles if x.name == "A2"][0]

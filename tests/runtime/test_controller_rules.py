@@ -13,11 +13,11 @@ def built(ps70):
     steps a controller gets its own (``fresh``), since a step changes the MPC's and the estimator's state."""
     from area_controller.build import build_controllers
     from area_controller.schemes import MPCSettings
-    from gridmpc.driver import AreaSpec
+    from gridmpc.driver import ControllerPort
 
     settings = MPCSettings().validate()
     bundles = build_controllers(ps70, "coord2", "paper70-2areas", settings)
-    return settings, bundles, [AreaSpec.from_bundle(ps70, x, settings.u_max) for x in bundles]
+    return settings, bundles, [ControllerPort.from_bundle(ps70, x, settings.u_max) for x in bundles]
 
 
 def _driver(ps70, specs):
@@ -125,14 +125,14 @@ def test_a_snapshot_naming_unknown_generators_does_not_stop_the_controller(ps70)
     from collections import Counter
     from types import SimpleNamespace
 
-    from gridmpc.runtime.area_proc import AreaProcess
+    from gridmpc.runtime.area_proc import ControllerProcess
 
     me = SimpleNamespace(stopped=None, counters=Counter(), log=logging.getLogger("test"),
                          ctx=SimpleNamespace(ps=ps70), cfg=SimpleNamespace(run=SimpleNamespace(after_gen_trip="stop")))
-    AreaProcess.follow_gen_trips(me, None, SimpleNamespace(gens_out=("G99",)), 1.0)
+    ControllerProcess.follow_gen_trips(me, None, SimpleNamespace(gens_out=("G99",)), 1.0)
     assert me.stopped is None and me.counters["bad_gens_out"] == 1
-    AreaProcess.follow_gen_trips(me, None, SimpleNamespace(gens_out=("G12",)), 1.1)
+    ControllerProcess.follow_gen_trips(me, None, SimpleNamespace(gens_out=("G12",)), 1.1)
     assert me.stopped.startswith("G12 tripped") and me.counters["stopped_gen_trip"] == 1
     keep = SimpleNamespace(**{**vars(me), "stopped": None, "cfg": SimpleNamespace(run=SimpleNamespace(after_gen_trip="keep"))})
-    AreaProcess.follow_gen_trips(keep, None, SimpleNamespace(gens_out=("G12",)), 1.1)
+    ControllerProcess.follow_gen_trips(keep, None, SimpleNamespace(gens_out=("G12",)), 1.1)
     assert keep.stopped is None
