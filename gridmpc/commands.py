@@ -214,8 +214,9 @@ def closed_loop_options(sp) -> None:
                     help="keep the controllers' models of the initial grid after a line trip (the paper's "
                          "setting; by default they are rebuilt for the new topology)")
     sp.add_argument("--after-gen-trip", dest="after_gen_trip", choices=("stop", "keep"), default="stop",
-                    help="once a generator trips the controllers stop, PSSs only (stop), or keep "
-                         "going with their old models (keep)")
+                    help="once a generator trips or is islanded, or a line trip leaves a grid with no steady "
+                         "state (no model of it), the controllers stop, PSSs only (stop), or keep going with "
+                         "their old models (keep)")
     sp.add_argument("--out", required=True, help="output directory (made if missing; must not be a file)")
     sp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
