@@ -13,8 +13,8 @@ last columns, wall microseconds per Heun stage and per stage and machine, show h
 step grows with the machine count.
 
 A third table (``--devices-only`` for it alone) times the archive files with the devices the compiled
-step covers since issue 10 (SVCs, ST3 and DC2 exciters, power-input PSSs, load modulation, induction
-motors and generators, a motor start) on their own disturbance and
+step covers since issue 10 (SVCs, ST3 and DC2 exciters, DC exciters without TA, power-input PSSs, load
+modulation, induction motors and generators, a motor start) on their own disturbance and
 schedule, compiled step against the numpy path: what covering those devices in the compiled step
 bought. A file whose run stops (d19jlm loses synchronism under its fault) is timed up to the stop.
 """
@@ -127,7 +127,7 @@ def archive(repeat: int, duration: float = 10.0) -> None:
 
 DEVICE_FILES = {"d2a_dce": "SVC", "d2a_dcem": "SVC", "datasmib_svc": "SVC, ST3", "data2a": "SVC, ST3, DC2",
                 "datasmib": "ST3", "d2a_pssd": "ST3, DC2", "datasmib_tcsc": "ST3, TCSC",
-                "d2a_pss": "power-input PSS",
+                "d2a_pss": "power-input PSS", "data50m": "DC without TA",
                 "d19jlm": "load modulation",
                 "d2aload": "motor", "data3m9b": "2 motors", "da3m9bst": "motor start", "data3mIg": "induction gen."}
 

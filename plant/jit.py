@@ -436,6 +436,10 @@ def _stage(x, u, pf, pf_given, M, Fz, N, D, S, has_anchor, ca, Va, V0, corr, has
     for r in range(nf):
         v = _gather(C2, I2, W, nz + r)
         W[o_f + r] = min(max(v, lo_f[r]), hi_f[r])
+    vr_row, lo_v, hi_v, vr_iTE = D[32], D[33], D[34], D[35]
+    for r in range(vr_row.shape[0]):      # DC exciters without TA: the algebraic V_R into E_fd'
+        v = min(max(_gather(C2, I2, W, nz + nf + r), lo_v[r]), hi_v[r])
+        dx[z0 + vr_row[r]] += vr_iTE[r] * v
     _device_rhs(x, u, V, D, N, dx)
     o_st3 = o_te + 4 * ng
     _st3(x, u, W, vt_g, S, n_sig, o_te + ng, o_te + 3 * ng, o_st3, dx)
@@ -628,7 +632,8 @@ class StepKernel:
     @staticmethod
     def _devices(ps) -> tuple:
         """The network devices' data (SVCs, load modulation, motors): state and input positions and
-        parameters, as their modules take them; then the DC2 exciters' V_R limits (times V_t)."""
+        parameters, as their modules take them; then the DC2 exciters' V_R limits (times V_t) and the
+        algebraic V_R of DC exciters without TA (E_fd row, limits, 1/TE)."""
         a = np.ascontiguousarray
         f = lambda v: a(v, float)        # noqa: E731
         i64 = lambda v: a(v, np.int64)   # noqa: E731
@@ -642,7 +647,8 @@ class StepKernel:
                f(mo.iT0), f(mo.H), f(ps.mot_f1), f(ps.mot_f2), f(mo.i1), f(mo.i2), float(mo.omega_b))
         fd = ps._fused
         dc2 = (i64(fd.dc2_x), i64(fd.dc2_gen), f(fd.dc2_lo), f(fd.dc2_hi))
-        return svc + lmod + mot + dc2
+        vr = (i64(fd.vr_row), f(fd.lo_v), f(fd.hi_v), f(fd.vr_iTE))
+        return svc + lmod + mot + dc2 + vr
 
     @staticmethod
     def _st3(ps) -> tuple:

@@ -20,7 +20,8 @@ PSS outputs fed to the field in PST's compat stage ordering, 1 and 0, the machin
 stage-1 outputs. When a limited state (E_fd of a static exciter with TA, V_R of a DC exciter, a TCSC
 susceptance) is outside its limits the device modules are used instead, so the anti-windup and
 PST's ordering quirks have one definition; so they are for configurations this form does not
-cover (DC exciters without TA or TE), see :attr:`FusedDynamics.ok`; an ST3
+cover (DC exciters without TE, DC2 exciters without TA), see :attr:`FusedDynamics.ok`; a DC
+exciter without TA has its algebraic V_R clipped after stage 2 and added to its E_fd row; an ST3
 exciter's V_R is among the limited states, a DC2's with its limits times the terminal voltage.
 """
 from __future__ import annotations
@@ -65,7 +66,7 @@ class FusedDynamics:
         self.ps = ps
         m, se, dc, pss, gv, tc = ps.mac, ps.sexc, ps.dexc, ps.pss, ps.gov, ps.tcsc
         ng, nx, nu, npss = m.n, ps.n_states, ps.n_inputs, pss.n
-        self.ok = not (not np.all(dc.has_TA) or not np.all(dc.has_TE))
+        self.ok = not (np.any(~dc.has_TA & dc.dc2) or not np.all(dc.has_TE))
         if not self.ok:
             return
         # signal layout of stage 1
@@ -109,6 +110,7 @@ class FusedDynamics:
             rows[sl.start + s * nn + i] = lin
 
         field_alg, lo_f, hi_f, field_src = [], [], [], {}
+        vr_alg, vr_row, vr_lim = [], [], []     # DC exciters without TA: algebraic V_R
         for i in range(se.n):
             g = se.gen[i]
             vtr = X("sexc", 0, i) if se.has_TR[i] else E(g)
@@ -141,7 +143,13 @@ class FusedDynamics:
             put("dexc", 0, i, iv["iTR"][i] * (E(g) - X("dexc", 0, i)))
             put("dexc", 1, i, iv["iTB"][i] * (err - X("dexc", 1, i)))
             put("dexc", 2, i, iv["iTA"][i] * (dc.KA[i] * va - X("dexc", 2, i)))
-            put("dexc", 3, i, iv["iTE"][i] * (X("dexc", 2, i) - dc.KE[i] * X("dexc", 3, i)))
+            if dc.has_TA[i]:
+                put("dexc", 3, i, iv["iTE"][i] * (X("dexc", 2, i) - dc.KE[i] * X("dexc", 3, i)))
+            else:   # V_R = clip(KA V_A) is algebraic: added to this row once limited (vr_*)
+                put("dexc", 3, i, iv["iTE"][i] * (-dc.KE[i]) * X("dexc", 3, i))
+                vr_alg.append(dc.KA[i] * va)
+                vr_row.append(ps.slices["dexc"].start + 3 * dc.n + i)
+                vr_lim.append((dc.VRmin[i], dc.VRmax[i], iv["iTE"][i]))
             put("dexc", 4, i, iv["iTF"][i] * (X("dexc", 3, i) - X("dexc", 4, i)))
             field_src[int(g)] = ("x", next(iter(X("dexc", 3, i).t)))
         st3 = ps.st3
@@ -180,11 +188,14 @@ class FusedDynamics:
         if sorted(rows) != list(range(first, nx)):
             raise AssertionError("fused controls: every control state needs a derivative row")
         z_rows = [rows[k] for k in range(first, nx)]
-        self.n_z, self.n_f = len(z_rows), len(field_alg)
+        self.n_z, self.n_f, self.n_v = len(z_rows), len(field_alg), len(vr_alg)
+        self.vr_row = np.array(vr_row, int) - first
+        lv = np.array(vr_lim, float).reshape(-1, 3)
+        self.lo_v, self.hi_v, self.vr_iTE = lv[:, 0].copy(), lv[:, 1].copy(), lv[:, 2].copy()
         self.C1, self.I1 = self._pack(y1, o_one + 1)
         self.lo1, self.hi1 = np.array(lo1, float), np.array(hi1, float)
         self.n_y1 = len(y1)
-        self.C2, self.I2 = self._pack(z_rows + field_alg, o_one + 1)
+        self.C2, self.I2 = self._pack(z_rows + field_alg + vr_alg, o_one + 1)
         self.lo_f, self.hi_f = np.array(lo_f, float), np.array(hi_f, float)
         self.npss = npss
         # stage 3 signals: stage 2's, the limited algebraic fields, then T_e, i_d, i_q, Sat(E'q)
@@ -232,9 +243,10 @@ class FusedDynamics:
             lim_lo.append(se.Efd_min[i])
             lim_hi.append(se.Efd_max[i])
         for i in range(dc.n):   # a DC2's limits scale with its terminal voltage: checked with it (dc2_*)
+            free = dc.dc2[i] or not dc.has_TA[i]      # (without TA V_R is algebraic, clipped in stage 2)
             lim_i.append(ps.slices["dexc"].start + 2 * dc.n + i)
-            lim_lo.append(-np.inf if dc.dc2[i] else dc.VRmin[i])
-            lim_hi.append(np.inf if dc.dc2[i] else dc.VRmax[i])
+            lim_lo.append(-np.inf if free else dc.VRmin[i])
+            lim_hi.append(np.inf if free else dc.VRmax[i])
         k2 = np.flatnonzero(dc.dc2)
         self.dc2_x = ps.slices["dexc"].start + 2 * dc.n + k2
         self.dc2_gen, self.dc2_lo, self.dc2_hi = dc.gen[k2], dc.VRmin[k2], dc.VRmax[k2]
@@ -322,6 +334,10 @@ class FusedDynamics:
             dz[self.sat_row] -= self.sat_iTE * se * efd
         dx[self.z] = dz
         fields = np.minimum(np.maximum(out[nz:nz + nf], self.lo_f), self.hi_f)
+        if self.n_v:
+            vr = np.minimum(np.maximum(out[nz + nf:], self.lo_v), self.hi_v)
+            dz[self.vr_row] += self.vr_iTE * vr
+            dx[self.z] = dz
         eqp = x[self.mac_z][2 * ps.mac.n: 3 * ps.mac.n]
         esat = _esat(ps.mac, eqp, sat_on) if self.sat_any else eqp
         efd3 = self._st3(x, alg, u, y1, sat_on, dx) if ps.st3.n else self._no_st3

@@ -136,3 +136,27 @@ def test_power_input_pss_reads_the_electrical_power(tmp_path):
         np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-11 * (1.0 + np.abs(d2).max()))
         np.testing.assert_allclose(e1.pss_out, e2.pss_out, rtol=0, atol=1e-12)
     assert np.any(np.abs(e1.pss_out) > 1e-6)      # the perturbed P_e reaches the PSS output
+
+
+def test_dc_exciter_without_ta_has_an_algebraic_regulator(tmp_path):
+    """A DC1 exciter with TA = 0 (data50m's): V_R = clip(KA V_A) algebraic; fused equals the
+    modules', also with V_R clipped (a large voltage error)."""
+    from plant.case import load_case
+    from plant.system import PowerSystem
+    from tests.plant.test_jit import NO_NC
+
+    p = tmp_path / "dc_nota.m"
+    p.write_text(NO_NC.replace("exc_con = [0 1 0.01 50 0 0 0 5 -5];",
+                               "exc_con = [1 1 0.01 46.0 0 0 0 5.0 -5.0 0.0 0.46 3.1 0.33 2.3 0.1 0.1 1.0];"))
+    ps = PowerSystem(load_case(p))
+    assert not ps.dexc.has_TA[0] and ps._fused is not None and ps._fused.n_v == 1
+    net = ps.network.reduced(ps.topology0)
+    rng = np.random.default_rng(11)
+    for k in range(6):
+        x = ps.x0 + rng.normal(0, 1e-3, ps.n_states) * ps.active
+        u = np.full(ps.n_inputs, 0.5 if k % 2 else 0.0)       # 0.5 pu error: KA V_A far beyond VRmax
+        (d1, e1), (d2, e2) = _both(ps, x, u, net, ps.Vn0)
+        np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-11 * (1.0 + np.abs(d2).max()))
+    x = ps.x0.copy()
+    (d0, _), _ = _both(ps, x, ps.u0, net, ps.Vn0)
+    assert np.max(np.abs(d0)) < 1e-8                            # at rest

@@ -251,3 +251,21 @@ def test_archive_file_with_a_power_input_pss():
                                monitor=[f"{int(line[0, 0])}-{int(line[0, 1])}"])
     _agree(ra, rb)
     assert sb.kernel.steps >= 0.3 * sb.n_steps, sb.kernel.reasons
+
+
+def test_archive_file_with_dc_exciters_without_ta():
+    """data50m.m (50 machines; two DC exciters with TA = 0, an algebraic V_R) on its own disturbance
+    and schedule for 2 s: compiled and numpy runs agree to 1e-9."""
+    from plant.pst_reader import read_pst_scenario
+    from tests.conftest import SHARED
+
+    path = SHARED / "cases" / "pst_archive" / "data50m.m"
+    if not path.is_file():
+        pytest.skip(f"{path} not available (the PST 3.0 archive of the shared folder)")
+    ps = PowerSystem(load_case(path))
+    assert not np.all(ps.dexc.has_TA) and ps._fused is not None
+    line = ps.case.tables["line"]
+    (sa, ra), (sb, rb) = _pair(ps, read_pst_scenario(path), 2.0, pst_steps=True,
+                               monitor=[f"{int(line[0, 0])}-{int(line[0, 1])}"])
+    _agree(ra, rb)
+    assert sb.kernel.steps >= 0.9 * sb.n_steps, sb.kernel.reasons
