@@ -351,7 +351,8 @@ def cmd_launch(args) -> int:
             st = None
         line = (stop_line(st, args.duration) if st else
                 f"stopped before its end by the plant (exit code {rc}; see {args.out}/logs/plant.log)")
-        print(f"{args.scheme}: {line}; results up to the stop in {args.out}", file=sys.stderr)
+        print(f"{args.scheme}: {line}; results up to the stop in {args.out}{realtime_tail(s_or_none(args.out), cfg)}",
+              file=sys.stderr)
     if rc in (0, 5, 6):
         import json
 
@@ -362,9 +363,38 @@ def cmd_launch(args) -> int:
         tail = {5: f"; DEGRADED: controller(s) {', '.join(s.get('controllers_lost', [])) or '?'} lost (exit code 5)",
                 6: "; the record is INCOMPLETE (a write error, see above; exit code 6)"}.get(rc, "")
         print(f"{args.scheme} ({args.clock}, latency {args.latency_ms:g} ms): J_omega = {s.get('J_omega', float('nan')):.4e}, "
-              f"J_tie = {s.get('J_tie', float('nan')):.4f}; results in {args.out}{tail}")
+              f"J_tie = {s.get('J_tie', float('nan')):.4f}; results in {args.out}{tail}{realtime_tail(s, cfg)}")
     _launch_report(Path(args.out))
     return rc
+
+
+BEHIND_SHARE = 0.05   # real time not kept: the plant behind the wall clock at more than this share of PMU intervals
+
+
+def s_or_none(out) -> dict:
+    import json
+
+    try:
+        return json.loads((Path(out) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def realtime_tail(summary: dict, cfg) -> str:
+    """The end of a real-time launch's final line when the host did not keep real time: the plant
+    fell behind the wall clock at more than BEHIND_SHARE of its PMU intervals (its ``behind``
+    counter), so the controllers' data and commands came late (README, Security: real time under
+    load). '' otherwise, and always in lockstep."""
+    if cfg.run.clock != "realtime":
+        return ""
+    behind = int((summary.get("processes", {}).get("plant") or {}).get("behind", 0))
+    stopped = summary.get("stopped") or {}
+    t_end = stopped.get("t") or summary.get("duration_s") or cfg.run.duration or 0.0
+    n = max(1, round(float(t_end) * float(cfg.wams.pmu_rate)))
+    if behind <= BEHIND_SHARE * n:
+        return ""
+    return (f"; REAL TIME NOT KEPT: the plant was behind the wall clock at {behind} of {n} PMU intervals "
+            f"(the host is too slow or too loaded for --clock realtime at --speed {cfg.run.speed:g})")
 
 
 def _launch_report(out: Path) -> None:
