@@ -23,6 +23,13 @@ PST's ordering quirks have one definition; so they are for configurations this f
 cover (DC exciters without TE, DC2 exciters without TA), see :attr:`FusedDynamics.ok`; a DC
 exciter without TA has its algebraic V_R clipped after stage 2 and added to its E_fd row; an ST3
 exciter's V_R is among the limited states, a DC2's with its limits times the terminal voltage.
+
+One definition per device (done for the PSS, the pattern for the others): the device module writes
+its equations once as plain arithmetic on its parameters and signals (``pss.pss_equations``); its
+step function calls it with arrays of every unit, and this builder calls it with one unit's
+parameters and :class:`_Lin` signals, so the terms below (and the compiled kernel that gathers them)
+are derived from the module's lines, not written again. Branches on a parameter (a bypassed
+stage) are taken by the caller: a mask on arrays, a Python ``if`` per unit here.
 """
 from __future__ import annotations
 
@@ -31,6 +38,7 @@ from collections import defaultdict
 import numpy as np
 
 from . import exciter_st3 as st3m
+from . import pss as pssm
 from .machine import _esat, field_current
 
 _any = np.logical_or.reduce
@@ -87,11 +95,10 @@ class FusedDynamics:
         U = lambda k: _Lin({o_u + int(k): 1.0})       # noqa: E731  input k
         # stage 1: PSS outputs (before the limits), governor power orders (before the limits)
         y1, lo1, hi1 = [], [], []
-        for i in range(npss):
-            v1 = PIN(i) - X("pss", 0, i)
-            v2 = pss.pot1[i] * pss.K[i] * v1 + X("pss", 1, i)
-            v3 = pss.pot2[i] * v2 + X("pss", 2, i) if pss.has_T4[i] else v2
-            y1.append(v3)
+        pss_eq = [pssm.pss_equations(pss.K[i], pss.pot1[i], pss.pot2[i], pss.iTw[i], pss.iT2[i], pss.iT4[i],
+                                     PIN(i), X("pss", 0, i), X("pss", 1, i), X("pss", 2, i)) for i in range(npss)]
+        for i, (v2, v3, _d) in enumerate(pss_eq):
+            y1.append(v3 if pss.has_T4[i] else v2)
             lo1.append(pss.Vmin[i])
             hi1.append(pss.Vmax[i])
         u_gov0 = ps._u_gov.start
@@ -157,15 +164,10 @@ class FusedDynamics:
             for s_ in range(3):
                 put("st3", s_, i, _Lin())
             field_src[int(st3.gen[i])] = ("s", i)
-        for i in range(npss):
-            v1 = PIN(i) - X("pss", 0, i)
-            put("pss", 0, i, (1.0 / pss.Tw[i]) * v1)
-            put("pss", 1, i, (1.0 / pss.T2[i]) * (pss.K[i] * (1.0 - pss.pot1[i]) * v1 - X("pss", 1, i)))
-            if pss.has_T4[i]:
-                v2 = pss.pot1[i] * pss.K[i] * v1 + X("pss", 1, i)
-                put("pss", 2, i, (1.0 / pss.T4[i]) * ((1.0 - pss.pot2[i]) * v2 - X("pss", 2, i)))
-            else:
-                put("pss", 2, i, _Lin())
+        for i, (_v2, _v3, (d1, d2, d3)) in enumerate(pss_eq):
+            put("pss", 0, i, d1)
+            put("pss", 1, i, d2)
+            put("pss", 2, i, d3 if pss.has_T4[i] else _Lin())
         pm_of = {}                              # mechanical power of machine g (governor output)
         for i in range(gv.n):
             x1, x2, x3 = X("gov", 0, i), X("gov", 1, i), X("gov", 2, i)

@@ -37,8 +37,6 @@ class PSSParams:
         object.__setattr__(self, "iTw", 1.0 / self.Tw)
         object.__setattr__(self, "iT2", 1.0 / self.T2)
         object.__setattr__(self, "iT4", 1.0 / self.T4)
-        object.__setattr__(self, "K1pot1", self.K * (1.0 - self.pot1))
-        object.__setattr__(self, "one_pot2", 1.0 - self.pot2)
         object.__setattr__(self, "all_T4", bool(np.all(self.has_T4)))
 
     @property
@@ -64,17 +62,24 @@ def pss_init(p: PSSParams, u0: np.ndarray) -> np.ndarray:
     return np.vstack([u0, np.zeros_like(u0), np.zeros_like(u0)])
 
 
+def pss_equations(K, pot1, pot2, iTw, iT2, iT4, u, x1, x2, x3):
+    """The PSS's equations, the one definition: the output before its limits and the three
+    derivatives, with the second lead-lag in place (where T4 bypasses it the output is ``v2`` and
+    dx3 = 0: the caller picks). Arithmetic only, so the same lines run on arrays of every unit
+    (:func:`pss_step`) and on one unit's linear terms (the fused tables of :mod:`.fused`)."""
+    v1 = u - x1
+    v2 = (pot1 * K) * v1 + x2
+    v3 = pot2 * v2 + x3
+    return v2, v3, (iTw * v1, iT2 * ((K * (1.0 - pot1)) * v1 - x2), iT4 * ((1.0 - pot2) * v2 - x3))
+
+
 def pss_step(p: PSSParams, x: np.ndarray, u: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Derivatives into ``out``; returns the clipped output pss_out [pu]."""
-    v1 = u - x[0]
-    np.multiply(v1, p.iTw, out=out[0])
-    kv = p.K * v1
-    v2 = p.pot1 * kv + x[1]
-    np.multiply(p.K1pot1 * v1 - x[1], p.iT2, out=out[1])
+    v2, v3, (d1, d2, d3) = pss_equations(p.K, p.pot1, p.pot2, p.iTw, p.iT2, p.iT4, u, x[0], x[1], x[2])
+    out[0], out[1] = d1, d2
     if p.all_T4:
-        v3 = p.pot2 * v2 + x[2]
-        np.multiply(p.one_pot2 * v2 - x[2], p.iT4, out=out[2])
+        out[2] = d3
     else:
-        v3 = np.where(p.has_T4, p.pot2 * v2 + x[2], v2)
-        out[2] = np.where(p.has_T4, ((1.0 - p.pot2) * v2 - x[2]) / p.T4, 0.0)
+        v3 = np.where(p.has_T4, v3, v2)
+        out[2] = np.where(p.has_T4, d3, 0.0)
     return np.minimum(p.Vmax, np.maximum(v3, p.Vmin))
