@@ -883,8 +883,10 @@ def read_pst_case(path: str | Path, machines: bool = True) -> Case:
         if name == "mac_con" and (name not in f.mats or not f.mats[name].rows):
             if not machines:
                 continue
-            raise CaseError(f"{f.origin}: no machines (mac_con): a load-flow case, which PST's s_simu refuses "
-                            f"too ('the selected file is not a valid data file'); its load flow: gridmpc powerflow")
+            what = "is missing" if name not in f.mats else "is empty"
+            raise CaseError(f"{f.origin}: required table 'mac_con' {what}: without machines a file is a load-flow "
+                            f"case, which PST's s_simu refuses too ('the selected file is not a valid data file'); "
+                            f"its load flow: gridmpc powerflow")
         if name not in f.mats:
             raise CaseError(f"{f.origin}: required table '{name}' is missing (PST needs bus, line and mac_con)")
         if not f.mats[name].rows:

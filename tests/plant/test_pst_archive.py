@@ -17,7 +17,8 @@ FILES = sorted(p.name for p in ARCHIVE.glob("*.m")) if ARCHIVE.is_dir() else []
 
 # the files refused, and what the message must name
 REFUSED = {
-    "d2a_vs.m": r"no machines \(mac_con\): a load-flow case, which PST's s_simu refuses too",  # as PST
+    "d2a_vs.m": r"required table 'mac_con' is missing: without machines a file is a load-flow case, which PST's "
+                r"s_simu refuses too",                                                       # as PST
     "datane.m": r"exciter of G2 \(IEEE DC1\): initial V_R = 5\.\d+ pu exceeds its upper limit",  # as PST
     "d_testdc.m": r"dcsp_con \(HVDC converters\) is not supported",
 }
