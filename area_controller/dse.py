@@ -89,6 +89,16 @@ class DSESettings:
                                     # frames by more than this (or 6 noise_tve) has jumped (a switching)
     #: standard deviations added to a prediction across a jump (delta, omega, E'q, psi_kd, E'd, psi_kq)
     q_jump: tuple = (2e-3, 1e-3, 2e-3, 5e-3, 2e-3, 5e-3)
+    #: the field voltage of a unit whose field is algebraic in its speed (a static exciter without TA,
+    #: G9: 8e4 pu of E_fd per pu of speed with data16m's PSS): "point" each sigma point gets the field
+    #: voltage of its own speed (the PSS and exciter output equations at the mean's control states),
+    #: so that the covariance carries the speed-to-field coupling; "mean" every point the mean's (the
+    #: chain's gain then lies outside the filter's model: with data16m's PSS on G9 and exact PMUs the
+    #: filter then loses G9, rejecting frame after frame); "auto": point with exact PMUs, mean with
+    #: noisy ones (there the PSS states, driven by the noisy speed estimate and held exact, make the
+    #: coupling overconfident: G9's speed error at 1 % TVE 2.4e-4 pu against 9e-5 with the mean's;
+    #: ``benchmarks/state_estimation.py g9``)
+    field: str = "auto"
     tcsc_q: float = 1e-6            # pu^2/s: TCSC susceptance model noise
     tcsc_r_floor: float = 1e-2      # pu: TCSC susceptance measurement floor
 
@@ -142,17 +152,31 @@ class UnitModel:
         mac.machine_rhs(self.p, x, alg, vex, pm, self.sat_on, out)
         return out
 
-    def propagate(self, X: np.ndarray, W: np.ndarray, vex_a, vex_b, pm_a, pm_b, h: float) -> np.ndarray:
+    def propagate(self, X: np.ndarray, W: np.ndarray, vex_a, vex_b, pm_a, pm_b, h: float, field=None) -> np.ndarray:
         """Heun over len(W) - 1 sub-steps of h. X (b, k, 6); W (s+1, b) input phasors at the
-        sub-step ends; vex/pm (s, b) of the two Heun stages of each sub-step. Returns (b, k, 6)."""
+        sub-step ends; vex/pm (s, b) of the two Heun stages of each sub-step. ``field``: None, or
+        (units, f) with f(j, stage, omega) the field voltages (len(units), k) of those units at
+        the points' speeds omega (len(units), k) in stage 0 or 1 of sub-step j (they replace vex
+        there: a field voltage algebraic in the speed). Returns (b, k, 6)."""
         b, k = self.b, self.k
         x = X.reshape(b * k, 6).T.copy()
         Wr = np.repeat(W, k, axis=1)
         va, vb = np.repeat(vex_a, k, axis=1), np.repeat(vex_b, k, axis=1)
         pa, pb = np.repeat(pm_a, k, axis=1), np.repeat(pm_b, k, axis=1)
+        if field is not None:
+            units, f = field
+            cols = (units[:, None] * k + np.arange(k)[None, :]).ravel()
         for j in range(W.shape[0] - 1):
-            f1 = self.rhs(x, Wr[j], va[j], pa[j])
-            f2 = self.rhs(x + h * f1, Wr[j + 1], vb[j], pb[j])
+            v1, v2 = va[j], vb[j]
+            if field is not None:
+                v1 = v1.copy()
+                v1[cols] = f(j, 0, x[1, cols].reshape(units.size, k)).ravel()
+            f1 = self.rhs(x, Wr[j], v1, pa[j])
+            x1 = x + h * f1
+            if field is not None:
+                v2 = v2.copy()
+                v2[cols] = f(j, 1, x1[1, cols].reshape(units.size, k)).ravel()
+            f2 = self.rhs(x1, Wr[j + 1], v2, pb[j])
             x += 0.5 * h * (f1 + f2)
         return x.T.reshape(b, k, 6)
 
@@ -211,6 +235,14 @@ class UnitControls:
         self.pss_of = np.full(nu, -1)
         self.pss_of[self.pss.gen] = np.arange(self.pss.n)
         self.pst_compat = ps.pst_compat
+        #: units whose field voltage is algebraic in the speed (a static exciter without TA: the PSS's
+        #: output reaches E_fd times KA within the step, 8e4 pu per pu of speed on G9 with data16m's PSS)
+        alg = ~self.sexc.has_TA
+        self.alg_units = self.sexc.gen[alg]
+        self.alg_rows = np.flatnonzero(alg)
+        pos = {int(u): i for i, u in enumerate(self.alg_units)}
+        self._alg_pss = np.array([pos.get(int(g), -1) for g in self.pss.gen], int)
+        self.stages: list = []
         self.xs = np.zeros((3, self.sexc.n))
         self.xd = np.zeros((5, self.dexc.n))
         self.xp = np.zeros((3, self.pss.n))
@@ -258,6 +290,23 @@ class UnitControls:
             gov.governor_step(self.gov, xg, self.pref, omega[g], np.zeros(g.size), dxg)
         return (dxs, dxd, dxp, dxg), vex, pm
 
+    def field_at(self, st, omega: np.ndarray, u_exc: np.ndarray) -> np.ndarray:
+        """Field voltages (len(alg_units), k) of the algebraic-field units at point speeds omega (same
+        shape), their PSS and exciter states those of ``st`` (one Heun stage of :meth:`advance`: xs,
+        xp, eterm); the plant's PSS and exciter equations, evaluated once for all points."""
+        xs, xp, eterm = st
+        k = omega.shape[1]
+        ps_u = np.zeros((k, self.nu))
+        if self.pss.n:
+            w = np.ones((k, self.pss.n))                   # the other units' PSSs: outputs not used
+            m = self._alg_pss >= 0
+            w[:, m] = omega[self._alg_pss[m]].T
+            ps_u[:, self.pss.gen] = pssm.pss_step(self.pss, xp, w, np.empty((3, k, self.pss.n)))
+        g = self.sexc.gen
+        vex = exc.static_step(self.sexc, xs.copy(), self.vref_s, u_exc[g], ps_u[:, g], ps_u[:, g], eterm[g],
+                              self.pst_compat, np.empty((3, k, self.sexc.n)))
+        return np.broadcast_to(vex, (k, self.sexc.n))[:, self.alg_rows].T
+
     def advance(self, eterm: np.ndarray, u_exc: np.ndarray, h: float, machine, xm: np.ndarray, V: np.ndarray):
         """Heun over len(eterm) - 1 sub-steps of the controls jointly with the machines' mean states
         xm (6, nu) (``machine``: a UnitModel of one point per unit, V (s+1, nu) their terminal
@@ -268,6 +317,7 @@ class UnitControls:
         Returns vex, pm (s, nu) of both Heun stages of each sub-step and the machines' mean states."""
         ns = V.shape[0] - 1
         va, vb, pa, pb = (np.empty((ns, self.nu)) for _ in range(4))
+        self.stages = []
         for j in range(ns):
             x0 = (self.xs, self.xd, self.xp, self.xg)
             e1 = machine.terminal(xm, V[j]) if eterm is None else eterm[j]
@@ -277,6 +327,8 @@ class UnitControls:
             xm1 = xm + h * f1
             e2 = machine.terminal(xm1, V[j + 1]) if eterm is None else eterm[j + 1]
             d2, vb[j], pb[j] = self.evaluate(*x1, e2, xm1[1], u_exc)
+            if self.alg_units.size:
+                self.stages.append(((x0[0], x0[2], e1), (x1[0], x1[2], e2)))
             f2 = machine.rhs(xm1, V[j + 1], vb[j], pb[j])
             self.xs, self.xd, self.xp, self.xg = (a + 0.5 * h * (f + g) for a, f, g in zip(x0, d1, d2))
             xm = xm + 0.5 * h * (f1 + f2)
@@ -303,6 +355,10 @@ class AreaDSE:
         self.s = s = settings or DSESettings()
         if not (math.isfinite(s.noise_tve) and 0 <= s.noise_tve <= 0.5):
             raise ValueError(f"noise_tve must be in [0, 0.5], got {s.noise_tve!r}")
+        for name, allowed in (("input", ("current", "voltage")), ("exciter_voltage", ("auto", "model", "measured")),
+                              ("field", ("auto", "point", "mean"))):
+            if getattr(s, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(s, name)!r}")
         self.ps = ps
         self.gens = [int(g) for g in gens]
         gidx = np.array([ps.gen_idx[g] for g in self.gens], int)
@@ -513,7 +569,11 @@ class AreaDSE:
         Sq[:, range(6), range(6)] = np.sqrt(q)
         lost = self.ready & (self.silent >= self.s.unobservable_after)   # before this frame
         x_keep, S_keep = self.ukf.x[lost].copy(), self.ukf.S[lost].copy()
-        self.ukf.predict(lambda X: model.propagate(X, Ws, va, vb, pa, pb, h), Sq)
+        ctl = self.ctl
+        field = None
+        if ctl.alg_units.size and (self.s.field == "point" or (self.s.field == "auto" and self.s.noise_tve == 0)):
+            field = (ctl.alg_units, lambda j, stage, w: ctl.field_at(ctl.stages[j][stage], w, u_exc))
+        self.ukf.predict(lambda X: model.propagate(X, Ws, va, vb, pa, pb, h, field), Sq)
         if lost.any():
             # an unobservable unit is not predicted on with a stale input: its estimate waits, frozen,
             # for the frame that re-initialises it

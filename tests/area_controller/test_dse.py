@@ -62,50 +62,95 @@ def fault_frames(ps70):
     return _run(ps70, "fault-bus1", 3.0)
 
 
-def test_steady_state_is_reproduced(ps70):
+@pytest.fixture(scope="module")
+def ps70_g9():
+    """paper70 with data16m's own PSS on G9 (K = 100, lead-lag 0.2 / 0.1 s twice, output +0.2 / -0.05
+    pu: plant/cases/paper70.md, "N-1 robustness"): on its KA = 200 static exciter without TA the
+    field voltage moves by 8e4 pu per pu of speed within a step."""
+    from plant.case import load_case
+    from plant.system import PowerSystem
+
+    c = load_case("paper70")
+    t = c.tables["pss"]
+    t[[i for i in range(len(t)) if int(t[i, 1]) == 9][0], 2:] = [100, 10, 0.2, 0.1, 0.2, 0.1, 0.2, -0.05]
+    return PowerSystem(c)
+
+
+@pytest.mark.parametrize("case", ["ps70", "ps70_g9"])
+def test_steady_state_is_reproduced(case, request):
     """At the operating point (flat scenario, exact PMUs) the estimate is the plant's initial state,
     every state the estimator holds (machines, exciters, PSSs, governors), to the sigma-point bias
-    its initial uncertainty leaves after 1 s (below 1e-4 pu and 1e-4 rad on the machines)."""
-    a, gi, frames = _run(ps70, "flat", 1.0)
-    dse = AreaDSE(ps70, a.generators, a.inputs)
+    its initial uncertainty leaves after 1 s (below 1e-4 pu and 1e-4 rad on the machines), on the
+    shipped case and with data16m's PSS on G9 alike, and no frame rejected."""
+    ps = request.getfixturevalue(case)
+    a, gi, frames = _run(ps, "flat", 1.0)
+    dse = AreaDSE(ps, a.generators, a.inputs)
     _feed(dse, frames)
-    x0 = np.array([ps70.x0[ps70.index(n)] for n in dse.names])
+    x0 = np.array([ps.x0[ps.index(n)] for n in dse.names])
     err = np.abs(dse.vector() - x0)
-    # G9 (data16m's own PSS since paper70 kept it: high-frequency gain 400 on a KA = 200 exciter,
-    # 8e4 pu of field voltage per pu of speed) amplifies the filter's speed bias: it is checked
-    # loosely, and the known defect is in the closing note of issue 9
-    g9 = np.array([n.split(".")[0] in ("G9", "EXC_G9", "PSS_G9", "GOV_G9") for n in dse.names])
     m = np.zeros(len(err), bool)
     m[: 6 * dse.nu] = True                          # the machine states come first
-    assert err[m & ~g9].max() < 1e-4, dse.names[int(np.argmax(np.where(m & ~g9, err, 0)))]
+    assert err[m].max() < 1e-4, dse.names[int(np.argmax(np.where(m, err, 0)))]
     # the controls see the filter's speed: the governors' gain (rating / 5 % droop, hundreds of pu on
     # the machine base) turns its 1e-6 bias into a few 1e-4 of power order
-    assert err[~g9].max() < 1e-3, dse.names[int(np.argmax(np.where(g9, 0, err)))]
-    assert err[g9 & m].max() < 0.05
-    assert dse.observable[[g != 9 for g in dse.gens]].all()
+    assert err.max() < 1e-3, dse.names[int(np.argmax(err))]
+    assert dse.observable.all() and dse.stats["rejected"] == 0
 
 
-def test_fault_tracked_without_noise(ps70, fault_frames):
-    """The bus-1 fault with exact PMUs: after 0.2 s from the clearing the angles (relative to the
-    area's centre of inertia) and speeds follow the simulator's (measured 0.01 deg, 1.2e-6 pu)."""
-    a, gi, frames = fault_frames
-    dse = AreaDSE(ps70, a.generators, a.inputs)
+def test_g9_lost_without_the_point_field(ps70_g9):
+    """The cause of G9's loss with data16m's PSS: with every sigma point given the mean's field
+    voltage (``field="mean"``) the filter does not know that its speed error reaches E_fd times 8e4,
+    and at the operating point with exact PMUs it rejects G9's frames and re-initialises it over and
+    over (measured: 40 rejections, 5 re-initialisations in 1 s); with the point field none."""
+    a, gi, frames = _run(ps70_g9, "flat", 1.0)
+    dse = AreaDSE(ps70_g9, a.generators, a.inputs, settings=DSESettings(field="mean"))
     _feed(dse, frames)
-    e = _rms(dse, frames, gi, ps70, 0.35)
-    assert e["samples"] > 150
-    assert dse.ukf.repairs == 0
-    # G9 (data16m's PSS, see test_steady_state_is_reproduced) is the known weak unit: the others
-    # within 0.05 deg and 5e-6 pu (measured before paper70 kept that PSS: 0.01 deg, 1.2e-6 pu on all)
+    assert dse.stats["rejected"] > 10 and dse.stats["reinit"] >= 2
+
+
+def _rms_units(dse, frames, gi, ps, t0, k):
     from area_controller.areas import inertia
     from gridmpc.metrics import estimation_errors
 
     h = dse.history
-    k = [i for i, g in enumerate(a.generators) if g != 9]
-    e8 = estimation_errors([x[0] for x in h], np.array([x[1][k] for x in h]), np.array([x[2][k] for x in h]),
-                           [f[0] for f in frames], np.array([f[5][0][k] for f in frames]),
-                           np.array([f[5][1][k] for f in frames]), inertia(ps70)[gi[k]], 0.35)
+    return estimation_errors([x[0] for x in h], np.array([x[1][k] for x in h]), np.array([x[2][k] for x in h]),
+                             [f[0] for f in frames], np.array([f[5][0][k] for f in frames]),
+                             np.array([f[5][1][k] for f in frames]), inertia(ps)[gi[k]], t0)
+
+
+@pytest.mark.parametrize("case", ["ps70", "ps70_g9"])
+def test_fault_tracked_without_noise(case, request):
+    """The bus-1 fault with exact PMUs: after 0.2 s from the clearing the angles (relative to the
+    area's centre of inertia) and speeds follow the simulator's: G1-G8 within 0.05 deg and 5e-6 pu
+    (measured 0.005 deg, 6e-7 pu), G9 within 0.05 deg and 1e-5 pu on the shipped case and with
+    data16m's PSS (measured 0.008 deg, 5.6e-6 pu there; before the point field 0.7 deg, 2.5e-4 pu,
+    unobservable most of the run), no frame rejected."""
+    ps = request.getfixturevalue(case)
+    a, gi, frames = _run(ps, "fault-bus1", 3.0)
+    dse = AreaDSE(ps, a.generators, a.inputs)
+    _feed(dse, frames)
+    e = _rms(dse, frames, gi, ps, 0.35)
+    assert e["samples"] > 150
+    assert dse.ukf.repairs == 0 and dse.stats["rejected"] == 0
+    k8 = [i for i, g in enumerate(a.generators) if g != 9]
+    e8 = _rms_units(dse, frames, gi, ps, 0.35, k8)
     assert e8["angle_rmse_deg"] < 0.05 and e8["speed_rmse_pu"] < 5e-6, e8
-    assert e["angle_rmse_deg"] < 0.5 and e["speed_rmse_pu"] < 2e-4, e
+    # G9 alone: its angle relative to the area's centre of inertia from the estimates of all units
+    i9 = a.generators.index(9)
+    from area_controller.areas import inertia
+
+    M = inertia(ps)[gi]
+    h = dse.history
+    th = np.array([x[0] for x in h])
+    tt = np.array([f[0] for f in frames])
+    sel = th >= 0.35
+    kk = np.searchsorted(tt, th[sel] - 1e-9)
+    d_est = np.array([x[1] for x in h])[sel]
+    d_tru = np.array([frames[j][5][0] for j in kk])
+    rel = lambda d: d[:, i9] - d @ M / M.sum()  # noqa: E731
+    ang = np.degrees(np.sqrt(np.mean((rel(d_est) - rel(d_tru)) ** 2)))
+    spd = np.sqrt(np.mean((np.array([x[2][i9] for x in h])[sel] - np.array([frames[j][5][1][i9] for j in kk])) ** 2))
+    assert ang < 0.05 and spd < 1e-5, (ang, spd)
 
 
 def test_silent_unit_unobservable_then_reinitialised(ps70, fault_frames):
@@ -120,7 +165,6 @@ def test_silent_unit_unobservable_then_reinitialised(ps70, fault_frames):
     for t, V, S, ok, fq, *_ in frames:
         dse.step(t, V, S, ok, fq, np.zeros(len(dse.inputs)))
         seen[round(t, 3)] = dse.unobservable()
-    seen = {k: [g for g in v if g != "G9"] for k, v in seen.items()}   # G9: see the steady-state test
     assert seen[1.1] == [] and seen[1.3] == ["G5"] and seen[1.483] == ["G5"]
     assert seen[1.5] == ["G5"]                                # settling frames after the re-init
     assert all(seen[round(k / 60, 3)] == [] for k in range(130, 181))   # observable from 2.17 s on
@@ -133,6 +177,8 @@ def test_silent_unit_unobservable_then_reinitialised(ps70, fault_frames):
 def test_settings_are_checked(ps70):
     with pytest.raises(ValueError, match="noise_tve"):
         AreaDSE(ps70, [1], ["exc_G1"], settings=DSESettings(noise_tve=-1.0))
+    with pytest.raises(ValueError, match="field must be one of"):
+        AreaDSE(ps70, [1], ["exc_G1"], settings=DSESettings(field="median"))
     with pytest.raises(ValueError, match="mode"):
         UnitModel(ps70.mac, ps70.sat_on, 1, mode="power")
 
