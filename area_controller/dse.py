@@ -152,31 +152,25 @@ class UnitModel:
         mac.machine_rhs(self.p, x, alg, vex, pm, self.sat_on, out)
         return out
 
-    def propagate(self, X: np.ndarray, W: np.ndarray, vex_a, vex_b, pm_a, pm_b, h: float, field=None) -> np.ndarray:
+    def propagate(self, X: np.ndarray, W: np.ndarray, vex_a, vex_b, pm_a, pm_b, h: float) -> np.ndarray:
         """Heun over len(W) - 1 sub-steps of h. X (b, k, 6); W (s+1, b) input phasors at the
-        sub-step ends; vex/pm (s, b) of the two Heun stages of each sub-step. ``field``: None, or
-        (units, f) with f(j, stage, omega) the field voltages (len(units), k) of those units at
-        the points' speeds omega (len(units), k) in stage 0 or 1 of sub-step j (they replace vex
-        there: a field voltage algebraic in the speed). Returns (b, k, 6)."""
+        sub-step ends; vex/pm (s, b) of the two Heun stages of each sub-step. Returns (b, k, 6)."""
+        k = self.k
+        va, vb = np.repeat(vex_a, k, axis=1), np.repeat(vex_b, k, axis=1)
+        pa, pb = np.repeat(pm_a, k, axis=1), np.repeat(pm_b, k, axis=1)
+        return self.heun(X, W, h, lambda j, stage, x: (va[j], pa[j]) if stage == 0 else (vb[j], pb[j]))
+
+    def heun(self, X: np.ndarray, W: np.ndarray, h: float, inputs) -> np.ndarray:
+        """Heun over len(W) - 1 sub-steps of h of points X (b, k, 6) with input phasors W (s+1, b);
+        ``inputs(j, stage, x)``: the field voltages and mechanical powers (b k,) of the columns x
+        (6, b k) at stage 0 (start) or 1 (predictor) of sub-step j. Returns (b, k, 6)."""
         b, k = self.b, self.k
         x = X.reshape(b * k, 6).T.copy()
         Wr = np.repeat(W, k, axis=1)
-        va, vb = np.repeat(vex_a, k, axis=1), np.repeat(vex_b, k, axis=1)
-        pa, pb = np.repeat(pm_a, k, axis=1), np.repeat(pm_b, k, axis=1)
-        if field is not None:
-            units, f = field
-            cols = (units[:, None] * k + np.arange(k)[None, :]).ravel()
         for j in range(W.shape[0] - 1):
-            v1, v2 = va[j], vb[j]
-            if field is not None:
-                v1 = v1.copy()
-                v1[cols] = f(j, 0, x[1, cols].reshape(units.size, k)).ravel()
-            f1 = self.rhs(x, Wr[j], v1, pa[j])
+            f1 = self.rhs(x, Wr[j], *inputs(j, 0, x))
             x1 = x + h * f1
-            if field is not None:
-                v2 = v2.copy()
-                v2[cols] = f(j, 1, x1[1, cols].reshape(units.size, k)).ravel()
-            f2 = self.rhs(x1, Wr[j + 1], v2, pb[j])
+            f2 = self.rhs(x1, Wr[j + 1], *inputs(j, 1, x1))
             x += 0.5 * h * (f1 + f2)
         return x.T.reshape(b, k, 6)
 
@@ -234,6 +228,8 @@ class UnitControls:
             raise ValueError("the state estimator supports speed-input PSSs only")
         self.pss_of = np.full(nu, -1)
         self.pss_of[self.pss.gen] = np.arange(self.pss.n)
+        self._ps_idx = np.where(self.pss_of >= 0, np.arange(nu), nu)     # unit -> its PSS output (nu: none)
+        self._gov_zero = np.zeros(self.gov.n)
         self.pst_compat = ps.pst_compat
         #: units whose field voltage is algebraic in the speed (a static exciter without TA: the PSS's
         #: output reaches E_fd times KA within the step, 8e4 pu per pu of speed on G9 with data16m's PSS)
@@ -242,7 +238,6 @@ class UnitControls:
         self.alg_rows = np.flatnonzero(alg)
         pos = {int(u): i for i, u in enumerate(self.alg_units)}
         self._alg_pss = np.array([pos.get(int(g), -1) for g in self.pss.gen], int)
-        self.stages: list = []
         self.xs = np.zeros((3, self.sexc.n))
         self.xd = np.zeros((5, self.dexc.n))
         self.xp = np.zeros((3, self.pss.n))
@@ -274,7 +269,7 @@ class UnitControls:
         pss_out = np.zeros(self.nu + 1)
         if self.pss.n:
             pss_out[self.pss.gen] = pssm.pss_step(self.pss, xp, omega[self.pss.gen], dxp)
-        ps_u = pss_out[np.where(self.pss_of >= 0, np.arange(self.nu), self.nu)]
+        ps_u = pss_out[self._ps_idx]
         vex = self.vex_const.copy()
         if self.sexc.n:
             g = self.sexc.gen
@@ -287,14 +282,13 @@ class UnitControls:
         if self.gov.n:
             g = self.gov.gen
             pm[g] = gov.governor_pm(self.gov, xg)
-            gov.governor_step(self.gov, xg, self.pref, omega[g], np.zeros(g.size), dxg)
+            gov.governor_step(self.gov, xg, self.pref, omega[g], self._gov_zero, dxg)
         return (dxs, dxd, dxp, dxg), vex, pm
 
-    def field_at(self, st, omega: np.ndarray, u_exc: np.ndarray) -> np.ndarray:
+    def field_at(self, xs, xp, eterm, omega: np.ndarray, u_exc: np.ndarray) -> np.ndarray:
         """Field voltages (len(alg_units), k) of the algebraic-field units at point speeds omega (same
-        shape), their PSS and exciter states those of ``st`` (one Heun stage of :meth:`advance`: xs,
-        xp, eterm); the plant's PSS and exciter equations, evaluated once for all points."""
-        xs, xp, eterm = st
+        shape), the PSS and exciter states xs, xp and terminal voltages eterm (nu,) shared; the
+        plant's PSS and exciter equations, evaluated once for all points."""
         k = omega.shape[1]
         ps_u = np.zeros((k, self.nu))
         if self.pss.n:
@@ -307,32 +301,40 @@ class UnitControls:
                               self.pst_compat, np.empty((3, k, self.sexc.n)))
         return np.broadcast_to(vex, (k, self.sexc.n))[:, self.alg_rows].T
 
-    def advance(self, eterm: np.ndarray, u_exc: np.ndarray, h: float, machine, xm: np.ndarray, V: np.ndarray):
-        """Heun over len(eterm) - 1 sub-steps of the controls jointly with the machines' mean states
-        xm (6, nu) (``machine``: a UnitModel of one point per unit, V (s+1, nu) their terminal
-        voltages), so that the PSSs and governors see the speed as it evolves over the interval.
-        ``eterm`` (s+1, nu): the terminal voltage magnitudes the exciters see; None: the machines'
-        mean model's (with a current input, |psi - I / y_g|: the measured voltage's noise filtered
-        through the machine states, ten times less at 1 % TVE on paper70).
-        Returns vex, pm (s, nu) of both Heun stages of each sub-step and the machines' mean states."""
-        ns = V.shape[0] - 1
-        va, vb, pa, pb = (np.empty((ns, self.nu)) for _ in range(4))
-        self.stages = []
-        for j in range(ns):
-            x0 = (self.xs, self.xd, self.xp, self.xg)
-            e1 = machine.terminal(xm, V[j]) if eterm is None else eterm[j]
-            d1, va[j], pa[j] = self.evaluate(*x0, e1, xm[1], u_exc)
-            f1 = machine.rhs(xm, V[j], va[j], pa[j])
-            x1 = tuple(a + h * da for a, da in zip(x0, d1))
-            xm1 = xm + h * f1
-            e2 = machine.terminal(xm1, V[j + 1]) if eterm is None else eterm[j + 1]
-            d2, vb[j], pb[j] = self.evaluate(*x1, e2, xm1[1], u_exc)
-            if self.alg_units.size:
-                self.stages.append(((x0[0], x0[2], e1), (x1[0], x1[2], e2)))
-            f2 = machine.rhs(xm1, V[j + 1], vb[j], pb[j])
-            self.xs, self.xd, self.xp, self.xg = (a + 0.5 * h * (f + g) for a, f, g in zip(x0, d1, d2))
-            xm = xm + 0.5 * h * (f1 + f2)
-        return va, vb, pa, pb, xm
+    def driver(self, machine, k: int, W: np.ndarray, eterm, u_exc: np.ndarray, h: float, point_field: bool):
+        """The ``inputs`` of :meth:`UnitModel.heun` for k points per unit, point 0 the mean (the
+        sigma points; ``machine``: the UnitModel of one point per unit): at each stage the controls are evaluated at the mean point's speed
+        and terminal voltage, and integrated by Heun along with it, so that the PSSs and governors
+        see the speed as it evolves over the interval; every point gets the mean's field voltage and
+        mechanical power, but with ``point_field`` the algebraic-field units' points the field voltage
+        of their own speed (:meth:`field_at`). ``W`` (s+1, nu): the input phasors; ``eterm`` (s+1,
+        nu): the terminal voltage magnitudes the exciters see; None: the mean point's (with a
+        current input, |psi - I / y_g|: the measured voltage's noise filtered through the machine
+        states, ten times less at 1 % TVE on paper70). The control states advance as the machine
+        points are propagated."""
+        alg = self.alg_units if point_field else self.alg_units[:0]
+        cols = (alg[:, None] * k + np.arange(k)[None, :]).ravel()
+        st = {}
+
+        def inputs(j, stage, x):
+            xm = x[:, ::k]
+            e = machine.terminal(xm, W[j + stage]) if eterm is None else eterm[j + stage]
+            if stage == 0:
+                x0 = (self.xs, self.xd, self.xp, self.xg)
+                d, vex, pm = self.evaluate(*x0, e, xm[1], u_exc)
+                st["x0"], st["d1"] = x0, d
+                xc = x0
+                st["x1"] = tuple(a + h * da for a, da in zip(x0, d))
+            else:
+                xc = st["x1"]
+                d, vex, pm = self.evaluate(*xc, e, xm[1], u_exc)
+                self.xs, self.xd, self.xp, self.xg = (a + 0.5 * h * (f + g) for a, f, g in zip(st["x0"], st["d1"], d))
+            v = np.repeat(vex, k)
+            if cols.size:
+                v[cols] = self.field_at(xc[0], xc[2], e, x[1, cols].reshape(alg.size, k), u_exc).ravel()
+            return v, np.repeat(pm, k)
+
+        return inputs
 
     def state_items(self, names_of_unit):
         """(name, block, row, col) of every control state, plant naming."""
@@ -371,6 +373,11 @@ class AreaDSE:
         self.model1 = UnitModel(self.mp, self.sat_on, 1, s.input)
         self.ukf = SRUKF(6, 2, nu, self.w)
         self.ctl = UnitControls(ps, gidx)
+        p = self.mp
+        self._yg = self.model1.yg                     # Norton admittances (system base)
+        # state rates per unit of machine current error (machine base; |psi''| ~ 1 pu in the torque)
+        self._dI_rate = (p.s * np.stack([np.zeros(nu), 1 / (2 * p.H), p.k7 / p.Tdop, p.k8 / p.Tdopp,
+                                         p.k12 / p.Tqop, p.k13 / p.Tqopp])).T
         self.f0 = ps.case.freq_hz
         self.omega_b = ps.omega_b
         active = self.mp.active.T.astype(float)          # (nu, 6)
@@ -490,7 +497,7 @@ class AreaDSE:
         and the input error through the model's -y_g V eps_V; current input: the output V carries
         V eps_V and, through the model's -I / y_g, I (eps_S - eps_V)* / y_g."""
         sig = self.s.noise_tve
-        yg = self.model.yg[:: self.model.k]
+        yg = self._yg
         if self.s.input == "voltage":
             v = 2 * np.abs(I) ** 2 + np.abs(yg * V) ** 2
         else:
@@ -507,13 +514,9 @@ class AreaDSE:
         sig = self.s.noise_tve
         if sig == 0:
             return 0.0
-        p, dt = self.mp, self.t - self._t_prev if self._t_prev is not None else 0.0
-        yg = self.model.yg[:: self.model.k]
-        dI = sig * (np.abs(yg * V) if self.s.input == "voltage" else np.sqrt(2) * np.abs(I)) * p.s
-        # |psi''| ~ 1 pu in the torque
-        rate = np.stack([np.zeros(self.nu), dI / (2 * p.H), p.k7 * dI / p.Tdop, p.k8 * dI / p.Tdopp,
-                         p.k12 * dI / p.Tqop, p.k13 * dI / p.Tqopp], axis=1)
-        return (self.s.input_noise_gain * rate * dt) ** 2
+        dt = self.t - self._t_prev if self._t_prev is not None else 0.0
+        dI = sig * (np.abs(self._yg * V) if self.s.input == "voltage" else np.sqrt(2) * np.abs(I))
+        return (self.s.input_noise_gain * dt * dI[:, None] * self._dI_rate) ** 2
 
     def step(self, t: float, V: np.ndarray, Sg: np.ndarray, ok: np.ndarray, freq: np.ndarray,
              u: np.ndarray, tcsc_meas=None) -> None:
@@ -558,7 +561,6 @@ class AreaDSE:
         u_exc = np.where(self.u_exc_pos >= 0, u[np.maximum(self.u_exc_pos, 0)] if u.size else 0.0, 0.0)
         if self.s.exciter_voltage == "model" or (self.s.exciter_voltage == "auto" and self.s.noise_tve > 0):
             Et = None
-        va, vb, pa, pb, _xm = self.ctl.advance(Et, u_exc, h, self.model1, self.ukf.x.T.copy(), Ws)
         model = self.model
         # a jump's timing inside the interval is unknown: that step's prediction gets extra uncertainty,
         # and the innovation gate is off for the next ``jump_grace`` frames while the filter converges
@@ -569,11 +571,9 @@ class AreaDSE:
         Sq[:, range(6), range(6)] = np.sqrt(q)
         lost = self.ready & (self.silent >= self.s.unobservable_after)   # before this frame
         x_keep, S_keep = self.ukf.x[lost].copy(), self.ukf.S[lost].copy()
-        ctl = self.ctl
-        field = None
-        if ctl.alg_units.size and (self.s.field == "point" or (self.s.field == "auto" and self.s.noise_tve == 0)):
-            field = (ctl.alg_units, lambda j, stage, w: ctl.field_at(ctl.stages[j][stage], w, u_exc))
-        self.ukf.predict(lambda X: model.propagate(X, Ws, va, vb, pa, pb, h, field), Sq)
+        point = self.s.field == "point" or (self.s.field == "auto" and self.s.noise_tve == 0)
+        inputs = self.ctl.driver(self.model1, model.k, Ws, Et, u_exc, h, point)
+        self.ukf.predict(lambda X: model.heun(X, Ws, h, inputs), Sq)
         if lost.any():
             # an unobservable unit is not predicted on with a stale input: its estimate waits, frozen,
             # for the frame that re-initialises it

@@ -164,10 +164,19 @@ class SRUKF:
         Y = sigma_points(self.w, self.x[idx], self.S[idx])
         D = Y - self.x[idx][:, None, :]
         Z = hx(Y)
-        zp, Dz, Sz = self._mean_factor(Z, Sr)
-        Pxz = np.einsum("i,bin,bim->bnm", self.w.wc, D, Dz)
+        w = self.w
+        if self.m <= 2 and w.wc[0] >= 0:
+            # Pzz is used only through its inverse: for one or two measurements and non-negative
+            # weights (no cancellation) it is formed and inverted in closed form, cheaper than a QR
+            zp = np.einsum("i,bid->bd", w.wm, Z)
+            Dz = Z - zp[:, None, :]
+            Pzz = np.einsum("i,bim,bik->bmk", w.wc, Dz, Dz) + Sr @ np.swapaxes(Sr, 1, 2)
+            Pzz_inv = _inv_sym(Pzz)
+        else:
+            zp, Dz, Sz = self._mean_factor(Z, Sr)
+            Pzz_inv = _inv_lower_gram(Sz)
+        Pxz = np.einsum("i,bin,bim->bnm", w.wc, D, Dz)
         nu = z - zp
-        Pzz_inv = _inv_lower_gram(Sz)
         nis = np.einsum("bm,bmk,bk->b", nu, Pzz_inv, nu)
         return nu, D, Dz, Sr, Pxz @ Pzz_inv, nis
 
@@ -186,6 +195,19 @@ class SRUKF:
         self.x[idx] = self.x[idx] + np.einsum("bnm,bm->bn", K, nu[rows])
         E = D[rows] - np.einsum("bnm,bim->bin", K, Dz[rows])
         self.S[idx] = self._factor(E, K @ Sr[rows])
+
+
+def _inv_sym(P: np.ndarray) -> np.ndarray:
+    """Inverse of symmetric positive definite P (B, m, m), m <= 2, in closed form."""
+    if P.shape[1] == 1:
+        return 1.0 / P
+    a, b, d = P[:, 0, 0], 0.5 * (P[:, 0, 1] + P[:, 1, 0]), P[:, 1, 1]
+    idet = 1.0 / (a * d - b * b)
+    out = np.empty_like(P)
+    out[:, 0, 0] = d * idet
+    out[:, 0, 1] = out[:, 1, 0] = -b * idet
+    out[:, 1, 1] = a * idet
+    return out
 
 
 def _inv_lower_gram(L: np.ndarray) -> np.ndarray:
