@@ -200,14 +200,14 @@ def unseal(ring: KeyRing, key: str, raw) -> Opened:
 def may_publish(kind: str, area: str | None, name: str | None, signer: str) -> bool:
     """Whether ``signer`` may publish on a key of this kind (the router's access-control table of
     docker/zenohd.json5, enforced by every receiver): the plant its measurements, snapshots, clock
-    and rows, the WAMS what it forwards, a controller only its own area's commands, every process
-    only its own status and presence, the injector and the launcher the faults, the operator its
-    commands."""
+    and rows, the WAMS what it forwards, a controller only its own area's commands and estimates, every
+    process only its own status and presence, the injector and the launcher the faults, the operator
+    its commands."""
     if kind in ("pmu", "pmub", "state", "clock", "trace"):
         return signer == "plant"
     if kind in ("pdc", "dstate", "act", "tie"):
         return signer == "wams"
-    if kind == "ctrl":
+    if kind in ("ctrl", "est"):
         return signer == area
     if kind in ("status", "alive"):
         return signer == name

@@ -16,6 +16,7 @@ gridmpc/<run>/dstate/<area>               AreaState       wams -> area controlle
 gridmpc/<run>/ctrl/<area>                 ControlCommand  controller -> wams
 gridmpc/<run>/act/<area>                  Delivery        wams -> plant (delayed, or lost)
 gridmpc/<run>/trace                       Trace           plant -> recorder
+gridmpc/<run>/est/<area>                  Trace           area controller -> recorder (own-state estimates)
 gridmpc/<run>/tie/<area>                  MeasurementSet  wams -> neighbour controllers
 gridmpc/<run>/clock                       ClockTick       launcher -> all
 gridmpc/<run>/fault                       FaultCommand    injector -> plant, wams
@@ -44,12 +45,12 @@ KEY_MESSAGES: dict[str, type[Message] | None] = {
     "pmu": PMUFrame, "pmub": PMUBatch, "pdc": MeasurementSet, "state": AreaState, "dstate": AreaState, "ctrl": ControlCommand,
     "act": Delivery, "tie": MeasurementSet, "clock": ClockTick, "fault": FaultCommand,
     "fault_ack": FaultAck, "status": Status, "alive": Presence, "trace": Trace,
-    "op": OperatorCommand,
+    "op": OperatorCommand, "est": Trace,
 }
 # kind -> number of name segments after it (pmu: area and pmu; clock: none)
 _ARITY = {"pmu": 2, "pmub": 1, "pdc": 1, "state": 1, "dstate": 1, "ctrl": 1, "act": 1, "tie": 1, "clock": 0, "fault": 0,
-          "fault_ack": 0, "status": 1, "alive": 1, "trace": 0, "op": 0}
-_AREA_KINDS = {"pmu", "pmub", "pdc", "state", "dstate", "ctrl", "act", "tie"}
+          "fault_ack": 0, "status": 1, "alive": 1, "trace": 0, "op": 0, "est": 1}
+_AREA_KINDS = {"pmu", "pmub", "pdc", "state", "dstate", "ctrl", "act", "tie", "est"}
 
 
 def check_name(label: str, v: object) -> str:
@@ -134,6 +135,11 @@ class Keys:
         """Time-series rows, plant -> recorder: gridmpc/<run>/trace."""
         return f"{self.prefix}/trace"
 
+    def est(self, area: str) -> str:
+        """An area controller's own-state estimates (Trace: t, delta_G<i>, omega_G<i> of its units at
+        its reporting instants), controller -> recorder: gridmpc/<run>/est/<area>."""
+        return self._key("est", ("area", area))
+
     # ------------------------------------------------------------ run control
     def clock(self) -> str:
         """ClockTick of the lockstep clock: gridmpc/<run>/clock."""
@@ -171,6 +177,9 @@ class Keys:
 
     def ctrl_all(self) -> str:
         return f"{self.prefix}/ctrl/*"
+
+    def est_all(self) -> str:
+        return f"{self.prefix}/est/*"
 
     def act_all(self) -> str:
         return f"{self.prefix}/act/*"

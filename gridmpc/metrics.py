@@ -72,3 +72,37 @@ def estimation_errors(t_est, delta_est, omega_est, t_true, delta_true, omega_tru
             "speed_rmse_pu": float(np.sqrt(np.mean(ew ** 2))),
             "angle_max_deg": float(np.degrees(np.max(np.abs(ea)))), "speed_max_pu": float(np.max(np.abs(ew))),
             "samples": int(ok.sum())}
+
+
+#: the state estimator's counters carried with its estimates (area_controller.dse.AreaDSE.stats)
+ESTIMATOR_COUNTERS = ("frames", "updates", "skipped", "rejected", "reinit", "repairs")
+
+
+def estimate_table(dse, start: int = 0) -> tuple[tuple[str, ...], np.ndarray]:
+    """Columns and rows of an area's state estimates from history entry ``start`` on: t [s],
+    delta_G<i> [rad], omega_G<i> [pu] of its units, then its counters as they stand (the
+    ``est/<area>`` Trace of a distributed run; ``estimation_entry`` reads it back)."""
+    cols = (("t",) + tuple(f"delta_G{g}" for g in dse.gens) + tuple(f"omega_G{g}" for g in dse.gens)
+            + ESTIMATOR_COUNTERS)
+    h = dse.history[start:]
+    if not h:
+        return cols, np.zeros((0, len(cols)))
+    c = np.array([dse.stats[k] for k in ESTIMATOR_COUNTERS], float)
+    rows = np.array([np.concatenate([[t], d, w, c]) for t, d, w in h])
+    return cols, rows
+
+
+def estimation_entry(cols, rows: np.ndarray, truth: dict[str, np.ndarray], weights: dict[int, float],
+                     t0: float) -> dict:
+    """summary.json's ``estimation.<area>``: the RMS errors of :func:`estimation_errors` of the
+    estimates (``cols``, ``rows`` as :func:`estimate_table` gives them) against the truth (columns t,
+    delta_G<i>, omega_G<i> of the plant's time series) from t0 on, and the estimator's last counters.
+    ``weights``: H S per generator number (the units' centre of inertia)."""
+    ix = {c: i for i, c in enumerate(cols)}
+    gens = [int(c[7:]) for c in cols if c.startswith("delta_G")]
+    e = estimation_errors(rows[:, 0], rows[:, [ix[f"delta_G{g}"] for g in gens]],
+                          rows[:, [ix[f"omega_G{g}"] for g in gens]], truth["t"],
+                          np.column_stack([truth[f"delta_G{g}"] for g in gens]),
+                          np.column_stack([truth[f"omega_G{g}"] for g in gens]), [weights[g] for g in gens], t0)
+    last = rows[-1] if len(rows) else np.zeros(len(cols))
+    return {**e, **{k: int(last[ix[k]]) for k in ESTIMATOR_COUNTERS if k in ix}}

@@ -31,7 +31,7 @@ from .measured_modes import measured_modes
 from .metrics import j_omega, j_osc, j_tie, tie_column
 from .runtime.runconfig import check_pmu_rate
 from .stops import stop_record
-from .metrics import estimation_errors
+from .metrics import estimate_table, estimation_entry
 
 log = logging.getLogger(__name__)
 
@@ -226,23 +226,24 @@ class _Tampering:
 
 
 def estimation_summary(res: RunResult, t0: float) -> dict:
-    """Per controller: RMS errors of its state estimator against the plant's states from t0 on
-    (``gridmpc.metrics.estimation_errors``) and its counters."""
+    """Per controller: RMS errors of its state estimator against the plant's states from t0 on and
+    its counters (``gridmpc.metrics.estimation_entry``, as the recorder of a distributed run)."""
     from area_controller.areas import inertia
 
     M = inertia(res.ps)
-    tt = np.array([r[0] for r in res.truth])
+    ps = res.ps
+    truth = {"t": np.array([r[0] for r in res.truth])}
+    d_all = np.array([r[1] for r in res.truth])
+    w_all = np.array([r[2] for r in res.truth])
     out = {}
     for b in res.bundles:
         d = b.dse
         if d is None or not d.history:
             continue
-        gi = d.gidx
-        th = np.array([h[0] for h in d.history])
-        e = estimation_errors(th, np.array([h[1] for h in d.history]), np.array([h[2] for h in d.history]),
-                              tt, np.array([r[1][gi] for r in res.truth]), np.array([r[2][gi] for r in res.truth]),
-                              M[gi], t0)
-        out[b.name] = {**e, **{k: int(v) for k, v in d.stats.items()}}
+        for g, i in zip(d.gens, d.gidx):
+            truth[f"delta_G{g}"], truth[f"omega_G{g}"] = d_all[:, i], w_all[:, i]
+        cols, rows = estimate_table(d)
+        out[b.name] = estimation_entry(cols, rows, truth, {g: M[ps.gen_idx[g]] for g in d.gens}, t0)
     return out
 
 

@@ -20,11 +20,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from bus_schemas import ControlCommand, layout_hash
+from bus_schemas import ControlCommand, Trace, layout_hash
 from plant.errors import SettingsError
 from plant.timing import TIME_TOL, is_instant
 
 from .bus import Bus
+from .metrics import estimate_table
 from .status import publish_status
 from .context import RunContext
 from ..control import ControllerRuntime, MissingMeasurement, gen_trip_note, no_model_note, rebuild_for_lines
@@ -50,6 +51,7 @@ class ControllerProcess:
         self.state = None            # (AreaState, arrival)
         self.sets: dict[float, tuple] = {}  # stamp -> (MeasurementSet, release)
         self.counters = Counter()
+        self.est_at = 0              # state estimates already published (entries of dse.history)
         self.lockstep = self.cfg.run.clock == "lockstep"
         self.dt = self.cfg.run.control_period
         self.mode = "mpc"
@@ -233,6 +235,22 @@ class ControllerProcess:
                              input_names=tuple(self.bundle.model.input_names), mode=mode, answers=t)
         bus.publish(bus.keys.ctrl(self.name), cmd)
         self.counters["commands"] += 1
+        self.publish_estimates(bus, t_calc)
+
+    def publish_estimates(self, bus: Bus, t_send: float) -> None:
+        """The state estimates of the reporting instants not yet published, on ``est/<area>`` (the
+        recorder scores them against the plant's states: summary.json's ``estimation``)."""
+        dse = self.rt.dse
+        if dse is None:
+            return
+        self.est_at = min(self.est_at, len(dse.history))
+        cols, rows = estimate_table(dse, self.est_at)
+        if not len(rows):
+            return
+        self.est_at = len(dse.history)
+        bus.publish(bus.keys.est(self.name), Trace(sender=self.name, seq=bus.next_seq(), t_meas=float(rows[-1, 0]),
+                                                   t_send=max(float(t_send), float(rows[-1, 0])), columns=cols,
+                                                   data=rows.ravel()))
 
     def status(self, bus: Bus, state: str, note: str = "") -> None:
         c = dict(self.counters)

@@ -43,7 +43,7 @@ def put_keys(proc: str) -> list[str]:
         return ["fault"]
     if proc == "launcher":
         return ["fault", "fault_ack", "status/launcher"]
-    return [f"ctrl/{proc}", f"status/{proc}"]          # a controller: its own command and status
+    return [f"ctrl/{proc}", f"est/{proc}", f"status/{proc}"]   # a controller: its own command, estimates, status
 
 
 def user_of(proc: str) -> str:

@@ -39,7 +39,7 @@ FSYNC_S = 1.0        # s of wall time between two fsyncs of timeseries.csv (flus
 
 class RecorderProcess(Listener):
     HANDLERS = {"trace": "on_trace", "status": "on_status", "fault": "on_fault", "fault_ack": "on_ack",
-                "op": "on_op"}
+                "op": "on_op", "est": "on_estimates"}
 
     def __init__(self, ctx: RunContext, log):
         self.ctx = ctx
@@ -65,6 +65,7 @@ class RecorderProcess(Listener):
         self.ops: dict[str, dict] = {}        # operator commands (gridmpc rearm) and their answers
         self.events: list[dict] = []
         self.bus = None
+        self.est: dict[str, tuple] = {}   # area -> (columns, [rows]) of its state estimates (est/<area>)
         self.tick_wall: dict[float, float] = {}   # real time: control instant -> wall time of its ClockTick
 
     def on_trace(self, tr) -> None:
@@ -218,6 +219,33 @@ class RecorderProcess(Listener):
         self.ops.setdefault(op.command_id, {"id": op.command_id, "action": op.action, "area": op.area,
                                             "reason": op.reason, "by": op.sender, "acks": acks})
 
+    def on_estimates(self, msg) -> None:
+        cols, rows = self.est.setdefault(msg.sender, (tuple(msg.columns), []))
+        if tuple(msg.columns) != cols:
+            self.counts["est_columns_changed"] += 1
+            return
+        r = msg.rows
+        if rows:
+            r = r[r[:, 0] > rows[-1][-1, 0] + 1e-12]
+        if len(r):
+            rows.append(r)
+
+    def estimation(self, col: dict, t0: float) -> dict:
+        """summary.json's ``estimation``: each controller's estimates against the plant's rows
+        (``gridmpc.metrics.estimation_entry``, as in ``gridmpc run``)."""
+        from area_controller.areas import inertia
+
+        from .metrics import estimation_entry
+
+        ps = self.ctx.ps
+        M = inertia(ps)
+        w = {int(g): M[i] for g, i in ps.gen_idx.items()}
+        out = {}
+        for area, (cols, rows) in sorted(self.est.items()):
+            if rows and all(c in col for c in cols if c.startswith(("delta_G", "omega_G"))):
+                out[area] = estimation_entry(cols, np.vstack(rows), col, w, t0)
+        return out
+
     def on_status(self, msg) -> None:
         self.status[msg.process] = {"state": msg.state, **msg.counters}
         if msg.note:
@@ -290,6 +318,8 @@ class RecorderProcess(Listener):
                       "J_osc": j_osc(t, om, t0, M),
                       "J_tie": j_tie(t, p12, t0),
                       "u_max_abs": float(np.max(np.abs(u))), "samples": int(t.size)})
+            if self.est:
+                s["estimation"] = self.estimation(col, t0 + 0.2)
             s["faults"] = self.fault_report(t, om, p12)
             s["events"] = self.plant_events(s["faults"], float(t[-1]))
             if final:     # the mode meter runs once, on the whole record; a figure derived from
@@ -423,7 +453,7 @@ def main(ctx: RunContext, log) -> int:
     with Bus(ctx.cfg, "recorder", ctx.registry()) as bus:
         k = bus.keys
         # only what it records: decoding every PMU frame and PDC set as well would double its CPU
-        for key in (k.trace(), k.act_all(), k.status_all(), k.clock(), k.fault(), k.fault_ack(), k.op()):
+        for key in (k.trace(), k.act_all(), k.status_all(), k.clock(), k.fault(), k.fault_ack(), k.op(), k.est_all()):
             bus.subscribe(key)
         bus.declare_alive()
         return proc.run(bus)

@@ -74,6 +74,7 @@ def test_parse_round_trip():
         K.state("A2"): ParsedKey("state", "A2"),
         K.dstate("A2"): ParsedKey("dstate", "A2"),
         K.trace(): ParsedKey("trace"),
+        K.est("A1"): ParsedKey("est", "A1"),
         K.ctrl("A3"): ParsedKey("ctrl", "A3"),
         K.act("A3"): ParsedKey("act", "A3"),
         K.tie("A4"): ParsedKey("tie", "A4"),

@@ -46,6 +46,12 @@ def test_lockstep_zero_latency_equals_in_process_run(tmp_path, ps70):
     s = json.loads((tmp_path / "l0" / "summary.json").read_text())
     for k in ("J_omega", "J_osc", "J_tie"):
         assert s[k] == pytest.approx(res.summary[k], rel=1e-6), k
+    # the controllers' own-state estimates, scored by the recorder as gridmpc run scores them
+    assert s["state"] == "pmu" and set(s["estimation"]) == set(res.summary["estimation"]) == {"A1", "A2"}
+    for area, e in res.summary["estimation"].items():
+        assert set(s["estimation"][area]) == set(e), area
+        for k, v in e.items():
+            assert s["estimation"][area][k] == pytest.approx(v, rel=1e-6, abs=1e-12), (area, k)
 
 
 @pytest.mark.slow
