@@ -25,7 +25,7 @@ from plant.errors import SettingsError
 from plant.timing import TIME_TOL, is_instant
 
 from .bus import Bus
-from .metrics import estimate_table
+from ..metrics import estimate_table
 from .status import publish_status
 from .context import RunContext
 from ..control import ControllerRuntime, MissingMeasurement, gen_trip_note, no_model_note, rebuild_for_lines

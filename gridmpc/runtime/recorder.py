@@ -235,7 +235,7 @@ class RecorderProcess(Listener):
         (``gridmpc.metrics.estimation_entry``, as in ``gridmpc run``)."""
         from area_controller.areas import inertia
 
-        from .metrics import estimation_entry
+        from ..metrics import estimation_entry
 
         ps = self.ctx.ps
         M = inertia(ps)
