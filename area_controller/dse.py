@@ -13,10 +13,13 @@ Decentralised per unit, vectorised across units (no Python loop over units):
   sub-steps of at most ``substep``. The model needs only the unit's own data and its terminal
   phasors: it holds during a network fault too, since the network is not in it.
 * **Exciter, PSS, governor** (``plant.models``): their own equations, driven by the measured terminal
-  voltage magnitude, the controller's own commands and the machine's speed, integrated jointly with
-  the machine filter's mean over each interval; they give the machine filter its field voltage and
-  mechanical power. Their states are these model trajectories (no PMU sees them; their errors decay
-  with their own time constants).
+  voltage magnitude, the controller's own commands and the machine's speed, integrated along with
+  the machine filter's mean (sigma point 0) over each interval; they give the machine filter its
+  field voltage and mechanical power. Their states are these model trajectories (no PMU sees them;
+  their errors decay with their own time constants). Where the field voltage is algebraic in the
+  speed (a static exciter without TA: G9, whose PSS and KA = 200 turn a speed error into E_fd 8e4
+  times larger with data16m's PSS) each sigma point gets the field voltage of its own speed with
+  exact PMUs (``DSESettings.field``), so that the covariance knows that coupling.
 * **TCSC**: a scalar Kalman filter per TCSC: its first-order model driven by the controller's own
   command (known), corrected by the susceptance measured from the TCSC-branch current and the two
   end voltages (PMUs at its two buses); with noisy PMUs the model carries most of the weight.

@@ -4,6 +4,7 @@
     python benchmarks/state_estimation.py accuracy    # RMS errors per area at 0 / 0.2 / 1 % TVE
     python benchmarks/state_estimation.py closed-loop [--scenarios fault-bus1,...]   # J_omega vs ideal
     python benchmarks/state_estimation.py figure --out DIR   # estimated vs true, one unit per area
+    python benchmarks/state_estimation.py g9          # G9 against the other units, shipped PSS and data16m's
 
 ``cost``: the estimator of paper70's largest area (A2, 9 units) fed the frames of an open-loop
 fault-bus1 run at 60 frames/s with 1 % TVE; wall time of each ``AreaDSE.step`` (median, p99), and
@@ -11,7 +12,10 @@ for one generator the same filter against filterpy's UKF (per instant). ``accura
 PMU-only controllers, fault-bus1, 20 s, errors from 0.2 s after the clearing (angles relative to
 the area's centre of inertia; as summary.json reports them), both input forms of the machine
 filter at 1 %. ``closed-loop``: every scheme, J_omega improvement over the PSSs alone with PMU-only
-controllers as a share of the same scheme's improvement with the exact state.
+controllers as a share of the same scheme's improvement with the exact state. ``g9``: open loop
+(PSSs only), fault-bus1, 5 s, A2's estimator alone: RMS errors of G9 and of G1-G8 from 0.35 s on,
+on the shipped case (G9's residue-tuned PSS) and with data16m's own PSS on G9 (K = 100), with
+each sigma point's own field voltage ("point") and the mean's ("mean"), at 0 / 0.2 / 1 % TVE.
 """
 from __future__ import annotations
 
@@ -119,6 +123,64 @@ def cost(ps) -> None:
           f"13 times; this filter once for all points and units)")
 
 
+def _open_loop(ps, T: float, noise: float):
+    """A2's unit frames of an open-loop fault-bus1 run and the plant's machine states at each."""
+    areas = load_areas("paper70-2areas", ps)
+    specs = [AreaSpec(name=a.name, input_index=np.array([ps.input_index[n] for n in a.inputs]), input_names=a.inputs,
+                      state_cols=np.zeros(0, int), state_names=[],
+                      gen_index=np.array([ps.gen_idx[g] for g in a.generators]), pmus=list(a.pmus), u_max=0.1)
+             for a in areas.areas]
+    d = PlantDriver(ps, load_scenario("fault-bus1"), specs, pmu_noise=noise)
+    a = areas["A2"]
+    gi = np.array([ps.gen_idx[g] for g in a.generators])
+    out = []
+    for k in range(int(round(T * 60)) + 1):
+        t = k / 60
+        d.advance(t)
+        fr = d.readings_at(t)
+        V = np.array([fr[f"G{g}"].vm * np.exp(1j * fr[f"G{g}"].va) for g in a.generators])
+        S = np.array([complex(fr[f"G{g}"].gen_p, fr[f"G{g}"].gen_q) for g in a.generators])
+        fq = np.array([fr[f"G{g}"].freq for g in a.generators])
+        out.append((t, V, S, fq, ps.view(d.sim.x, "mac")[:2, gi].copy()))
+    return a, gi, out
+
+
+def g9(ps) -> None:
+    from area_controller.areas import inertia
+    from plant.case import load_case
+
+    c = load_case("paper70")
+    t = c.tables["pss"]
+    t[[i for i in range(len(t)) if int(t[i, 1]) == 9][0], 2:] = [100, 10, 0.2, 0.1, 0.2, 0.1, 0.2, -0.05]
+    print("A2's estimator, open loop (PSSs only), fault-bus1, 5 s; RMS error from 0.35 s (angle relative "
+          "to A2's centre of inertia); G1-G8 together, G9 alone")
+    print("| G9's PSS | field voltage of the sigma points | PMU noise | G1-G8 angle | G1-G8 speed | G9 angle | "
+          "G9 speed | rejected frames | G9 unobservable instants |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for label, p in (("shipped (K = 14, lag)", ps), ("data16m's (K = 100, lead-lag)", PowerSystem(c))):
+        for noise in NOISE:
+            a, gi, fr = _open_loop(p, 5.0, noise)
+            M = inertia(p)[gi]
+            i9 = a.generators.index(9)
+            for field in ("point", "mean"):
+                dse = AreaDSE(p, a.generators, a.inputs, settings=DSESettings(noise_tve=noise, field=field))
+                ok = np.ones(len(a.generators), bool)
+                u = np.zeros(len(a.inputs))
+                ea, ew, lost = [], [], 0
+                for tk, V, S, fq, x in fr:
+                    dse.step(tk, V, S, ok, fq, u)
+                    lost += 9 in [int(g[1:]) for g in dse.unobservable()]
+                    if tk >= 0.35:
+                        rel = lambda d: d - d @ M / M.sum()  # noqa: E731
+                        ea.append(rel(dse.ukf.x[:, 0]) - rel(x[0]))
+                        ew.append(dse.ukf.x[:, 1] - x[1])
+                ea, ew = np.degrees(np.array(ea)), np.array(ew)
+                o = [i for i in range(len(a.generators)) if i != i9]
+                r = lambda e: np.sqrt(np.mean(e ** 2))  # noqa: E731
+                print(f"| {label} | {field} | {100 * noise:g} % | {r(ea[:, o]):.3f}° | {r(ew[:, o]):.1e} pu | "
+                      f"{r(ea[:, i9]):.3f}° | {r(ew[:, i9]):.1e} pu | {dse.stats['rejected']} | {lost} |", flush=True)
+
+
 def accuracy(ps) -> None:
     print("coord2, PMU-only controllers, fault-bus1, 20 s; RMS error from 0.2 s after the clearing "
           "(angle: relative to the area's centre of inertia)")
@@ -202,7 +264,7 @@ def figure(ps, out: Path, noise: float) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("cost", "accuracy", "closed-loop", "figure"))
+    ap.add_argument("what", choices=("cost", "accuracy", "closed-loop", "figure", "g9"))
     ap.add_argument("--scenarios", default="fault-bus1,fault-bus29,fault-bus36,trip-tie-8-9")
     ap.add_argument("--out", default="out/state_estimation")
     ap.add_argument("--noise", type=float, default=0.01, help="figure: PMU noise (RMS TVE)")
@@ -212,6 +274,8 @@ def main() -> int:
         cost(ps)
     elif a.what == "accuracy":
         accuracy(ps)
+    elif a.what == "g9":
+        g9(ps)
     elif a.what == "closed-loop":
         closed_loop(ps, a.scenarios.split(","))
     else:
