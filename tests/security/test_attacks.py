@@ -207,6 +207,8 @@ def quiet(tmp_path_factory):
     latency does not depend on the transport)."""
     tmp = tmp_path_factory.mktemp("quiet")
     q = RunConfig()
+    # generous wall deadlines (a loaded machine, or the plant's kernel compiled first): no speed dependence
+    q.run.startup_s, q.run.timeout_s = 300.0, 60.0
     q.run.out = str(tmp / "quiet")
     q.run.duration = DURATION
     assert launch(q.validate(), progress=False) == 0
@@ -239,6 +241,7 @@ def attacked(request, tmp_path_factory, quiet):
     tmp = tmp_path_factory.mktemp(f"attacked-{request.param}")
     cfg = RunConfig()
     cfg.run.out = str(tmp / "run")
+    cfg.run.startup_s, cfg.run.timeout_s = 300.0, 60.0
     cfg.run.duration = DURATION
     cfg.run.max_speed = 2.0
     cfg.bus.auth_window_s = WINDOW

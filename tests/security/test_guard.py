@@ -118,6 +118,8 @@ def test_forged_square_wave_without_authentication_is_stopped_by_the_guard(tmp_p
     cfg.bus.auth = False
     cfg.run.state = "ideal"        # the guard acts at the plant, whatever the controllers estimate
     cfg.run.guard_quiet_s = 5.0
+    # generous wall deadlines (a loaded machine, or the plant's kernel compiled first): no speed dependence
+    cfg.run.startup_s, cfg.run.timeout_s = 300.0, 60.0
     th = ThreadLaunch(cfg)
     rc = load_run_config(th.run_toml)
     k = Keys(rc.run.id)

@@ -109,6 +109,7 @@ def test_a_full_disk_under_a_launch(tmp_path, capfd):
         cfg = RunConfig()
         cfg.run.out = str(disk / "run")
         cfg.run.duration = 5.0
+        cfg.run.startup_s, cfg.run.timeout_s = 300.0, 60.0   # generous wall deadlines: no speed dependence
         rc = launch(cfg.validate(), progress=False)
         err = capfd.readouterr().err
         assert rc == 6, err

@@ -206,6 +206,8 @@ def test_a_tls_launch_through_a_tls_router(tmp_path):
     cfg = RunConfig()
     cfg.run.out = str(tmp_path / "run")
     cfg.run.duration = 2.0
+    # generous wall deadlines (a loaded machine, or the plant's kernel compiled first): no speed dependence
+    cfg.run.startup_s, cfg.run.timeout_s = 300.0, 60.0
     tls = make_certs(tmp_path / "tls", cfg.principals() + ["router"])
     rogue = make_certs(tmp_path / "rogue", ["A1"])
     ep = f"tls/127.0.0.1:{free_ports(1)[0]}"
