@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
+import threading
 from dataclasses import dataclass
 
 from area_controller.areas import load_areas
@@ -15,7 +17,7 @@ from plant.scenario import Scenario, check_event, load_scenario
 from plant.system import PowerSystem
 
 from ..driver import ControllerPort
-from .runconfig import RunConfig
+from .runconfig import LAUNCHER_PID_ENV, RunConfig
 
 
 @dataclass
@@ -67,12 +69,31 @@ def check_run(cfg: RunConfig) -> None:
         load_areas(cfg.run.areas, ps)
 
 
+ORPHAN_POLL_S = 1.0   # wall s between two checks that the launcher is still the parent
+
+
 def setup_process(name: str, verbose: bool = False) -> logging.Logger:
-    """Logging to stderr, and SIGTERM turned into a clean exit (so Zenoh objects get closed)."""
+    """Logging to stderr, and SIGTERM turned into a clean exit (so Zenoh objects get closed).
+
+    A process started by a launcher (``GRIDMPC_LAUNCHER_PID`` in its environment) also ends itself
+    cleanly, as on SIGTERM, once that launcher is gone (killed without the time to stop its
+    children): no orphan runs on, and the recorder keeps what it has."""
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format=f"%(asctime)s {name} %(levelname)s %(message)s", stream=sys.stderr)
+    log = logging.getLogger(f"gridmpc.{name}")
 
     def term(signum, frame):
         raise SystemExit(128 + signum)
     signal.signal(signal.SIGTERM, term)
-    return logging.getLogger(f"gridmpc.{name}")
+    launcher = os.environ.get(LAUNCHER_PID_ENV, "")
+    if launcher.isdigit():
+        threading.Thread(target=_exit_when_orphaned, args=(int(launcher), log), daemon=True,
+                         name="orphan-watch").start()
+    return log
+
+
+def _exit_when_orphaned(launcher_pid: int, log: logging.Logger) -> None:
+    while os.getppid() == launcher_pid:
+        threading.Event().wait(ORPHAN_POLL_S)
+    log.warning("the launcher (pid %d) is gone: stopping", launcher_pid)
+    os.kill(os.getpid(), signal.SIGTERM)

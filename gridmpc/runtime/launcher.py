@@ -28,7 +28,7 @@ from pathlib import Path
 
 from plant.timing import TIME_TOL
 
-from .runconfig import RunConfig
+from .runconfig import LAUNCHER_PID_ENV, RunConfig
 from ..stops import STOP_CODES
 
 GRACE_S = 5.0
@@ -105,7 +105,7 @@ class Supervisor:
             self.logs[name].close()
         log = open(Path(self.cfg.run.out) / "logs" / f"{name}.log", "ab")
         self.logs[name] = log
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **{LAUNCHER_PID_ENV: str(os.getpid())})
         p = subprocess.Popen(command(name, self.cfg_path, self.dashboard_port), stdout=log, stderr=subprocess.STDOUT,
                              start_new_session=True, env=env)
         self.children[name] = p

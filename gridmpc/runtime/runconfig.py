@@ -32,6 +32,8 @@ from plant.errors import SettingsError
 from plant.tomlfile import read_toml
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+# the launcher's pid, in its children's environment: a child whose parent it no longer is stops
+LAUNCHER_PID_ENV = "GRIDMPC_LAUNCHER_PID"
 
 
 @dataclass
