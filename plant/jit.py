@@ -15,7 +15,7 @@ stage on another network (PST mode at a switching instant). The device modules t
 errors.
 
 Without numba, or with ``GRIDMPC_JIT=0`` in the environment, the numpy path does every step (about
-three times slower). numba compiles the kernel once and caches it beside this file (a few seconds
+three times slower). numba compiles the kernel once and caches it beside this file (20-35 s of CPU
 on first use).
 """
 from __future__ import annotations
@@ -610,9 +610,10 @@ class StepKernel:
             sim.rec = saved
         n = sim.net.n
         z = np.zeros(n, complex)
-        # a first use on a machine compiles for ~12 s: say so if it takes long (loading the cache is ~0.3 s)
+        # a first use on a machine compiles (33 s of CPU measured with every device in the kernel, 2026-12-17):
+        # say so if it takes long (loading the cache is ~0.3 s)
         notice = threading.Timer(2.0, log.warning, ("compiling the plant's step kernel (numba; once per "
-                                                    "machine, about 12 s; cached for later runs)",))
+                                                    "machine, 20-35 s of CPU; cached for later runs)",))
         notice.daemon = True
         notice.start()
         try:

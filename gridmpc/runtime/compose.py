@@ -109,7 +109,7 @@ def router_text(controllers: list[str], origin: str) -> str:
     return "\n".join(lines) + "\n" + json.dumps(router_json(controllers), indent=2) + "\n"
 
 
-RUN_ENV_DEFAULTS = {"id": "compose", "clock": "lockstep", "duration": "20", "seed": "1", "startup_s": "60",
+RUN_ENV_DEFAULTS = {"id": "compose", "clock": "lockstep", "duration": "20", "seed": "1", "startup_s": "120",
                     "latency_ms": "50", "jitter_ms": "10", "loss": "0.01"}
 
 

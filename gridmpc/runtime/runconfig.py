@@ -52,7 +52,8 @@ class RunSection:
     seed: int = 1
     out: str = "out/launch"
     timeout_s: float = 5.0         # lockstep: wall time the plant waits for a command
-    startup_s: float = 30.0        # wall time to wait for every process to join
+    startup_s: float = 120.0       # wall time to wait for every process to join (a first run compiles
+                                   # the plant's step: 20-35 s of CPU, more on a loaded machine)
     hold_s: float = 0.5            # sim time the plant holds a silent controller's last command
     ramp_s: float = 0.5            # then ramps its inputs to zero over this sim time
     silent_speed: float = 5.0      # lockstep: at most this many sim seconds per wall second while a
