@@ -420,12 +420,17 @@ process = "A1"
     s, ts = r["summary"], r["ts"]
     assert s["degraded"] and s["controllers_lost"] == ["A1"] and s["died"] == ["A1"]
     assert s["J_omega"] <= none_J(ps70, sc, 8.0)
-    assert np.all(inputs(ts, A1_INPUTS)[ts["t"] > 2.05] == 0.0)  # held 0.5 s, ramped 0.5 s
+    # the launcher kills at the first clock tick it sees at or after 1 s: on a loaded machine the
+    # plant (waiting for A1, which is alive) may be a little further on; held 0.5 s, ramped 0.5 s
+    # from A1's last command, which is at most the instant the plant saw it go silent
+    t_sil = [t for t, n in notes(s, "plant") if "A1 silent" in n]
+    assert t_sil and 1.0 - 1e-9 <= t_sil[0] < 6.0
+    assert np.all(inputs(ts, A1_INPUTS)[ts["t"] > t_sil[0] + 1.05] == 0.0)
     a2 = s["processes"]["A2"]
     assert a2["mode_mpc"] >= 79                                  # the other area went on to the end
     survived(r, ("plant", "wams", "recorder", "A2"))
     assert r["launcher"]["processes"]["A1"]["exit"] == -signal.SIGKILL
-    assert np.any(inputs(ts, A2_INPUTS)[ts["t"] > 2.05] != 0.0)
+    assert np.any(inputs(ts, A2_INPUTS)[ts["t"] > t_sil[0] + 1.05] != 0.0)
 
 
 def test_killing_both_controllers_gives_the_pss_only_run(tmp_path, ps70):
