@@ -42,7 +42,9 @@ SCHEMES = ("central", "implicit", "coord1", "coord2")
 NOISE = (0.0, 0.002, 0.01)
 
 
-def frames_of(ps, area_name: str, T: float, noise: float):
+def frames_of(ps, area_name: str, T: float, noise: float, truth: bool = False):
+    """One area's unit frames (t, V, S, f) of an open-loop fault-bus1 run at 60 frames/s; with
+    ``truth`` each also carries the plant's machine angles and speeds (2 x units) at that instant."""
     areas = load_areas("paper70-2areas", ps)
     specs = [ControllerPort(name=a.name, input_index=np.array([ps.input_index[n] for n in a.inputs]), input_names=a.inputs,
                       state_cols=np.zeros(0, int), state_names=[],
@@ -50,6 +52,7 @@ def frames_of(ps, area_name: str, T: float, noise: float):
              for a in areas.areas]
     d = PlantDriver(ps, load_scenario("fault-bus1"), specs, pmu_noise=noise)
     a = areas[area_name]
+    gi = np.array([ps.gen_idx[g] for g in a.generators])
     out = []
     for k in range(int(round(T * 60)) + 1):
         t = k / 60
@@ -58,7 +61,7 @@ def frames_of(ps, area_name: str, T: float, noise: float):
         V = np.array([fr[f"G{g}"].vm * np.exp(1j * fr[f"G{g}"].va) for g in a.generators])
         S = np.array([complex(fr[f"G{g}"].gen_p, fr[f"G{g}"].gen_q) for g in a.generators])
         fq = np.array([fr[f"G{g}"].freq for g in a.generators])
-        out.append((t, V, S, fq))
+        out.append((t, V, S, fq) + ((ps.view(d.sim.x, "mac")[:2, gi].copy(),) if truth else ()))
     return a, out
 
 
@@ -125,24 +128,8 @@ def cost(ps) -> None:
 
 def _open_loop(ps, T: float, noise: float):
     """A2's unit frames of an open-loop fault-bus1 run and the plant's machine states at each."""
-    areas = load_areas("paper70-2areas", ps)
-    specs = [AreaSpec(name=a.name, input_index=np.array([ps.input_index[n] for n in a.inputs]), input_names=a.inputs,
-                      state_cols=np.zeros(0, int), state_names=[],
-                      gen_index=np.array([ps.gen_idx[g] for g in a.generators]), pmus=list(a.pmus), u_max=0.1)
-             for a in areas.areas]
-    d = PlantDriver(ps, load_scenario("fault-bus1"), specs, pmu_noise=noise)
-    a = areas["A2"]
-    gi = np.array([ps.gen_idx[g] for g in a.generators])
-    out = []
-    for k in range(int(round(T * 60)) + 1):
-        t = k / 60
-        d.advance(t)
-        fr = d.readings_at(t)
-        V = np.array([fr[f"G{g}"].vm * np.exp(1j * fr[f"G{g}"].va) for g in a.generators])
-        S = np.array([complex(fr[f"G{g}"].gen_p, fr[f"G{g}"].gen_q) for g in a.generators])
-        fq = np.array([fr[f"G{g}"].freq for g in a.generators])
-        out.append((t, V, S, fq, ps.view(d.sim.x, "mac")[:2, gi].copy()))
-    return a, gi, out
+    a, out = frames_of(ps, "A2", T, noise, truth=True)
+    return a, np.array([ps.gen_idx[g] for g in a.generators]), out
 
 
 def g9(ps) -> None:
